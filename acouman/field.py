@@ -39,6 +39,7 @@ __all__ = [
     "dabs2_appendix_b",
     "grad_phase_dabs2_appendix_b",
     "as_points",
+    "local_maximum",
 ]
 
 DirectivityModel = Literal["exact", "table"]
@@ -446,3 +447,38 @@ def grad_phase_dabs2_appendix_b(m: np.ndarray, mx: np.ndarray, phases: np.ndarra
         - c * (px @ _S @ p.T @ c)
         + s * (p @ St @ px.T @ s)
     )
+
+
+def local_maximum(
+    array: TransducerArray,
+    phases: np.ndarray,
+    start: Sequence[float],
+    radius: float = 5.0e-3,
+    model: DirectivityModel = "exact",
+) -> np.ndarray:
+    """The local maximum of |P| in the horizontal plane through ``start``, nearest to it.
+
+    Found by bounded quasi-Newton ascent of |P|^2 in a square of half-width ``radius``
+    around ``start``. Returns (x, y, z) in m, or NaNs when the ascent ends on the square's
+    edge (no maximum within ``radius``).
+    """
+    from scipy.optimize import minimize
+
+    phi = _phases(array, phases)
+    x0 = np.asarray(start, dtype=float).reshape(3)
+    scale = 1e-3  # optimise in mm for good conditioning
+
+    def fobj(v: np.ndarray) -> tuple[float, np.ndarray]:
+        pt = np.array([[x0[0] + v[0] * scale, x0[1] + v[1] * scale, x0[2]]])
+        fv = field_values(array, pt, phi, order=1, model=model)
+        ref = ref_abs2
+        return -float(fv.abs2[0]) / ref, -fv.grad_abs2[0, :2] * scale / ref
+
+    ref_abs2 = max(float(field_values(array, x0[None, :], phi, order=0, model=model).abs2[0]), 1e-30)
+    r = radius / scale
+    res = minimize(fobj, np.zeros(2), jac=True, method="L-BFGS-B", bounds=[(-r, r), (-r, r)],
+                   options={"gtol": 1e-12, "ftol": 1e-15, "maxiter": 200})
+    v = res.x
+    if np.any(np.abs(np.abs(v) - r) < 1e-6 * r):
+        return np.full(3, np.nan)
+    return np.array([x0[0] + v[0] * scale, x0[1] + v[1] * scale, x0[2]])

@@ -52,12 +52,15 @@ class TargetSpec:
         satisfy gx^2 + gy^2 <= (1e9 Pa^2/m)^2; ``free`` values need only be finite.
     doc : str
         One line for ``acouman criteria``.
+    bench_range : (float, float), optional
+        Range the benchmark draws ``free`` targets from.
     """
 
     name: str
     unit: str = ""
     kind: TargetKind = "free"
     doc: str = ""
+    bench_range: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,9 @@ __all__ = ["start_phases", "make_solution", "DEFAULT_TOLERANCE"]
 
 #: Default stopping tolerance on max |r_i| of the dimensionless residuals.
 DEFAULT_TOLERANCE = 1e-4
+#: Relative excess over the amplitude cap that a solve may show before it is flagged: a
+#: target of exactly 2500 Pa is met to the solver tolerance, a few 1e-5 either side.
+CAP_SLACK = 1e-3
 
 
 def start_phases(problem: FieldProblem, phases0: np.ndarray | None) -> np.ndarray:
@@ -52,7 +55,7 @@ def make_solution(
     fq = field_values(arr, problem.points, degrees_to_phases(deg), order=1, model=problem.model)
     warn = list(warnings or [])
     amps = fv.amplitude
-    for i in np.flatnonzero(amps > AMPLITUDE_CAP):
+    for i in np.flatnonzero(amps > AMPLITUDE_CAP * (1.0 + CAP_SLACK)):
         warn.append(
             f"achieved amplitude {amps[i]:.0f} Pa at point {i} exceeds the {AMPLITUDE_CAP:g} Pa cap"
         )

@@ -72,11 +72,16 @@ def damped_step(
 ) -> np.ndarray:
     """The minimiser of ``||J d + r||^2 + mu ||d||^2`` (the LM subproblem 3.10).
 
-    ``dense`` solves ``(J'J + mu I) d = -J' r`` (N x N); ``cvxpy`` and ``osqp`` solve it as a QP.
+    ``dense`` solves the stacked N-column least-squares system ``[J; sqrt(mu) I] d = [-r; 0]``
+    (equivalent to ``(J'J + mu I) d = -J' r`` but without squaring the condition number);
+    ``cvxpy`` and ``osqp`` solve it as a QP.
     """
     n, N = J.shape
     if method == "dense":
-        return np.linalg.solve(J.T @ J + mu * np.eye(N), -(J.T @ r))
+        # the stacked least-squares form [J; sqrt(mu) I] d = [-r; 0], solved by dense SVD
+        A = np.vstack([J, np.sqrt(mu) * np.eye(N)])
+        b = np.concatenate([-r, np.zeros(N)])
+        return np.linalg.lstsq(A, b, rcond=None)[0]
     if method == "cvxpy":
         import cvxpy as cp
 
@@ -97,8 +102,9 @@ def damped_step(
         solver = osqp.OSQP()
         solver.setup(P, q, A, -r, -r, eps_abs=1e-12, eps_rel=1e-12, polishing=True,
                      max_iter=200000, verbose=False)
-        out = solver.solve()
-        if out.info.status_val not in (1,):  # 1 = solved
-            raise SolverError(f"OSQP did not solve the LM subproblem: {out.info.status}")
+        try:
+            out = solver.solve(raise_error=True)
+        except Exception as exc:  # OSQP raises its own error type on failure
+            raise SolverError(f"OSQP did not solve the LM subproblem: {exc}") from exc
         return np.asarray(out.x[:N], dtype=float)
     raise SolverError(f"unknown method {method!r} for the damped step")

@@ -1,0 +1,309 @@
+"""The ``acouman`` command line: a thin layer over the library.
+
+Every error the user can cause ends in one line on stderr and exit code 2; nothing prints a
+traceback unless ``--debug`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import AcoumanError, InputError
+
+__all__ = ["main"]
+
+EXIT_USAGE = 2
+EXIT_INTERNAL = 1
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _float(text: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"{what}: {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{what}: {text!r} is not finite")
+    return v
+
+
+def parse_point(spec: str, n_targets: int) -> tuple[list[float], list[float]]:
+    """Parse ``X,Y,Z:T1[,T2...]`` (metres, then the criterion's targets in SI units)."""
+    if ":" not in spec:
+        raise InputError(f"--point {spec!r}: expected X,Y,Z:TARGET (metres, then SI targets)")
+    left, right = spec.split(":", 1)
+    xyz = [_float(t, f"--point {spec!r}") for t in left.split(",")]
+    if len(xyz) != 3:
+        raise InputError(f"--point {spec!r}: expected three coordinates X,Y,Z in metres")
+    tg = [_float(t, f"--point {spec!r}") for t in right.split(",")] if right.strip() else []
+    if len(tg) != n_targets:
+        raise InputError(f"--point {spec!r}: the criterion takes {n_targets} target value(s) per point, got {len(tg)}")
+    return xyz, tg
+
+
+def _options(items: Sequence[str] | None) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise InputError(f"--option {item!r}: expected NAME=VALUE")
+        k, v = item.split("=", 1)
+        out[k.strip()] = _float(v, f"--option {item!r}")
+    return out
+
+
+def _load_user_criteria(files: Sequence[str] | None) -> list[str]:
+    from .problems import load_criteria_file
+
+    added: list[str] = []
+    for f in files or []:
+        added += load_criteria_file(f)
+    return added
+
+
+def _array(args: argparse.Namespace):
+    from .array import AcousticConstants, TransducerArray
+
+    const = AcousticConstants(
+        P0=args.P0, radius=args.radius, frequency=args.frequency, speed_of_sound=args.speed_of_sound
+    )
+    return TransducerArray.preset(args.array, const)
+
+
+def _problem(args: argparse.Namespace):
+    from .problems import FieldProblem, get_criterion
+
+    _load_user_criteria(args.criteria)
+    crit = get_criterion(args.criterion)
+    if not args.point:
+        raise InputError("give at least one --point X,Y,Z:TARGET")
+    parsed = [parse_point(p, crit.n_targets) for p in args.point]
+    pts = np.array([p for p, _ in parsed], dtype=float)
+    T = np.array([t for _, t in parsed], dtype=float).reshape(len(parsed), crit.n_targets)
+    return FieldProblem(crit, _array(args), pts, T, options=_options(args.option), model=args.model)
+
+
+def _solve(args: argparse.Namespace):
+    from .solvers import solve
+
+    problem = _problem(args)
+    sol = solve(problem, args.solver, tolerance=args.tolerance)
+    return problem, sol
+
+
+def _summary(problem, sol, maxima: np.ndarray | None = None) -> str:
+    lines = [
+        f"criterion {sol.criterion}  solver {sol.solver} ({sol.backend})  status {sol.status}  "
+        f"iterations {sol.iterations}  solve {sol.solve_time_s * 1e3:.3f} ms",
+        f"{'point (mm)':>26}  {'|P| (Pa)':>9}  {'|P| 1deg':>9}  {'d|P|2/dx':>10}  {'d|P|2/dy':>10}  targets",
+    ]
+    names = list(sol.targets)
+    for i, p in enumerate(sol.points):
+        tg = ", ".join(f"{n}={sol.targets[n][i]:g}" for n in names)
+        lines.append(
+            f"({p[0] * 1e3:7.2f}, {p[1] * 1e3:7.2f}, {p[2] * 1e3:6.2f})  {sol.amplitudes[i]:9.1f}  "
+            f"{sol.amplitudes_quantised[i]:9.1f}  {sol.gradients[i, 0]:10.3e}  {sol.gradients[i, 1]:10.3e}  {tg}"
+        )
+        if maxima is not None:
+            m = maxima[i]
+            off = "none within 5 mm" if not np.all(np.isfinite(m)) else f"{np.linalg.norm(m - p) * 1e3:.3f} mm away"
+            lines.append(f"{'':26}  local maximum of |P|: {off}")
+    q = np.abs(sol.quantisation_amplitude_change).max() * 100
+    lines.append(f"rounding to whole degrees changes the amplitudes by at most {q:.3f} %")
+    lines += [f"warning: {w}" for w in sol.warnings]
+    return "\n".join(lines)
+
+
+def cmd_field_solve(args: argparse.Namespace) -> int:
+    from .field import local_maximum
+
+    problem, sol = _solve(args)
+    maxima = np.array([local_maximum(problem.array, sol.phases, p) for p in sol.points])
+    if args.json:
+        d = sol.to_dict(problem.array.positions, problem.array.constants.as_dict())
+        d["local_maxima"] = [None if not np.all(np.isfinite(m)) else m.tolist() for m in maxima]
+        print(json.dumps(d))
+    else:
+        print(_summary(problem, sol, maxima))
+    return 0
+
+
+def cmd_field_plot(args: argparse.Namespace) -> int:
+    from .plotting import plot_field
+
+    problem, sol = _solve(args)
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+    info = plot_field(problem.array, sol.phases, sol.points, out, extent=args.extent,
+                      title=f"{sol.criterion}: |P| at z = {sol.points[0, 2] * 1e3:g} mm")
+    print(_summary(problem, sol, info["maxima"]))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_criteria(args: argparse.Namespace) -> int:
+    from .problems import criteria
+
+    _load_user_criteria(args.criteria)
+    items = [c.describe() for c in criteria().values()]
+    if args.json:
+        print(json.dumps(items))
+        return 0
+    for d in items:
+        tg = ", ".join(f"{t['name']} [{t['unit']}]" for t in d["targets"]) or "none"
+        op = ", ".join(f"{o['name']}={o['default']:g}" for o in d["options"]) or "none"
+        print(f"{d['name']:12s} {d['doc']}")
+        print(f"{'':12s} features {', '.join(d['features'])}; targets {tg}; options {op}; "
+              f"{d['residuals_per_point']} residual(s) per point")
+    return 0
+
+
+def cmd_bench_field(args: argparse.Namespace) -> int:
+    from .bench import bench_field
+    from .plotting import plot_benchmark
+
+    _load_user_criteria(args.criteria)
+    names = args.criterion or None
+    if args.repeats < 1 or not 1 <= args.max_points <= 16:
+        raise InputError("--repeats must be >= 1 and --max-points between 1 and 16")
+    res = bench_field(max_points=args.max_points, repeats=args.repeats, seed=args.seed,
+                      criteria_names=names, solvers=args.solver or ("lm-numpy", "bfgs-scipy"),
+                      progress=not args.quiet)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    plot = Path(args.plot)
+    plot_benchmark(res["cases"], plot)
+    print(f"{'criterion':12s} {'n':>2s} {'solver':12s} {'median ms':>10s} {'min':>8s} {'max':>8s} "
+          f"{'iter':>5s} {'success':>7s}")
+    for c in res["cases"]:
+        print(f"{c['criterion']:12s} {c['n_points']:2d} {c['solver']:12s} {c['median_s'] * 1e3:10.3f} "
+              f"{c['min_s'] * 1e3:8.3f} {c['max_s'] * 1e3:8.3f} {c['iterations_median']:5.0f} "
+              f"{c['success_rate']:7.0%}")
+    for s in res["speedups"]:
+        print(f"speed-up of LM over BFGS, {s['criterion']}, {s['n_points']} point(s): {s['bfgs_over_lm']:.1f}x")
+    for s in res["skipped"]:
+        print(f"skipped {s}")
+    print(f"wrote {plot}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+def _add_problem_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--criterion", default="local_max", help="registered criterion (default local_max)")
+    p.add_argument("--point", action="append", metavar="X,Y,Z:TARGET",
+                   help="control point in metres and its targets in SI units, e.g. 0.01,0,0.075:2000; "
+                        "for the gradient criterion X,Y,Z:GX,GY in Pa^2/m; repeat for more points")
+    p.add_argument("--option", action="append", metavar="NAME=VALUE", help="criterion option, e.g. wp=2")
+    p.add_argument("--solver", default="lm", choices=["lm", "bfgs", "least_squares"])
+    p.add_argument("--tolerance", type=float, default=1e-4, help="stop when every |residual| <= this")
+    p.add_argument("--model", default="exact", choices=["exact", "table"], help="directivity model")
+    p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
+    _add_array_args(p)
+
+
+def _add_array_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--array", default="acouman16", choices=["acouman16", "aa4cc2019"])
+    p.add_argument("--P0", type=float, default=5.0, help="transducer amplitude at 1 m, Pa*m (default 5)")
+    p.add_argument("--radius", type=float, default=0.005, help="piston radius, m (default 0.005)")
+    p.add_argument("--frequency", type=float, default=40e3, help="Hz (default 40000)")
+    p.add_argument("--speed-of-sound", dest="speed_of_sound", type=float, default=343.0,
+                   help="m/s (default 343)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="acouman", description="Contactless acoustic manipulation with a phased array.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    field = sub.add_parser("field", help="shape the acoustic field")
+    fsub = field.add_subparsers(dest="field_command", parser_class=_Parser)
+    p = fsub.add_parser("solve", help="find phases for control points and print the achieved field")
+    _add_problem_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_field_solve)
+    p = fsub.add_parser("plot", help="solve, then write a PNG of |P| in the object plane")
+    _add_problem_args(p)
+    p.add_argument("--out", default="field.png", help="PNG file (default field.png)")
+    p.add_argument("--extent", type=float, default=None,
+                   help="half-width of a square centred on the array, m (default: around the points)")
+    p.set_defaults(func=cmd_field_plot)
+
+    p = sub.add_parser("criteria", help="list the registered field-shaping criteria")
+    p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_criteria)
+
+    bench = sub.add_parser("bench", help="benchmarks (figures for docs/benchmarks.md)")
+    bsub = bench.add_subparsers(dest="bench_command", parser_class=_Parser)
+    p = bsub.add_parser("field", help="figure 3.4: field-shaping solve times, LM against BFGS")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--plot", default="bench-field.png", help="PNG file (default bench-field.png)")
+    p.add_argument("--repeats", type=int, default=20, help="instances per case (default 20)")
+    p.add_argument("--max-points", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--criterion", action="append", help="limit to these criteria (repeatable)")
+    p.add_argument("--solver", action="append", choices=["lm-numpy", "bfgs-scipy"])
+    p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bench_field)
+    return parser
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """Let ``--point -0.02,0,0.075:2000`` through: argparse would take the value for an option."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if tok in _VALUE_OPTIONS and len(nxt) > 1 and nxt[0] == "-" and (nxt[1].isdigit() or nxt[1] == "."):
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+_VALUE_OPTIONS = ("--point",)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``acouman`` command."""
+    parser = build_parser()
+    args = parser.parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
+    if not hasattr(args, "func"):
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except AcoumanError as exc:
+        if args.debug:
+            raise
+        print(f"acouman: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("acouman: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: still one line, with the way to see more
+        if args.debug:
+            raise
+        print(f"acouman: internal error: {type(exc).__name__}: {exc} (rerun with --debug for a traceback)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())
