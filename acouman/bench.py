@@ -11,12 +11,53 @@ import numpy as np
 
 from .array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z, TransducerArray
 from .problems import FieldProblem, criteria, get_criterion
-from .solvers import solve_bfgs, solve_lm
+from .solvers import solve_bfgs, solve_gspat, solve_lm
 
-__all__ = ["FIELD_SOLVERS", "random_targets", "bench_field", "machine_info"]
+__all__ = ["FIELD_SOLVERS", "random_targets", "bench_field", "machine_info", "lm_flops_per_iteration"]
 
-#: Benchmark row name -> solver function.
-FIELD_SOLVERS: dict[str, Callable[..., Any]] = {"lm-numpy": solve_lm, "bfgs-scipy": solve_bfgs}
+#: Benchmark row name -> solver function. ``lm-c`` runs the build of ``acouman codegen``.
+FIELD_SOLVERS: dict[str, Callable[..., Any]] = {
+    "lm-numpy": lambda pb: solve_lm(pb, backend="numpy"),
+    "lm-c": lambda pb: solve_lm(pb, backend="c"),
+    "bfgs-scipy": solve_bfgs,
+    "gspat-numpy": solve_gspat,
+}
+DEFAULT_FIELD_SOLVERS = ("lm-numpy", "lm-c", "bfgs-scipy", "gspat-numpy")
+
+
+def lm_flops_per_iteration(n_points: int, n_features: int, n_residuals: int, n_phases: int) -> int:
+    """Floating-point operations of one accepted LM iteration of the compiled solver.
+
+    Evaluation ``8 K nf N`` (W = rows * exp(j phi) and its sums), Jacobian ``4 n nf N``,
+    Gram matrix ``n (n + 1) N``, the gradient and the step ``4 n N``, Cholesky ``n^3 / 3``,
+    with ``n = K nr``; sines and cosines are counted once per phase.
+    """
+    K, nf, N = n_points, n_features, n_phases
+    n = K * n_residuals
+    return int(N * (8 * K * nf + 4 * n * nf + n * (n + 1) + 4 * n) + n**3 / 3 + 2 * N)
+
+
+def dgemm_gflops(size: int = 512, repeats: int = 5) -> float:
+    """Double-precision matrix-product rate of this CPU on one core, GFLOP/s (OpenBLAS via numpy)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, time\n"
+        f"a = np.random.rand({size}, {size}); b = np.random.rand({size}, {size}); a @ b\n"
+        "best = 1e9\n"
+        f"for _ in range({repeats}):\n"
+        "    t = time.perf_counter(); a @ b; best = min(best, time.perf_counter() - t)\n"
+        f"print(2 * {size}**3 / best / 1e9)\n"
+    )
+    import os
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    try:
+        return float(out.stdout.strip())
+    except ValueError:
+        return float("nan")
 
 
 def machine_info() -> dict[str, Any]:
@@ -76,7 +117,7 @@ def bench_field(
     repeats: int = 20,
     seed: int = 0,
     criteria_names: Sequence[str] | None = None,
-    solvers: Sequence[str] = ("lm-numpy", "bfgs-scipy"),
+    solvers: Sequence[str] | None = None,
     array: TransducerArray | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
@@ -92,14 +133,29 @@ def bench_field(
         min_s, max_s, iterations_median, success_rate, max_residual_median}) and ``speedups``
         (BFGS median over LM median per criterion and point count).
     """
+    from .codegen import CodegenError, load
+
     array = array or TransducerArray.acouman16()
     names = list(criteria_names) if criteria_names else list(criteria())
+    explicit = solvers is not None
+    solvers = list(solvers) if solvers is not None else list(DEFAULT_FIELD_SOLVERS)
     unknown = [s for s in solvers if s not in FIELD_SOLVERS]
     if unknown:
         from .errors import InputError
 
         raise InputError(f"unknown benchmark solvers {unknown}; choose from {list(FIELD_SOLVERS)}")
     skipped: list[str] = []
+    if "lm-c" in solvers:
+        try:
+            lib = load()
+            missing = [n for n in names if n not in lib.functions]
+            if missing:
+                lib.get(missing[0])  # raises with the reason (stale or not built)
+        except CodegenError as exc:
+            if explicit:
+                raise
+            solvers.remove("lm-c")
+            skipped.append(f"lm-c: {exc}")
     cases: list[dict[str, Any]] = []
     combos = [(c, n) for c in names for n in range(1, max_points + 1)]
     bar = None
@@ -112,23 +168,27 @@ def bench_field(
         if any(t.kind == "free" and t.bench_range is None for t in c.targets):
             skipped.append(f"{crit}: a free target has no bench_range")
             continue
+        has_amplitude = any(t.kind == "amplitude" for t in c.targets)
+        case_solvers = [s for s in solvers if has_amplitude or not s.startswith("gspat")]
         rng = np.random.default_rng([seed, n, sum(map(ord, crit))])
         problems = []
         for _ in range(repeats):
             pts, T = random_targets(crit, n, rng)
             problems.append(FieldProblem(crit, array, pts, T))
         # warm both paths once so that first-call costs are not timed
-        for s in solvers:
+        for s in case_solvers:
             FIELD_SOLVERS[s](problems[0])
-        stats: dict[str, list] = {s: [] for s in solvers}
+        stats: dict[str, list] = {s: [] for s in case_solvers}
         for pb in problems:
-            for s in solvers:
+            for s in case_solvers:
                 stats[s].append(FIELD_SOLVERS[s](pb))
             if bar is not None:
                 bar.update(1)
-        for s in solvers:
+        for s in case_solvers:
             res = stats[s]
             t = np.array([r.solve_time_s for r in res])
+            amp_err = [float(np.max(np.abs(r.amplitudes / r.targets["amplitude"] - 1)))
+                       for r in res] if "amplitude" in res[0].targets else []
             cases.append({
                 "criterion": crit,
                 "n_points": n,
@@ -140,16 +200,23 @@ def bench_field(
                 "iterations_median": float(np.median([r.iterations for r in res])),
                 "success_rate": float(np.mean([r.success for r in res])),
                 "max_residual_median": float(np.median([r.max_residual for r in res])),
+                "amplitude_error_median": float(np.median(amp_err)) if amp_err else None,
             })
     if bar is not None:
         bar.close()
     speedups = []
     for crit, n in combos:
-        lm = [c for c in cases if c["criterion"] == crit and c["n_points"] == n and "lm" in c["solver"]]
-        bf = [c for c in cases if c["criterion"] == crit and c["n_points"] == n and "bfgs" in c["solver"]]
-        if lm and bf:
-            speedups.append({"criterion": crit, "n_points": n,
-                             "bfgs_over_lm": bf[0]["median_s"] / lm[0]["median_s"]})
+        row = {c["solver"]: c["median_s"] for c in cases if c["criterion"] == crit and c["n_points"] == n}
+        entry: dict[str, Any] = {"criterion": crit, "n_points": n}
+        if "bfgs-scipy" in row and "lm-numpy" in row:
+            entry["bfgs_over_lm"] = row["bfgs-scipy"] / row["lm-numpy"]
+        if "bfgs-scipy" in row and "lm-c" in row:
+            entry["bfgs_over_lm_c"] = row["bfgs-scipy"] / row["lm-c"]
+        if "lm-numpy" in row and "lm-c" in row:
+            entry["lm_numpy_over_lm_c"] = row["lm-numpy"] / row["lm-c"]
+        if len(entry) > 2:
+            speedups.append(entry)
+    efficiency = _compiled_efficiency(array) if "lm-c" in solvers else None
     return {
         "benchmark": "field",
         "machine": machine_info(),
@@ -157,5 +224,39 @@ def bench_field(
                      "array": array.name, "tolerance": 1e-4},
         "cases": cases,
         "speedups": speedups,
+        "compiled_efficiency": efficiency,
         "skipped": skipped,
     }
+
+
+def _compiled_efficiency(array: TransducerArray, criterion: str = "local_max", n_points: int = 4) -> dict[str, Any]:
+    """Time per iteration of the compiled LM (slope over 0..6 iterations), its FLOP rate, and
+    the single-core dgemm rate of this CPU for comparison."""
+    from .codegen import load
+
+    c = get_criterion(criterion)
+    cc = load().get(criterion)
+    rng = np.random.default_rng(7)
+    pts, T = random_targets(criterion, n_points, rng)
+    pb = FieldProblem(criterion, array, pts, T)
+    rre, rim, tg, op = pb.packed(cc.dtype)
+    phi0 = pb.initial_phases()
+    phi = np.empty(pb.n_phases)
+    r = np.empty(pb.n_residuals)
+    times = []
+    its = list(range(0, 7))
+    for mi in its:
+        ts = []
+        for _ in range(300):
+            t0 = time.perf_counter()
+            _, done, _ = cc.lm(rre, rim, tg, op, array.constants.wavenumber, phi0, max_iterations=mi,
+                               tolerance=0.0, mu0=0.0, gtol=0.0, xtol=0.0, out_phi=phi, out_r=r)
+            ts.append(time.perf_counter() - t0)
+        times.append(float(np.median(ts)))
+    slope = float(np.polyfit(its, times, 1)[0])
+    flops = lm_flops_per_iteration(n_points, c.n_features, c.n_residuals, pb.n_phases)
+    peak = dgemm_gflops()
+    return {"criterion": criterion, "n_points": n_points, "flops_per_iteration": flops,
+            "time_per_iteration_s": slope, "gflops": flops / slope / 1e9,
+            "fixed_cost_s": times[0], "dgemm_gflops_one_core": peak,
+            "fraction_of_dgemm": flops / slope / 1e9 / peak if peak == peak else None}

@@ -99,7 +99,10 @@ def _solve(args: argparse.Namespace):
     from .solvers import solve
 
     problem = _problem(args)
-    sol = solve(problem, args.solver, tolerance=args.tolerance)
+    extra = {"backend": args.backend} if args.solver == "lm" else {}
+    if args.solver != "lm" and args.backend not in ("auto", "numpy"):
+        raise InputError(f"--backend {args.backend} applies to the lm solver only")
+    sol = solve(problem, args.solver, tolerance=args.tolerance, **extra)
     return problem, sol
 
 
@@ -180,23 +183,54 @@ def cmd_bench_field(args: argparse.Namespace) -> int:
     if args.repeats < 1 or not 1 <= args.max_points <= 16:
         raise InputError("--repeats must be >= 1 and --max-points between 1 and 16")
     res = bench_field(max_points=args.max_points, repeats=args.repeats, seed=args.seed,
-                      criteria_names=names, solvers=args.solver or ("lm-numpy", "bfgs-scipy"),
-                      progress=not args.quiet)
+                      criteria_names=names, solvers=args.solver, progress=not args.quiet)
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     plot = Path(args.plot)
     plot_benchmark(res["cases"], plot)
     print(f"{'criterion':12s} {'n':>2s} {'solver':12s} {'median ms':>10s} {'min':>8s} {'max':>8s} "
-          f"{'iter':>5s} {'success':>7s}")
+          f"{'iter':>5s} {'success':>7s} {'amp. err':>9s}")
     for c in res["cases"]:
+        err = "" if c["amplitude_error_median"] is None else f"{c['amplitude_error_median']:9.2e}"
         print(f"{c['criterion']:12s} {c['n_points']:2d} {c['solver']:12s} {c['median_s'] * 1e3:10.3f} "
               f"{c['min_s'] * 1e3:8.3f} {c['max_s'] * 1e3:8.3f} {c['iterations_median']:5.0f} "
-              f"{c['success_rate']:7.0%}")
+              f"{c['success_rate']:7.0%} {err}")
     for s in res["speedups"]:
-        print(f"speed-up of LM over BFGS, {s['criterion']}, {s['n_points']} point(s): {s['bfgs_over_lm']:.1f}x")
+        parts = [f"{k} {v:.1f}x" for k, v in s.items() if k not in ("criterion", "n_points")]
+        print(f"speed-up, {s['criterion']}, {s['n_points']} point(s): " + ", ".join(parts))
+    eff = res.get("compiled_efficiency")
+    if eff:
+        print(f"compiled LM ({eff['criterion']}, {eff['n_points']} points): {eff['flops_per_iteration']} flops "
+              f"per iteration in {eff['time_per_iteration_s'] * 1e6:.1f} us = {eff['gflops']:.2f} GFLOP/s; "
+              f"one-core dgemm {eff['dgemm_gflops_one_core']:.2f} GFLOP/s")
     for s in res["skipped"]:
         print(f"skipped {s}")
     print(f"wrote {plot}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+def cmd_codegen(args: argparse.Namespace) -> int:
+    from .codegen import codegen, compare, load
+
+    _load_user_criteria(args.criteria)
+    out = Path(args.out) if args.out else None
+    precision = "float" if args.float else "double"
+    rep = codegen(out=out, precision=precision, target=args.target, force=args.force, driver=args.driver)
+    print(f"sources   {rep.out / precision}  (generated: {', '.join(rep.generated) or 'none'}; "
+          f"unchanged: {', '.join(rep.unchanged) or 'none'})")
+    print(f"library   {rep.library}  ({'compiled' if rep.built else 'up to date, not recompiled'})")
+    if args.target == "native":
+        lib = load(rep.out, precision, "native")
+        tol = 1e-4 if precision == "float" else 1e-10
+        bad = []
+        for name in sorted(lib.functions):
+            cmp = compare(lib, name)
+            worst = max(cmp["residual_rel_diff"], cmp["jacobian_rel_diff"])
+            print(f"compare   {name:14s} max rel. difference to CasADi {worst:.2e}")
+            if worst > tol:
+                bad.append(name)
+        if bad:
+            raise AcoumanError(f"compiled code differs from its CasADi source beyond {tol:g}: {', '.join(bad)}")
     return 0
 
 
@@ -206,7 +240,9 @@ def _add_problem_args(p: argparse.ArgumentParser) -> None:
                    help="control point in metres and its targets in SI units, e.g. 0.01,0,0.075:2000; "
                         "for the gradient criterion X,Y,Z:GX,GY in Pa^2/m; repeat for more points")
     p.add_argument("--option", action="append", metavar="NAME=VALUE", help="criterion option, e.g. wp=2")
-    p.add_argument("--solver", default="lm", choices=["lm", "bfgs", "least_squares"])
+    p.add_argument("--solver", default="lm", choices=["lm", "bfgs", "least_squares", "gspat"])
+    p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"],
+                   help="LM implementation: auto uses the compiled build when it is current")
     p.add_argument("--tolerance", type=float, default=1e-4, help="stop when every |residual| <= this")
     p.add_argument("--model", default="exact", choices=["exact", "table"], help="directivity model")
     p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
@@ -245,6 +281,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_criteria)
 
+    p = sub.add_parser("codegen", help="generate, compile and check C code for the registered problems")
+    p.add_argument("--out", help="output folder (default: generated/ of the checkout, or $ACOUMAN_GENERATED)")
+    p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
+    p.add_argument("--float", action="store_true", help="single precision instead of double")
+    p.add_argument("--target", default="native", choices=["native", "aarch64"],
+                   help="native compiler, or the aarch64 cross compiler for a Raspberry Pi 4")
+    p.add_argument("--force", action="store_true", help="regenerate and recompile even when hashes match")
+    p.add_argument("--driver", action="store_true", help="also build the stand-alone driver program")
+    p.set_defaults(func=cmd_codegen)
+
     bench = sub.add_parser("bench", help="benchmarks (figures for docs/benchmarks.md)")
     bsub = bench.add_subparsers(dest="bench_command", parser_class=_Parser)
     p = bsub.add_parser("field", help="figure 3.4: field-shaping solve times, LM against BFGS")
@@ -254,7 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-points", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--criterion", action="append", help="limit to these criteria (repeatable)")
-    p.add_argument("--solver", action="append", choices=["lm-numpy", "bfgs-scipy"])
+    p.add_argument("--solver", action="append", choices=["lm-numpy", "lm-c", "bfgs-scipy", "gspat-numpy"],
+                   help="limit to these rows (default all; lm-c only when a current build exists)")
     p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench_field)

@@ -232,6 +232,19 @@ class FieldProblem:
                 phi = phi + alpha * np.pi * xi
         return phi
 
+    def packed(self, dtype: np.dtype | type = np.float64):
+        """Contiguous real arrays for compiled code: rows re, rows im (K, nf, N), targets, options."""
+        key = np.dtype(dtype).str
+        cache = self.__dict__.setdefault("_packed", {})
+        if key not in cache:
+            cache[key] = (
+                np.ascontiguousarray(self.rows.real, dtype=dtype),
+                np.ascontiguousarray(self.rows.imag, dtype=dtype),
+                np.ascontiguousarray(self.targets if self.targets.size else np.zeros(1), dtype=dtype),
+                np.ascontiguousarray(self.options if self.options.size else np.zeros(1), dtype=dtype),
+            )
+        return cache[key]
+
     # ------------------------------------------------------------- evaluation
     def features(self, phases: np.ndarray) -> np.ndarray:
         """Complex features at every point, (K, nf)."""

@@ -13,6 +13,7 @@ from ..errors import InputError
 from ..problems.field_problem import FieldProblem
 from .bfgs import solve_bfgs
 from .common import DEFAULT_TOLERANCE
+from .gspat import solve_gspat
 from .lm import lm_step, solve_lm
 from .reference import damped_step, solve_least_squares
 from .result import STATUSES, FieldSolution
@@ -26,6 +27,7 @@ __all__ = [
     "lm_step",
     "solve",
     "solve_bfgs",
+    "solve_gspat",
     "solve_least_squares",
     "solve_lm",
 ]
@@ -35,6 +37,7 @@ SOLVERS: dict[str, Callable[..., FieldSolution]] = {
     "lm": solve_lm,
     "bfgs": solve_bfgs,
     "least_squares": solve_least_squares,
+    "gspat": solve_gspat,
 }
 
 

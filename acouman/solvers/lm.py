@@ -62,6 +62,7 @@ def solve_lm(
     mu0: float | None = None,
     gtol: float = 1e-12,
     xtol: float = 1e-10,
+    backend: str = "auto",
 ) -> FieldSolution:
     """Solve a field-shaping problem by Levenberg-Marquardt with the kernel trick.
 
@@ -81,13 +82,63 @@ def solve_lm(
         Stop as ``stationary`` when ``max |J' r| <= gtol`` before the residuals are small.
     xtol : float
         Stop as ``small_step`` when the step norm falls below ``xtol``.
+    backend : {"auto", "numpy", "c", "c-float"}
+        ``auto`` runs the compiled solver of ``acouman codegen`` when its build is present and
+        current, else the numpy path, and says so in the result's warnings; ``c`` and
+        ``c-float`` insist on the compiled double or float build and raise
+        :class:`acouman.codegen.CodegenError` if it is missing or stale.
 
     Returns
     -------
     FieldSolution
+        ``backend`` tells which implementation ran.
     """
     if max_iterations < 1:
         raise InputError("max_iterations must be at least 1")
+    if backend not in ("auto", "numpy", "c", "c-float"):
+        raise InputError(f"unknown LM backend {backend!r}; use auto, numpy, c or c-float")
+    note = None
+    if backend != "numpy":
+        from ..codegen import CodegenError, load
+
+        try:
+            compiled = load(precision="float" if backend == "c-float" else "double").get(
+                problem.criterion.name)
+        except CodegenError as exc:
+            if backend != "auto":
+                raise
+            note = f"compiled LM not used ({exc}); solved on the numpy path"
+        else:
+            return _solve_compiled(problem, compiled, phases0, tolerance, max_iterations, mu0, gtol, xtol,
+                                   "c-float" if backend == "c-float" else "c")
+    sol = _solve_numpy(problem, phases0, tolerance, max_iterations, mu0, gtol, xtol)
+    if note:
+        sol.warnings.append(note)
+    return sol
+
+
+def _solve_compiled(problem, compiled, phases0, tolerance, max_iterations, mu0, gtol, xtol, name):
+    from ..codegen import LM_STATUS
+
+    t0 = time.perf_counter()
+    phi0 = start_phases(problem, phases0)
+    rre, rim, tg, op = problem.packed(compiled.dtype)
+    phi = np.empty(problem.n_phases, compiled.dtype)
+    r = np.empty(problem.n_residuals, compiled.dtype)
+    code, it, evals = compiled.lm(
+        rre, rim, tg, op, problem.array.constants.wavenumber, np.ascontiguousarray(phi0, compiled.dtype),
+        max_iterations=max_iterations, tolerance=tolerance, mu0=mu0 or 0.0, gtol=gtol, xtol=xtol,
+        out_phi=phi, out_r=r,
+    )
+    elapsed = time.perf_counter() - t0
+    problem.n_evaluations += evals
+    status = LM_STATUS.get(code, "failed")
+    return make_solution(problem, phi.astype(float), solver="lm", backend=name, status=status,
+                         iterations=it, evaluations=evals, solve_time_s=elapsed, tolerance=tolerance,
+                         residual=r.astype(float))
+
+
+def _solve_numpy(problem, phases0, tolerance, max_iterations, mu0, gtol, xtol):
     t0 = time.perf_counter()
     phi = start_phases(problem, phases0)
     r, J = problem.residual_and_jacobian(phi)

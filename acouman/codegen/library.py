@@ -1,0 +1,175 @@
+"""Load a compiled ``libacouman.so`` and call its functions with preallocated buffers."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..problems import get_criterion
+from .pipeline import CodegenError, Precision, Target, build_dir, default_out_dir, describe, read_manifest
+
+__all__ = ["CompiledLibrary", "CompiledCriterion", "load", "LM_STATUS"]
+
+#: Status codes of the generated LM, mapped onto :data:`acouman.solvers.STATUSES`.
+LM_STATUS = {0: "converged", 1: "stationary", 2: "small_step", 3: "max_iterations", -2: "failed"}
+
+
+@dataclass
+class CompiledCriterion:
+    """The generated functions of one criterion in a loaded library."""
+
+    name: str
+    dtype: np.dtype
+    n_features: int
+    n_targets: int
+    n_options: int
+    n_residuals: int
+    _point: Any = field(repr=False)
+    _lm: Any = field(repr=False)
+    _work_size: Any = field(repr=False)
+    _work: np.ndarray | None = field(default=None, repr=False)
+
+    def point(self, features: np.ndarray, targets: np.ndarray, options: np.ndarray, k: float):
+        """Residuals (nr,) and feature Jacobian (nr, 2nf) at one point."""
+        dt = self.dtype
+        z = np.ascontiguousarray(features, dtype=dt)
+        t = np.ascontiguousarray(targets, dtype=dt)
+        o = np.ascontiguousarray(options, dtype=dt)
+        if z.shape != (2 * self.n_features,) or t.shape != (self.n_targets,) or o.shape != (self.n_options,):
+            raise CodegenError(f"{self.name}: point inputs of the wrong size")
+        r = np.zeros(self.n_residuals, dt)
+        jf = np.zeros(self.n_residuals * 2 * self.n_features, dt)
+        self._point(z.ctypes.data, t.ctypes.data, o.ctypes.data, dt.type(k), r.ctypes.data, jf.ctypes.data)
+        return r, jf.reshape(2 * self.n_features, self.n_residuals).T
+
+    def workspace(self, K: int, N: int) -> np.ndarray:
+        """A work buffer for :meth:`lm` with K points and N phases (kept for reuse)."""
+        need = int(self._work_size(K, N))
+        if self._work is None or self._work.shape[0] < need:
+            self._work = np.empty(need, self.dtype)
+        return self._work
+
+    def lm(self, rows_re: np.ndarray, rows_im: np.ndarray, targets: np.ndarray, options: np.ndarray,
+           k: float, phi0: np.ndarray, *, max_iterations: int, tolerance: float, mu0: float,
+           gtol: float, xtol: float, out_phi: np.ndarray, out_r: np.ndarray) -> tuple[int, int, int]:
+        """Run the generated LM; inputs must already be contiguous arrays of :attr:`dtype`.
+
+        Returns (status code, iterations, evaluations).
+        """
+        K, nf, N = rows_re.shape
+        work = self.workspace(K, N)
+        it = ctypes.c_int(0)
+        ev = ctypes.c_int(0)
+        dt = self.dtype.type
+        status = self._lm(
+            K, N, rows_re.ctypes.data, rows_im.ctypes.data, targets.ctypes.data, options.ctypes.data,
+            dt(k), phi0.ctypes.data, out_phi.ctypes.data, out_r.ctypes.data, int(max_iterations),
+            dt(tolerance), dt(mu0), dt(gtol), dt(xtol), ctypes.byref(it), ctypes.byref(ev),
+            work.ctypes.data, work.shape[0],
+        )
+        return int(status), it.value, ev.value
+
+
+@dataclass
+class CompiledLibrary:
+    """A loaded build: its path, precision, target, and the criteria it holds (fresh or stale)."""
+
+    path: Path
+    precision: str
+    target: str
+    functions: dict[str, CompiledCriterion]
+    stale: dict[str, str]
+
+    built_hashes: dict[str, str] = field(default_factory=dict)
+    _checked: dict[str, int] = field(default_factory=dict, repr=False)
+
+    def get(self, name: str) -> CompiledCriterion:
+        """The compiled criterion ``name``; a clear error if it is missing or stale.
+
+        A criterion re-registered since the library was loaded is checked again.
+        """
+        try:
+            current = get_criterion(name)
+        except Exception:
+            current = None
+        if current is not None and name in self.built_hashes and self._checked.get(name) != id(current):
+            now = describe(current, self.precision)["hash"]
+            if now != self.built_hashes[name]:
+                self.stale[name] = _stale_message(name)
+            self._checked[name] = id(current)
+        if name in self.stale:
+            raise CodegenError(self.stale[name])
+        if name not in self.functions:
+            raise CodegenError(
+                f"criterion {name!r} is not in the compiled library {self.path}; run `acouman codegen`"
+            )
+        return self.functions[name]
+
+
+def _stale_message(name: str) -> str:
+    return (f"the compiled code of criterion {name!r} is stale (its CasADi description changed since "
+            f"the build); run `acouman codegen`")
+
+
+_CACHE: dict[tuple[str, str, str], tuple[float, CompiledLibrary]] = {}
+
+
+def load(out: Path | None = None, precision: Precision = "double", target: Target = "native") -> CompiledLibrary:
+    """Stage 5: load the compiled library and check it against the registered criteria.
+
+    A criterion whose symbolic description changed since the build is marked stale (calling
+    it raises with the reason); a missing build raises :class:`CodegenError`.
+    """
+    out = Path(out or default_out_dir())
+    bdir = build_dir(out, precision, target)
+    rec_path = bdir / "build.json"
+    if not rec_path.is_file():
+        raise CodegenError(f"no {target}-{precision} build in {out}; run `acouman codegen`")
+    record = json.loads(rec_path.read_text())
+    lib_path = bdir / record["library"]
+    if not lib_path.is_file():
+        raise CodegenError(f"{lib_path} is missing; run `acouman codegen`")
+    key = (str(lib_path.resolve()), precision, target)
+    mtime = lib_path.stat().st_mtime
+    if key in _CACHE and _CACHE[key][0] == mtime:
+        return _CACHE[key][1]
+    manifest = read_manifest(out, precision)
+    lib = ctypes.CDLL(str(lib_path.resolve()))
+    real = ctypes.c_float if precision == "float" else ctypes.c_double
+    dtype = np.dtype(np.float32 if precision == "float" else np.float64)
+    p = ctypes.c_void_p
+    functions: dict[str, CompiledCriterion] = {}
+    stale: dict[str, str] = {}
+    checked: dict[str, int] = {}
+    for name, built_hash in record.get("problems", {}).items():
+        try:
+            c = get_criterion(name)
+        except Exception:
+            continue  # a user criterion not loaded in this process
+        now = describe(c, precision)["hash"]
+        checked[name] = id(c)
+        if now != built_hash or manifest.get("problems", {}).get(name, {}).get("hash") != built_hash:
+            stale[name] = _stale_message(name)
+            continue
+        point = getattr(lib, f"acouman_{name}_point")
+        point.restype = ctypes.c_int
+        point.argtypes = [p, p, p, real, p, p]
+        lm = getattr(lib, f"acouman_{name}_lm")
+        lm.restype = ctypes.c_int
+        lm.argtypes = [ctypes.c_int, ctypes.c_int, p, p, p, p, real, p, p, p, ctypes.c_int, real, real,
+                       real, real, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int), p,
+                       ctypes.c_long]
+        ws = getattr(lib, f"acouman_{name}_lm_work_size")
+        ws.restype = ctypes.c_long
+        ws.argtypes = [ctypes.c_int, ctypes.c_int]
+        functions[name] = CompiledCriterion(name, dtype, c.n_features, c.n_targets, len(c.options),
+                                            c.n_residuals, point, lm, ws)
+    out_lib = CompiledLibrary(lib_path, precision, target, functions, stale,
+                              dict(record.get("problems", {})), checked)
+    _CACHE[key] = (mtime, out_lib)
+    return out_lib

@@ -1,0 +1,361 @@
+"""The code-generation pipeline: describe, validate, generate, build, load, compare.
+
+``generated/<precision>/`` holds the C sources and ``manifest.json`` (committed);
+``generated/build/<target>-<precision>/`` the shared library and ``build.json`` (never
+committed). Each stage can be called on its own; :func:`codegen` runs them in order and skips
+generation and compilation when the recorded hashes match.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Literal, Sequence
+
+import casadi as ca
+
+from ..errors import AcoumanError
+from ..problems import Criterion, criteria, get_criterion
+from . import templates
+
+__all__ = [
+    "CodegenError",
+    "Target",
+    "Precision",
+    "TARGETS",
+    "default_out_dir",
+    "describe",
+    "validate",
+    "generate",
+    "build",
+    "codegen",
+    "sources_dir",
+    "build_dir",
+]
+
+log = logging.getLogger("acouman.codegen")
+
+Target = Literal["native", "aarch64"]
+Precision = Literal["double", "float"]
+
+
+class CodegenError(AcoumanError):
+    """A stage of code generation failed: inconsistent problem, compiler error, stale build."""
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    compiler: str
+    flags: tuple[str, ...]
+    shared: bool = True
+
+
+#: Compilers and flags per target. ``native`` is the machine running acouman (on a
+#: Raspberry Pi itself that is the Pi); ``aarch64`` cross-compiles for a Raspberry Pi 4.
+TARGETS: dict[str, TargetSpec] = {
+    "native": TargetSpec(os.environ.get("CC", "cc"), ("-O3", "-march=native", "-fPIC", "-std=c99")),
+    "aarch64": TargetSpec("aarch64-linux-gnu-gcc", ("-O3", "-mcpu=cortex-a72", "-fPIC", "-std=c99")),
+}
+
+
+def default_out_dir() -> Path:
+    """``$ACOUMAN_GENERATED``, else the checkout's ``generated/``, else ``~/.cache/acouman/generated``."""
+    env = os.environ.get("ACOUMAN_GENERATED")
+    if env:
+        return Path(env)
+    repo = Path(__file__).resolve().parents[2] / "generated"
+    if repo.is_dir() and os.access(repo, os.W_OK):
+        return repo
+    return Path.home() / ".cache" / "acouman" / "generated"
+
+
+def sources_dir(out: Path, precision: Precision) -> Path:
+    return Path(out) / precision
+
+
+def build_dir(out: Path, precision: Precision, target: Target) -> Path:
+    return Path(out) / "build" / f"{target}-{precision}"
+
+
+def _sha(text: str | bytes) -> str:
+    return hashlib.sha256(text.encode() if isinstance(text, str) else text).hexdigest()
+
+
+# ------------------------------------------------------------------------------------ describe
+def describe(c: Criterion, precision: Precision = "double") -> dict[str, Any]:
+    """Stage 1: what will be generated for ``c``, with the hash that decides regeneration."""
+    fn = c.point_function()
+    d = c.describe()
+    d.update({
+        "function": fn.name(),
+        "n_features": c.n_features,
+        "n_targets": c.n_targets,
+        "n_options": len(c.options),
+        "n_residuals": c.n_residuals,
+        "precision": precision,
+        "template_version": templates.TEMPLATE_VERSION,
+        "casadi_version": ca.__version__,
+    })
+    d["hash"] = _sha(json.dumps({"fn": fn.serialize(), "precision": precision,
+                                 "template": templates.TEMPLATE_VERSION,
+                                 "casadi": ca.__version__}, sort_keys=True))
+    return d
+
+
+# ------------------------------------------------------------------------------------ validate
+def validate(c: Criterion) -> None:
+    """Stage 2: the point function has the four inputs and two outputs of consistent sizes."""
+    fn = c.point_function()
+    nf2, nt, no = 2 * c.n_features, c.n_targets, len(c.options)
+    problems = []
+    if fn.n_in() != 4 or fn.n_out() != 2:
+        problems.append(f"expected 4 inputs and 2 outputs, got {fn.n_in()} and {fn.n_out()}")
+    else:
+        want_in = [(nf2, 1), (nt, 1), (no, 1), (1, 1)]
+        for i, want in enumerate(want_in):
+            got = (fn.size1_in(i), fn.size2_in(i))
+            if got != want and not (want[0] == 0 and got[0] == 0):
+                problems.append(f"input {fn.name_in(i)} is {got[0]}x{got[1]}, expected {want[0]}x{want[1]}")
+        nr = fn.size1_out(0)
+        if fn.size2_out(0) != 1 or nr < 1:
+            problems.append(f"residual is {fn.size1_out(0)}x{fn.size2_out(0)}, expected a column")
+        if (fn.size1_out(1), fn.size2_out(1)) != (nr, nf2) or not fn.sparsity_out(1).is_dense():
+            problems.append(f"jacobian must be dense {nr}x{nf2}")
+    if not fn.is_a("SXFunction"):
+        problems.append("the point function must be an SX function")
+    if problems:
+        raise CodegenError(f"criterion {c.name!r} cannot be generated: " + "; ".join(problems))
+
+
+# ------------------------------------------------------------------------------------ generate
+def _manifest_path(out: Path, precision: Precision) -> Path:
+    return sources_dir(out, precision) / "manifest.json"
+
+
+def read_manifest(out: Path, precision: Precision) -> dict[str, Any]:
+    p = _manifest_path(out, precision)
+    if not p.is_file():
+        return {}
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise CodegenError(f"{p} is not valid JSON ({exc}); delete it and rerun acouman codegen") from exc
+
+
+def _files_for(name: str) -> list[str]:
+    return [f"{name}.c", f"{name}.h", f"{name}_lm.c"]
+
+
+def generate(
+    names: Sequence[str] | None = None,
+    out: Path | None = None,
+    precision: Precision = "double",
+    force: bool = False,
+) -> dict[str, Any]:
+    """Stage 3: write C for each criterion into ``out/<precision>/``; skip unchanged ones.
+
+    Returns the manifest written: CasADi version, options, compile settings per target and,
+    per problem, its description, hash and files with their SHA-256.
+    """
+    out = Path(out or default_out_dir())
+    src = sources_dir(out, precision)
+    src.mkdir(parents=True, exist_ok=True)
+    names = list(names) if names is not None else sorted(criteria())
+    old = read_manifest(out, precision)
+    old_problems = old.get("problems", {})
+    problems: dict[str, Any] = {}
+    real = "float" if precision == "float" else "double"
+    common = templates.render(templates.COMMON_H, REAL=real)
+    (src / "acouman_common.h").write_text(common)
+    for name in names:
+        c = get_criterion(name)
+        validate(c)
+        desc = describe(c, precision)
+        prev = old_problems.get(name)
+        files = _files_for(name)
+        if (not force and prev and prev.get("hash") == desc["hash"]
+                and all((src / f).is_file() and _sha((src / f).read_bytes()) == prev["files"].get(f)
+                        for f in files)):
+            log.info("codegen: %s unchanged (hash %s), not regenerated", name, desc["hash"][:12])
+            problems[name] = prev
+            continue
+        fn = c.point_function()
+        cwd = os.getcwd()
+        try:
+            os.chdir(src)
+            cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": real})
+            cg.add(fn)
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        lm = templates.render(
+            templates.LM_C, NAME=name, NF=c.n_features, NT=max(c.n_targets, 0), NO=len(c.options),
+            NR=c.n_residuals, FLOAT=int(precision == "float"), HASH=desc["hash"],
+        )
+        (src / f"{name}_lm.c").write_text(lm)
+        problems[name] = {
+            "hash": desc["hash"],
+            "description": desc,
+            "files": {f: _sha((src / f).read_bytes()) for f in files},
+        }
+        log.info("codegen: generated %s (hash %s)", name, desc["hash"][:12])
+    decls = "\n".join(templates.render(templates.DRIVER_DECL, NAME=n) for n in problems)
+    cases = "".join(templates.render(templates.DRIVER_CASE, NAME=n) for n in problems)
+    (src / "driver.c").write_text(templates.render(templates.DRIVER_C, DECLS=decls, DISPATCH=cases))
+    manifest = {
+        "generator": "acouman codegen",
+        "template_version": templates.TEMPLATE_VERSION,
+        "casadi_version": ca.__version__,
+        "precision": precision,
+        "options": {"with_header": True, "casadi_real": real},
+        "compile": {t: {"compiler": s.compiler, "flags": list(s.flags) + ["-shared", "-lm"]}
+                    for t, s in TARGETS.items()},
+        "common_files": {f: _sha((src / f).read_bytes()) for f in ("acouman_common.h", "driver.c")},
+        "problems": problems,
+    }
+    _manifest_path(out, precision).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest
+
+
+# --------------------------------------------------------------------------------------- build
+def _machine() -> str:
+    """The CPU the build is for (``-march=native`` code must not move to another CPU)."""
+    import platform
+
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith(("model name", "cpu model", "hardware")):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{platform.machine()} {model}".strip()
+
+
+def _compiler_version(cc: str) -> str:
+    try:
+        p = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
+        return p.stdout.splitlines()[0] if p.returncode == 0 and p.stdout else "unknown"
+    except (OSError, subprocess.TimeoutExpired):
+        return "not found"
+
+
+def _sources_hash(manifest: dict[str, Any], names: Iterable[str]) -> str:
+    parts = [json.dumps(manifest.get("common_files", {}), sort_keys=True)]
+    for n in sorted(names):
+        parts.append(json.dumps(manifest["problems"][n]["files"], sort_keys=True))
+    return _sha("\n".join(parts))
+
+
+def build(
+    out: Path | None = None,
+    precision: Precision = "double",
+    target: Target = "native",
+    force: bool = False,
+    driver: bool = False,
+) -> dict[str, Any]:
+    """Stage 4: compile the generated sources into ``libacouman.so`` (and optionally the driver).
+
+    Skips compilation when ``build.json`` records the same sources hash, compiler and flags.
+    """
+    out = Path(out or default_out_dir())
+    if target not in TARGETS:
+        raise CodegenError(f"unknown target {target!r}; choose one of {', '.join(TARGETS)}")
+    manifest = read_manifest(out, precision)
+    if not manifest.get("problems"):
+        raise CodegenError(f"no generated sources in {sources_dir(out, precision)}; run acouman codegen")
+    spec = TARGETS[target]
+    cc = shutil.which(spec.compiler)
+    if cc is None:
+        hint = " (Debian: apt-get install gcc-aarch64-linux-gnu)" if target == "aarch64" else ""
+        raise CodegenError(f"C compiler {spec.compiler!r} for target {target} not found{hint}")
+    src = sources_dir(out, precision)
+    bdir = build_dir(out, precision, target)
+    bdir.mkdir(parents=True, exist_ok=True)
+    names = sorted(manifest["problems"])
+    shash = _sources_hash(manifest, names)
+    lib = bdir / "libacouman.so"
+    drv = bdir / "driver"
+    record_path = bdir / "build.json"
+    flags = list(spec.flags)
+    record = {"target": target, "precision": precision, "compiler": cc,
+              "compiler_version": _compiler_version(cc), "flags": flags, "sources_hash": shash,
+              "machine": _machine() if target == "native" else target,
+              "problems": {n: manifest["problems"][n]["hash"] for n in names}, "library": lib.name}
+    if record_path.is_file() and not force:
+        try:
+            old = json.loads(record_path.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        keys = ("sources_hash", "compiler", "flags", "compiler_version", "machine")
+        same = {k: old.get(k) for k in keys} == {k: record[k] for k in keys}
+        if same and lib.is_file() and (not driver or drv.is_file()):
+            log.info("codegen: build %s up to date, not recompiled", bdir)
+            return old
+    c_files = [str(src / f) for n in names for f in (f"{n}.c", f"{n}_lm.c")]
+    cmd = [cc, *flags, "-shared", "-I", str(src), *c_files, "-o", str(lib), "-lm"]
+    _run(cmd, "library")
+    if driver:
+        dcmd = [cc, *[f for f in flags if f != "-fPIC"], "-I", str(src), str(src / "driver.c"),
+                *c_files, "-o", str(drv), "-lm"]
+        if target != "native":
+            dcmd.insert(1, "-static")
+        _run(dcmd, "driver")
+        record["driver"] = drv.name
+    record["command"] = cmd
+    record_path.write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+def _run(cmd: list[str], what: str) -> None:
+    log.info("codegen: %s", " ".join(cmd))
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        first = (p.stderr or p.stdout).strip().splitlines()
+        msg = next((l for l in first if "error" in l), first[0] if first else "no output")
+        raise CodegenError(f"compiling the {what} failed: {msg}")
+
+
+# ------------------------------------------------------------------------------------- codegen
+@dataclass
+class CodegenReport:
+    """What one :func:`codegen` run did."""
+
+    out: Path
+    precision: str
+    target: str
+    generated: list[str] = field(default_factory=list)
+    unchanged: list[str] = field(default_factory=list)
+    built: bool = False
+    library: Path | None = None
+
+
+def codegen(
+    names: Sequence[str] | None = None,
+    out: Path | None = None,
+    precision: Precision = "double",
+    target: Target = "native",
+    force: bool = False,
+    driver: bool = False,
+) -> CodegenReport:
+    """Run describe, validate, generate and build; return what was done."""
+    out = Path(out or default_out_dir())
+    before = read_manifest(out, precision).get("problems", {})
+    manifest = generate(names, out, precision, force)
+    rep = CodegenReport(out=out, precision=precision, target=target)
+    for n, p in manifest["problems"].items():
+        (rep.unchanged if before.get(n, {}).get("hash") == p["hash"] and not force else rep.generated).append(n)
+    bdir = build_dir(out, precision, target)
+    old = (bdir / "build.json").read_text() if (bdir / "build.json").is_file() else None
+    record = build(out, precision, target, force, driver)
+    rep.built = old is None or json.dumps(record, indent=1) + "\n" != old
+    rep.library = bdir / record["library"]
+    return rep

@@ -1,0 +1,229 @@
+"""acouman codegen: stages, hashes, staleness, equality with the symbolic source, the Pi build."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acouman import codegen as cg
+from acouman.array import TransducerArray
+from acouman.codegen.driver import parse_driver_output, write_driver_input
+from acouman.problems import BUILTIN_CRITERIA, Criterion, FieldProblem, TargetSpec, criterion, unregister
+from acouman.solvers import solve_lm
+
+from .conftest import random_plane_points
+from .test_problems import targets_for
+
+ROOT = Path(__file__).resolve().parents[1]
+TOL_DOUBLE = 1e-10
+TOL_FLOAT = 1e-4
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("generated")
+    cg.codegen(list(BUILTIN_CRITERIA), out=out, precision="double", driver=True)
+    cg.codegen(list(BUILTIN_CRITERIA), out=out, precision="float")
+    return out
+
+
+@pytest.fixture
+def use_build(built, monkeypatch):
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(built))
+    return built
+
+
+def test_committed_sources_are_current(tmp_path):
+    """Regenerate the built-in problems and compare with generated/double byte for byte."""
+    committed = ROOT / "generated" / "double"
+    cg.generate(list(BUILTIN_CRITERIA), out=tmp_path, precision="double")
+    fresh = json.loads((tmp_path / "double" / "manifest.json").read_text())
+    old = json.loads((committed / "manifest.json").read_text())
+    for name in BUILTIN_CRITERIA:
+        assert old["problems"][name]["hash"] == fresh["problems"][name]["hash"], f"{name}: rerun acouman codegen"
+        for f in fresh["problems"][name]["files"]:
+            assert (committed / f).read_bytes() == (tmp_path / "double" / f).read_bytes(), f
+    for f in ("acouman_common.h",):
+        assert (committed / f).read_bytes() == (tmp_path / "double" / f).read_bytes()
+
+
+def test_no_binaries_are_committed():
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    assert not [f for f in files if f.endswith((".so", ".o", ".a", ".dylib"))]
+
+
+def test_manifest_records_what_the_issue_asks_for(built):
+    m = cg.read_manifest(built, "double")
+    assert m["casadi_version"] and m["options"]["casadi_real"] == "double"
+    assert m["compile"]["native"]["flags"][:1] == ["-O3"] and "-mcpu=cortex-a72" in m["compile"]["aarch64"]["flags"]
+    for name in BUILTIN_CRITERIA:
+        assert len(m["problems"][name]["hash"]) == 64
+    rec = json.loads((cg.build_dir(built, "double", "native") / "build.json").read_text())
+    assert rec["compiler_version"] and rec["flags"] and rec["sources_hash"]
+
+
+def test_unchanged_problems_are_neither_regenerated_nor_rebuilt(built):
+    lib = cg.build_dir(built, "double", "native") / "libacouman.so"
+    src = built / "double" / "local_max_lm.c"
+    t_lib, t_src = lib.stat().st_mtime_ns, src.stat().st_mtime_ns
+    rep = cg.codegen(list(BUILTIN_CRITERIA), out=built, precision="double", driver=True)
+    assert rep.generated == [] and sorted(rep.unchanged) == sorted(BUILTIN_CRITERIA) and not rep.built
+    assert lib.stat().st_mtime_ns == t_lib and src.stat().st_mtime_ns == t_src
+
+
+@pytest.mark.parametrize("precision, tol", [("double", TOL_DOUBLE), ("float", TOL_FLOAT)])
+@pytest.mark.parametrize("name", BUILTIN_CRITERIA)
+def test_generated_point_functions_equal_casadi_and_python(built, precision, tol, name, rng):
+    lib = cg.load(built, precision)
+    res = cg.compare(lib, name, samples=40)
+    assert res["residual_rel_diff"] <= tol and res["jacobian_rel_diff"] <= tol
+    if precision == "double":
+        from acouman.problems import get_criterion
+
+        c = get_criterion(name)
+        py = c.python_point_function()
+        for _ in range(10):
+            z = rng.normal(size=2 * c.n_features) * 1000
+            t = targets_for(name, rng, 1)[0]
+            o = c.option_values()
+            r, j = lib.get(name).point(z, t, o, 732.7)
+            rp, jp = py(z.tolist(), t.tolist(), o.tolist(), [732.7])
+            assert np.allclose(r, rp, rtol=TOL_DOUBLE, atol=1e-300)
+            assert np.allclose(j, np.array(jp).reshape(2 * c.n_features, -1).T, rtol=TOL_DOUBLE, atol=1e-300)
+
+
+@pytest.mark.parametrize("name", BUILTIN_CRITERIA)
+def test_compiled_lm_equals_numpy_lm(use_build, name, array16, rng):
+    pb = FieldProblem(name, array16, random_plane_points(rng, 4), targets_for(name, rng, 4))
+    a = solve_lm(pb, backend="numpy")
+    b = solve_lm(pb, backend="c")
+    assert b.backend == "c" and a.backend == "numpy"
+    assert a.status == b.status == "converged" and a.iterations == b.iterations
+    assert np.abs(np.angle(np.exp(1j * (a.phases - b.phases)))).max() <= TOL_DOUBLE
+    assert np.allclose(a.amplitudes, b.amplitudes, rtol=TOL_DOUBLE)
+
+
+@pytest.mark.parametrize("name", ["amplitude", "local_max", "gradient"])
+def test_float_lm_meets_the_targets(use_build, name, array16, rng):
+    pb = FieldProblem(name, array16, random_plane_points(rng, 3), targets_for(name, rng, 3))
+    ref = solve_lm(pb, backend="numpy")
+    sol = solve_lm(pb, backend="c-float", tolerance=1e-3)
+    assert sol.backend == "c-float" and sol.status == "converged"
+    if name != "gradient":
+        assert np.allclose(sol.amplitudes, ref.amplitudes, rtol=2e-3)
+    else:
+        assert np.allclose(sol.gradients, ref.gradients, atol=2e-3 * 1e9)
+
+
+def test_auto_uses_the_build_and_reports_it(use_build, array16):
+    pb = FieldProblem("local_max", array16, [[0.01, 0.0, 0.075]], [2000.0])
+    sol = solve_lm(pb)
+    assert sol.backend == "c" and not sol.warnings
+
+
+def test_missing_build_is_a_clear_message_never_a_silent_switch(tmp_path, monkeypatch, array16):
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    pb = FieldProblem("local_max", array16, [[0.01, 0.0, 0.075]], [2000.0])
+    with pytest.raises(cg.CodegenError, match="run `acouman codegen`"):
+        solve_lm(pb, backend="c")
+    sol = solve_lm(pb)  # auto: the numpy path, and the result says why
+    assert sol.backend == "numpy"
+    assert any("acouman codegen" in w for w in sol.warnings)
+
+
+def test_stale_build_is_detected(tmp_path, monkeypatch, array16):
+    spec = [TargetSpec("amplitude", "Pa", "amplitude")]
+    try:
+        criterion("t_stale", features=("p",), targets=spec)(lambda f, t, o: (f.abs2 - t.amplitude**2) / t.amplitude**2)
+        cg.codegen(["t_stale"], out=tmp_path)
+        monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+        pb = FieldProblem("t_stale", array16, [[0, 0, 0.075]], [1000.0])
+        assert solve_lm(pb, backend="c").backend == "c"
+        # the user edits the criterion: now half the amplitude
+        criterion("t_stale", features=("p",), targets=spec, replace=True)(
+            lambda f, t, o: (4 * f.abs2 - t.amplitude**2) / t.amplitude**2)
+        pb = FieldProblem("t_stale", array16, [[0, 0, 0.075]], [1000.0])
+        with pytest.raises(cg.CodegenError, match="stale"):
+            solve_lm(pb, backend="c")
+        sol = solve_lm(pb)
+        assert sol.backend == "numpy" and any("stale" in w for w in sol.warnings)
+        assert sol.amplitudes[0] == pytest.approx(500.0, rel=1e-3)
+    finally:
+        unregister("t_stale")
+
+
+def test_validate_refuses_inconsistent_sizes():
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    bad = Criterion("t_sizes", ("p",), (), (), residual=lambda f, t, o: f.abs2)
+    bad._cache["point"] = ca.Function("acouman_t_sizes", [x, ca.SX.sym("t", 0), ca.SX.sym("o", 0), ca.SX.sym("k")],
+                                      [x[0], ca.SX.zeros(1, 3)])
+    with pytest.raises(cg.CodegenError, match="jacobian must be dense 1x2"):
+        cg.validate(bad)
+
+
+def test_missing_compiler_is_a_clear_error(tmp_path, monkeypatch):
+    cg.generate(["amplitude"], out=tmp_path)
+    monkeypatch.setitem(cg.TARGETS, "native", cg.pipeline.TargetSpec("no-such-cc", ("-O3",)))
+    with pytest.raises(cg.CodegenError, match="no-such-cc.*not found"):
+        cg.build(tmp_path)
+
+
+def test_cli_codegen_with_user_criteria(tmp_path, capsys, monkeypatch):
+    from acouman.cli import main
+
+    try:
+        code = main(["codegen", "--out", str(tmp_path), "--criteria", str(ROOT / "examples" / "custom_criterion.py")])
+        out = capsys.readouterr().out
+        assert code == 0 and "capped_gradient" in out and "compare" in out
+        monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+        code = main(["field", "solve", "--criterion", "capped_gradient", "--point", "0,0,0.075:-7e8,-7e8",
+                     "--backend", "c", "--json"])
+        d = json.loads(capsys.readouterr().out)
+        assert code == 0 and d["backend"] == "c" and d["amplitudes"][0] < 2500
+    finally:
+        unregister("capped_gradient")
+
+
+def test_cli_backend_c_without_build_fails_in_one_line(tmp_path, capsys, monkeypatch):
+    from acouman.cli import main
+
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    code = main(["field", "solve", "--point", "0,0,0.075:2000", "--backend", "c"])
+    err = capsys.readouterr().err
+    assert code == 2 and "acouman codegen" in err and len(err.strip().splitlines()) == 1
+
+
+needs_cross = pytest.mark.skipif(
+    shutil.which("aarch64-linux-gnu-gcc") is None or shutil.which("qemu-aarch64") is None,
+    reason="needs Debian's gcc-aarch64-linux-gnu and qemu-user (.ci/run installs them)",
+)
+
+
+@needs_cross
+@pytest.mark.parametrize("name", BUILTIN_CRITERIA)
+def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
+    cg.build(built, "double", "aarch64", driver=True)
+    pb = FieldProblem(name, array16, random_plane_points(rng, 3), targets_for(name, rng, 3))
+    from acouman.problems import get_criterion
+
+    c = get_criterion(name)
+    inp = built / f"driver-{name}.bin"
+    write_driver_input(inp, pb, pb.initial_phases(), rng.normal(size=2 * c.n_features) * 1000,
+                       targets_for(name, rng, 1)[0])
+    nat = subprocess.run([str(cg.build_dir(built, "double", "native") / "driver"), str(inp)],
+                         capture_output=True, text=True, timeout=60)
+    arm = subprocess.run(["qemu-aarch64", str(cg.build_dir(built, "double", "aarch64") / "driver"), str(inp)],
+                         capture_output=True, text=True, timeout=120)
+    assert nat.returncode == 0 and arm.returncode == 0, arm.stderr
+    a, b = parse_driver_output(nat.stdout), parse_driver_output(arm.stdout)
+    assert a["status"] == b["status"] == 0 and a["iterations"] == b["iterations"]
+    for key in ("point_r", "point_j", "lm_r", "lm_phi"):
+        assert np.allclose(a[key], b[key], rtol=1e-12, atol=1e-12 * np.abs(a[key]).max()), key
+    # and the native driver computes what the Python-loaded library computes
+    sol = solve_lm(pb, backend="numpy")
+    assert np.abs(np.angle(np.exp(1j * (a["lm_phi"] - sol.phases)))).max() < 1e-9
