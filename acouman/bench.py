@@ -130,8 +130,10 @@ def bench_field(
     -------
     dict
         ``machine``, ``cases`` (list of {criterion, n_points, solver, backend, median_s,
-        min_s, max_s, iterations_median, success_rate, max_residual_median}) and ``speedups``
-        (BFGS median over LM median per criterion and point count).
+        min_s, max_s, iterations_median, success_rate, max_residual_median,
+        amplitude_error_median}) for the LM and BFGS rows, ``peers`` (the same for peer
+        solvers such as GS-PAT), ``speedups`` (ratios of medians per criterion and point
+        count) and ``compiled_efficiency`` (FLOP rate of the compiled LM).
     """
     from .codegen import CodegenError, load
 
@@ -217,12 +219,16 @@ def bench_field(
         if len(entry) > 2:
             speedups.append(entry)
     efficiency = _compiled_efficiency(array) if "lm-c" in solvers else None
+    # peers (GS-PAT) are listed apart: ``cases`` holds this project's LM and the BFGS baseline
+    peers = [c for c in cases if not ("lm" in c["solver"] or "bfgs" in c["solver"])]
+    cases = [c for c in cases if c not in peers]
     return {
         "benchmark": "field",
         "machine": machine_info(),
         "settings": {"max_points": max_points, "repeats": repeats, "seed": seed,
                      "array": array.name, "tolerance": 1e-4},
         "cases": cases,
+        "peers": peers,
         "speedups": speedups,
         "compiled_efficiency": efficiency,
         "skipped": skipped,

@@ -187,10 +187,10 @@ def cmd_bench_field(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     plot = Path(args.plot)
-    plot_benchmark(res["cases"], plot)
+    plot_benchmark(res["cases"] + res["peers"], plot)
     print(f"{'criterion':12s} {'n':>2s} {'solver':12s} {'median ms':>10s} {'min':>8s} {'max':>8s} "
           f"{'iter':>5s} {'success':>7s} {'amp. err':>9s}")
-    for c in res["cases"]:
+    for c in res["cases"] + res["peers"]:
         err = "" if c["amplitude_error_median"] is None else f"{c['amplitude_error_median']:9.2e}"
         print(f"{c['criterion']:12s} {c['n_points']:2d} {c['solver']:12s} {c['median_s'] * 1e3:10.3f} "
               f"{c['min_s'] * 1e3:8.3f} {c['max_s'] * 1e3:8.3f} {c['iterations_median']:5.0f} "

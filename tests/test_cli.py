@@ -107,10 +107,13 @@ def test_criteria_listing_includes_user_criteria(capsys):
 def test_bench_field_json_shape(capsys, tmp_path):
     js, png = tmp_path / "b.json", tmp_path / "b.png"
     code, out, err = run(capsys, "bench", "field", "--repeats", "2", "--max-points", "2", "--criterion",
-                         "amplitude", "--json", str(js), "--plot", str(png), "--quiet")
+                         "amplitude", "--json", str(js), "--plot", str(png), "--quiet",
+                         "--solver", "lm-numpy", "--solver", "bfgs-scipy", "--solver", "gspat-numpy")
     assert code == 0, err
     d = json.loads(js.read_text())
-    assert len(d["cases"]) == 4  # 2 point counts x 2 solvers
+    assert len(d["cases"]) == 4 and len(d["peers"]) == 2  # 2 point counts x (2 solvers + 1 peer)
+    err_of = {(c["solver"], c["n_points"]): c["amplitude_error_median"] for c in d["cases"] + d["peers"]}
+    assert err_of[("lm-numpy", 2)] < 1e-3 < err_of[("gspat-numpy", 2)]  # GS-PAT cannot set |P| itself
     for c in d["cases"]:
         assert set(c) >= {"criterion", "n_points", "solver", "median_s", "min_s", "max_s",
                           "iterations_median", "success_rate"}

@@ -66,7 +66,7 @@ def test_manifest_records_what_the_issue_asks_for(built):
 
 
 def test_unchanged_problems_are_neither_regenerated_nor_rebuilt(built):
-    lib = cg.build_dir(built, "double", "native") / "libacouman.so"
+    lib = next(cg.build_dir(built, "double", "native").glob("libacouman-*.so"))
     src = built / "double" / "local_max_lm.c"
     t_lib, t_src = lib.stat().st_mtime_ns, src.stat().st_mtime_ns
     rep = cg.codegen(list(BUILTIN_CRITERIA), out=built, precision="double", driver=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -116,7 +117,7 @@ def _stale_message(name: str) -> str:
             f"the build); run `acouman codegen`")
 
 
-_CACHE: dict[tuple[str, str, str], tuple[float, CompiledLibrary]] = {}
+_CACHE: dict[tuple[str, str, str], tuple[int, CompiledLibrary]] = {}
 
 
 def load(out: Path | None = None, precision: Precision = "double", target: Target = "native") -> CompiledLibrary:
@@ -125,19 +126,23 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
     A criterion whose symbolic description changed since the build is marked stale (calling
     it raises with the reason); a missing build raises :class:`CodegenError`.
     """
-    out = Path(out or default_out_dir())
+    out_s = str(out if out is not None else default_out_dir())
+    rec_s = f"{out_s}/build/{target}-{precision}/build.json"
+    key = (rec_s, precision, target)
+    try:
+        mtime = os.stat(rec_s).st_mtime_ns
+    except OSError:
+        raise CodegenError(f"no {target}-{precision} build in {out_s}; run `acouman codegen`") from None
+    cached = _CACHE.get(key)
+    if cached is not None and cached[0] == mtime:  # one stat per call on the real-time path
+        return cached[1]
+    out = Path(out_s)
     bdir = build_dir(out, precision, target)
     rec_path = bdir / "build.json"
-    if not rec_path.is_file():
-        raise CodegenError(f"no {target}-{precision} build in {out}; run `acouman codegen`")
     record = json.loads(rec_path.read_text())
     lib_path = bdir / record["library"]
     if not lib_path.is_file():
         raise CodegenError(f"{lib_path} is missing; run `acouman codegen`")
-    key = (str(lib_path.resolve()), precision, target)
-    mtime = lib_path.stat().st_mtime
-    if key in _CACHE and _CACHE[key][0] == mtime:
-        return _CACHE[key][1]
     manifest = read_manifest(out, precision)
     lib = ctypes.CDLL(str(lib_path.resolve()))
     real = ctypes.c_float if precision == "float" else ctypes.c_double

@@ -64,15 +64,20 @@ TARGETS: dict[str, TargetSpec] = {
 }
 
 
+_REPO_GENERATED = Path(__file__).resolve().parents[2] / "generated"
+_FALLBACK: list[Path] = []
+
+
 def default_out_dir() -> Path:
     """``$ACOUMAN_GENERATED``, else the checkout's ``generated/``, else ``~/.cache/acouman/generated``."""
     env = os.environ.get("ACOUMAN_GENERATED")
     if env:
         return Path(env)
-    repo = Path(__file__).resolve().parents[2] / "generated"
-    if repo.is_dir() and os.access(repo, os.W_OK):
-        return repo
-    return Path.home() / ".cache" / "acouman" / "generated"
+    if not _FALLBACK:  # decided once per process
+        repo = _REPO_GENERATED
+        usable = repo.is_dir() and os.access(repo, os.W_OK)
+        _FALLBACK.append(repo if usable else Path.home() / ".cache" / "acouman" / "generated")
+    return _FALLBACK[0]
 
 
 def sources_dir(out: Path, precision: Precision) -> Path:
@@ -262,7 +267,7 @@ def build(
     force: bool = False,
     driver: bool = False,
 ) -> dict[str, Any]:
-    """Stage 4: compile the generated sources into ``libacouman.so`` (and optionally the driver).
+    """Stage 4: compile the generated sources into ``libacouman-<hash>.so`` (and optionally the driver).
 
     Skips compilation when ``build.json`` records the same sources hash, compiler and flags.
     """
@@ -282,7 +287,9 @@ def build(
     bdir.mkdir(parents=True, exist_ok=True)
     names = sorted(manifest["problems"])
     shash = _sources_hash(manifest, names)
-    lib = bdir / "libacouman.so"
+    # The library's name carries the sources hash: a rebuilt library gets a new path, so a
+    # process that loaded the old one (dlopen caches by path) loads the new code.
+    lib = bdir / f"libacouman-{shash[:12]}.so"
     drv = bdir / "driver"
     record_path = bdir / "build.json"
     flags = list(spec.flags)
@@ -300,6 +307,8 @@ def build(
         if same and lib.is_file() and (not driver or drv.is_file()):
             log.info("codegen: build %s up to date, not recompiled", bdir)
             return old
+    for stale_lib in bdir.glob("libacouman*.so"):
+        stale_lib.unlink()
     c_files = [str(src / f) for n in names for f in (f"{n}.c", f"{n}_lm.c")]
     cmd = [cc, *flags, "-shared", "-I", str(src), *c_files, "-o", str(lib), "-lm"]
     _run(cmd, "library")

@@ -98,6 +98,7 @@ def solve_lm(
     if backend not in ("auto", "numpy", "c", "c-float"):
         raise InputError(f"unknown LM backend {backend!r}; use auto, numpy, c or c-float")
     note = None
+    t_dispatch = time.perf_counter()  # the compiled path's time includes finding the build
     if backend != "numpy":
         from ..codegen import CodegenError, load
 
@@ -110,17 +111,16 @@ def solve_lm(
             note = f"compiled LM not used ({exc}); solved on the numpy path"
         else:
             return _solve_compiled(problem, compiled, phases0, tolerance, max_iterations, mu0, gtol, xtol,
-                                   "c-float" if backend == "c-float" else "c")
+                                   "c-float" if backend == "c-float" else "c", t_dispatch)
     sol = _solve_numpy(problem, phases0, tolerance, max_iterations, mu0, gtol, xtol)
     if note:
         sol.warnings.append(note)
     return sol
 
 
-def _solve_compiled(problem, compiled, phases0, tolerance, max_iterations, mu0, gtol, xtol, name):
+def _solve_compiled(problem, compiled, phases0, tolerance, max_iterations, mu0, gtol, xtol, name, t0):
     from ..codegen import LM_STATUS
 
-    t0 = time.perf_counter()
     phi0 = start_phases(problem, phases0)
     rre, rim, tg, op = problem.packed(compiled.dtype)
     phi = np.empty(problem.n_phases, compiled.dtype)
