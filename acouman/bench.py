@@ -177,20 +177,22 @@ def bench_field(
         for _ in range(repeats):
             pts, T = random_targets(crit, n, rng)
             problems.append(FieldProblem(crit, array, pts, T))
-        # warm both paths once so that first-call costs are not timed
+        # Each solver solves the case's instances back to back after one untimed warm-up, so
+        # that it is timed with its own data in cache (interleaving solvers lets BFGS's
+        # 512 kB inverse Hessian evict the others' working sets).
+        stats: dict[str, list] = {s: [] for s in case_solvers}
         for s in case_solvers:
             FIELD_SOLVERS[s](problems[0])
-        stats: dict[str, list] = {s: [] for s in case_solvers}
-        for pb in problems:
-            for s in case_solvers:
+            for pb in problems:
                 stats[s].append(FIELD_SOLVERS[s](pb))
-            if bar is not None:
-                bar.update(1)
+        if bar is not None:
+            bar.update(repeats)
         for s in case_solvers:
             res = stats[s]
             t = np.array([r.solve_time_s for r in res])
-            amp_err = [float(np.max(np.abs(r.amplitudes / r.targets["amplitude"] - 1)))
-                       for r in res] if "amplitude" in res[0].targets else []
+            ratios = [r.amplitudes / r.targets["amplitude"] for r in res] if "amplitude" in res[0].targets else []
+            amp_err = [float(np.max(np.abs(q - 1))) for q in ratios]
+            shape_err = [float(np.max(np.abs(q / q.mean() - 1))) for q in ratios]
             cases.append({
                 "criterion": crit,
                 "n_points": n,
@@ -203,6 +205,7 @@ def bench_field(
                 "success_rate": float(np.mean([r.success for r in res])),
                 "max_residual_median": float(np.median([r.max_residual for r in res])),
                 "amplitude_error_median": float(np.median(amp_err)) if amp_err else None,
+                "amplitude_shape_error_median": float(np.median(shape_err)) if shape_err else None,
             })
     if bar is not None:
         bar.close()
