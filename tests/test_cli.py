@@ -40,7 +40,10 @@ def test_gradient_points_take_two_targets(capsys):
                        "--point", "0,0,0.075:-7e8,-7e8", "--json")
     d = json.loads(out)
     assert code == 0 and np.allclose(d["gradients"][0], [-7e8, -7e8], rtol=1e-3)
-    assert any("exceeds the 2500 Pa cap" in w for w in d["warnings"])
+    assert d["amplitudes"][0] <= 2450 * (1 + 1e-4)  # the ceiling of the gradient criterion
+    code, out, _ = run(capsys, "field", "solve", "--criterion", "gradient", "--option", "ceiling=1e9",
+                       "--point", "0,0,0.075:-7e8,-7e8", "--json")
+    assert any("exceeds the 2500 Pa cap" in w for w in json.loads(out)["warnings"])
 
 
 def test_readable_summary(capsys):
@@ -95,13 +98,13 @@ def test_criteria_listing_includes_user_criteria(capsys):
     try:
         code, out, _ = run(capsys, "criteria", "--criteria", str(ROOT / "examples" / "custom_criterion.py"))
         assert code == 0
-        for name in ("amplitude", "local_max", "gradient", "true_max", "capped_gradient"):
+        for name in ("amplitude", "local_max", "gradient", "true_max", "level_and_slope"):
             assert name in out
-        code, out, _ = run(capsys, "field", "solve", "--criterion", "capped_gradient",
-                           "--point", "0,0,0.075:-7e8,-7e8", "--json")
-        assert code == 0 and json.loads(out)["amplitudes"][0] < 2500
+        code, out, _ = run(capsys, "field", "solve", "--criterion", "level_and_slope",
+                           "--point", "0.01,0,0.075:1500,3e8,0", "--json")
+        assert code == 0 and json.loads(out)["amplitudes"][0] == pytest.approx(1500, rel=1e-3)
     finally:
-        unregister("capped_gradient")
+        unregister("level_and_slope")
 
 
 def test_bench_field_json_shape(capsys, tmp_path):

@@ -179,14 +179,14 @@ def test_cli_codegen_with_user_criteria(tmp_path, capsys, monkeypatch):
     try:
         code = main(["codegen", "--out", str(tmp_path), "--criteria", str(ROOT / "examples" / "custom_criterion.py")])
         out = capsys.readouterr().out
-        assert code == 0 and "capped_gradient" in out and "compare" in out
+        assert code == 0 and "level_and_slope" in out and "compare" in out
         monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
-        code = main(["field", "solve", "--criterion", "capped_gradient", "--point", "0,0,0.075:-7e8,-7e8",
+        code = main(["field", "solve", "--criterion", "level_and_slope", "--point", "0.01,0,0.075:1500,3e8,0",
                      "--backend", "c", "--json"])
         d = json.loads(capsys.readouterr().out)
-        assert code == 0 and d["backend"] == "c" and d["amplitudes"][0] < 2500
+        assert code == 0 and d["backend"] == "c" and d["amplitudes"][0] == pytest.approx(1500, rel=1e-3)
     finally:
-        unregister("capped_gradient")
+        unregister("level_and_slope")
 
 
 def test_cli_backend_c_without_build_fails_in_one_line(tmp_path, capsys, monkeypatch):

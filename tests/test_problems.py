@@ -50,6 +50,7 @@ def test_builtin_criteria_are_registered():
     assert get_criterion("local_max").n_residuals == 3
     assert get_criterion("true_max").n_residuals == 4
     assert get_criterion("gradient").target_names == ("gx", "gy")
+    assert get_criterion("gradient").n_residuals == 3
 
 
 @pytest.mark.parametrize("name", BUILTIN_CRITERIA)
@@ -173,19 +174,30 @@ class TestRegistration:
 
 def test_example_criterion_file_registers_and_solves(array16):
     names = load_criteria_file(ROOT / "examples" / "custom_criterion.py")
-    assert names == ["capped_gradient"]
+    assert names == ["level_and_slope"]
     try:
         from acouman.solvers import solve_lm
 
-        pb = FieldProblem("capped_gradient", array16, [[0, 0, 0.075]], [[-7e8, -7e8]])
+        pb = FieldProblem("level_and_slope", array16, [[0.01, 0, 0.075]], [[1500.0, 3e8, 0.0]])
         sol = solve_lm(pb)
-        plain = solve_lm(FieldProblem("gradient", array16, [[0, 0, 0.075]], [[-7e8, -7e8]]))
-        assert sol.success and plain.success
-        assert plain.amplitudes[0] > 2500  # the thesis's warning about gradient fitting
-        assert sol.amplitudes[0] <= 2400 * (1 + 1e-3)
-        assert np.allclose(sol.gradients[0], [-7e8, -7e8], rtol=1e-3)
+        assert sol.success
+        assert sol.amplitudes[0] == pytest.approx(1500.0, rel=1e-3)
+        assert np.allclose(sol.gradients[0], [3e8, 0.0], atol=1e-3 * 1e9)
     finally:
-        unregister("capped_gradient")
+        unregister("level_and_slope")
+
+
+def test_gradient_criterion_keeps_the_amplitude_under_the_ceiling(array16):
+    """Bare (3.8) reaches about 3.7 kPa on the case of figure 3.3; the ceiling keeps it safe."""
+    from acouman.solvers import solve_lm
+
+    pt, g = [[0, 0, 0.075]], [[-7e8, -7e8]]
+    bare = solve_lm(FieldProblem("gradient", array16, pt, g, options={"ceiling": 1e9}))
+    safe = solve_lm(FieldProblem("gradient", array16, pt, g))
+    assert bare.success and safe.success
+    assert bare.amplitudes[0] > 2500
+    assert safe.amplitudes[0] <= 2450 * (1 + 1e-4)
+    assert np.allclose(safe.gradients[0], [-7e8, -7e8], rtol=1e-3)
 
 
 def test_bad_criteria_files(tmp_path):

@@ -42,11 +42,22 @@ def local_max(f, t, o):
     "gradient",
     features=("p", "px", "py"),
     targets=[GX, GY],
-    options=[OptionSpec("gradient_scale", GRADIENT_CAP, "Pa^2/m that count as one unit of residual")],
+    options=[
+        OptionSpec("gradient_scale", GRADIENT_CAP, "Pa^2/m that count as one unit of residual"),
+        OptionSpec("ceiling", 2450.0, "largest |P| allowed at the point, Pa (a one-sided penalty; "
+                   "set it high, e.g. 1e9, for the bare criterion 3.8)"),
+    ],
 )
 def gradient(f, t, o):
-    """Gradient fitting (3.8): d|P|^2/dx = gx and d|P|^2/dy = gy at each point."""
-    return [(f.dabs2("x") - t.gx) / o.gradient_scale, (f.dabs2("y") - t.gy) / o.gradient_scale]
+    """Gradient fitting (3.8), with |P| at the point kept below a ceiling (the 2500 Pa bubble limit)."""
+    # (3.8) alone reaches about 3.7 kPa for the case of the thesis's figure 3.3; the thesis
+    # warns that this breaks the water surface. The penalty is zero below the ceiling, so the
+    # criterion is (3.8) wherever (3.8) is safe.
+    return [
+        (f.dabs2("x") - t.gx) / o.gradient_scale,
+        (f.dabs2("y") - t.gy) / o.gradient_scale,
+        ca.fmax(0.0, f.abs2 / o.ceiling**2 - 1.0),
+    ]
 
 
 @criterion(

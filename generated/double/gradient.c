@@ -30,10 +30,13 @@ extern "C" {
 
 /* Add prefix to internal symbols */
 #define casadi_f0 CASADI_PREFIX(f0)
+#define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
+#define casadi_s4 CASADI_PREFIX(s4)
+#define casadi_sq CASADI_PREFIX(sq)
 
 /* Symbol visibility in DLLs */
 #ifndef CASADI_SYMBOL_EXPORT
@@ -50,6 +53,17 @@ extern "C" {
   #endif
 #endif
 
+casadi_real casadi_sq(casadi_real x) { return x*x;}
+
+casadi_real casadi_fmax(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>y ? x : y;
+#else
+  return fmax(x, y);
+#endif
+}
+
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void gradient_casadi_version(int* major, int* minor, int* patch) {
   *major = 3;
@@ -62,63 +76,90 @@ CASADI_SYMBOL_EXPORT int gradient_casadi_real_size(void) { return (int) sizeof(c
 static const casadi_int casadi_s0[3] = {6, 1, 1};
 static const casadi_int casadi_s1[3] = {2, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
-static const casadi_int casadi_s3[3] = {2, 6, 1};
+static const casadi_int casadi_s3[3] = {3, 1, 1};
+static const casadi_int casadi_s4[3] = {3, 6, 1};
 
-/* acouman_gradient:(features[6],targets[2],options,k)->(residual[2],jacobian[2x6]) */
+/* acouman_gradient:(features[6],targets[2],options[2],k)->(residual[3],jacobian[3x6]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
-  a0=arg[0]? arg[0][0] : 0;
-  a1=arg[0]? arg[0][1] : 0;
-  a2=(a0*a1);
-  a3=arg[0]? arg[0][3] : 0;
-  a4=arg[0]? arg[0][4] : 0;
-  a5=(a3*a4);
-  a2=(a2+a5);
-  a2=(2.*a2);
-  a5=arg[1]? arg[1][0] : 0;
-  a2=(a2-a5);
-  a5=arg[2]? arg[2][0] : 0;
-  a2=(a2/a5);
-  if (res[0]!=0) res[0][0]=a2;
-  a2=arg[0]? arg[0][2] : 0;
-  a6=(a0*a2);
-  a7=arg[0]? arg[0][5] : 0;
-  a8=(a3*a7);
-  a6=(a6+a8);
-  a6=(2.*a6);
-  a8=arg[1]? arg[1][1] : 0;
-  a6=(a6-a8);
-  a6=(a6/a5);
-  if (res[0]!=0) res[0][1]=a6;
-  a1=(2.*a1);
-  a1=(a1/a5);
-  if (res[1]!=0) res[1][0]=a1;
-  a2=(2.*a2);
-  a2=(a2/a5);
-  if (res[1]!=0) res[1][1]=a2;
-  a2=(2.*a0);
-  a2=(a2/a5);
-  if (res[1]!=0) res[1][2]=a2;
-  a2=0.;
-  if (res[1]!=0) res[1][3]=a2;
-  if (res[1]!=0) res[1][4]=a2;
-  a0=(2.*a0);
-  a0=(a0/a5);
-  if (res[1]!=0) res[1][5]=a0;
-  a4=(2.*a4);
-  a4=(a4/a5);
-  if (res[1]!=0) res[1][6]=a4;
-  a7=(2.*a7);
-  a7=(a7/a5);
-  if (res[1]!=0) res[1][7]=a7;
-  a7=(2.*a3);
-  a7=(a7/a5);
-  if (res[1]!=0) res[1][8]=a7;
-  if (res[1]!=0) res[1][9]=a2;
-  if (res[1]!=0) res[1][10]=a2;
-  a3=(2.*a3);
-  a3=(a3/a5);
-  if (res[1]!=0) res[1][11]=a3;
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=arg[0]? arg[0][1] : 0;
+  a02=(a00*a01);
+  a03=arg[0]? arg[0][3] : 0;
+  a04=arg[0]? arg[0][4] : 0;
+  a05=(a03*a04);
+  a02=(a02+a05);
+  a02=(2.*a02);
+  a05=arg[1]? arg[1][0] : 0;
+  a02=(a02-a05);
+  a05=arg[2]? arg[2][0] : 0;
+  a02=(a02/a05);
+  if (res[0]!=0) res[0][0]=a02;
+  a02=arg[0]? arg[0][2] : 0;
+  a06=(a00*a02);
+  a07=arg[0]? arg[0][5] : 0;
+  a08=(a03*a07);
+  a06=(a06+a08);
+  a06=(2.*a06);
+  a08=arg[1]? arg[1][1] : 0;
+  a06=(a06-a08);
+  a06=(a06/a05);
+  if (res[0]!=0) res[0][1]=a06;
+  a06=0.;
+  a08=casadi_sq(a00);
+  a09=casadi_sq(a03);
+  a08=(a08+a09);
+  a09=arg[2]? arg[2][1] : 0;
+  a09=casadi_sq(a09);
+  a08=(a08/a09);
+  a10=1.;
+  a08=(a08-a10);
+  a10=casadi_fmax(a06,a08);
+  if (res[0]!=0) res[0][2]=a10;
+  a01=(2.*a01);
+  a01=(a01/a05);
+  if (res[1]!=0) res[1][0]=a01;
+  a02=(2.*a02);
+  a02=(a02/a05);
+  if (res[1]!=0) res[1][1]=a02;
+  a02=(a06<=a08);
+  a08=(a08<=a06);
+  a08=(a08+a02);
+  a02=(a02/a08);
+  a08=(2.*a00);
+  a08=(a08/a09);
+  a08=(a02*a08);
+  if (res[1]!=0) res[1][2]=a08;
+  a08=(2.*a00);
+  a08=(a08/a05);
+  if (res[1]!=0) res[1][3]=a08;
+  if (res[1]!=0) res[1][4]=a06;
+  if (res[1]!=0) res[1][5]=a06;
+  if (res[1]!=0) res[1][6]=a06;
+  a00=(2.*a00);
+  a00=(a00/a05);
+  if (res[1]!=0) res[1][7]=a00;
+  if (res[1]!=0) res[1][8]=a06;
+  a04=(2.*a04);
+  a04=(a04/a05);
+  if (res[1]!=0) res[1][9]=a04;
+  a07=(2.*a07);
+  a07=(a07/a05);
+  if (res[1]!=0) res[1][10]=a07;
+  a07=(2.*a03);
+  a07=(a07/a09);
+  a02=(a02*a07);
+  if (res[1]!=0) res[1][11]=a02;
+  a02=(2.*a03);
+  a02=(a02/a05);
+  if (res[1]!=0) res[1][12]=a02;
+  if (res[1]!=0) res[1][13]=a06;
+  if (res[1]!=0) res[1][14]=a06;
+  if (res[1]!=0) res[1][15]=a06;
+  a03=(2.*a03);
+  a03=(a03/a05);
+  if (res[1]!=0) res[1][16]=a03;
+  if (res[1]!=0) res[1][17]=a06;
   return 0;
 }
 
@@ -171,7 +212,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* acouman_gradient_sparsity_in(casadi_int i
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
-    case 2: return casadi_s2;
+    case 2: return casadi_s1;
     case 3: return casadi_s2;
     default: return 0;
   }
@@ -179,8 +220,8 @@ CASADI_SYMBOL_EXPORT const casadi_int* acouman_gradient_sparsity_in(casadi_int i
 
 CASADI_SYMBOL_EXPORT const casadi_int* acouman_gradient_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s1;
-    case 1: return casadi_s3;
+    case 0: return casadi_s3;
+    case 1: return casadi_s4;
     default: return 0;
   }
 }

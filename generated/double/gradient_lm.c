@@ -1,5 +1,5 @@
 /* acouman generated code: Levenberg-Marquardt with the kernel trick for criterion `gradient`.
- * Do not edit; run `acouman codegen`. Problem hash 12b4d7aee8a2d7d1377babe9c6975c9186e844d4fbf907c509b4da1e267a3043. */
+ * Do not edit; run `acouman codegen`. Problem hash ddaf72bf43a5005d1918e149d518171e743f4a2c72f8260df6197903f52b38cf. */
 #define _GNU_SOURCE /* sincos */
 #include <math.h>
 #include <string.h>
@@ -8,8 +8,8 @@
 
 #define NF 3
 #define NT 2
-#define NO 1
-#define NR 2
+#define NO 2
+#define NR 3
 #define FN acouman_gradient
 #define SZ_ARG acouman_gradient_SZ_ARG
 #define SZ_RES acouman_gradient_SZ_RES
