@@ -269,3 +269,34 @@ def _compiled_efficiency(array: TransducerArray, criterion: str = "local_max", n
             "time_per_iteration_s": slope, "gflops": flops / slope / 1e9,
             "fixed_cost_s": times[0], "dgemm_gflops_one_core": peak,
             "fraction_of_dgemm": flops / slope / 1e9 / peak if peak == peak else None}
+
+
+def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, objects: int = 3,
+                  trajectory: str = "infinity", period: float = 20.0, modes: Sequence[str] = ("amplitude", "gradient"),
+                  out_root: str | None = None, controller: dict | None = None) -> dict[str, Any]:
+    """Issue targets for spheres: tracking, spacing, speed and amplitude safety per mode and seed."""
+    import tempfile
+    from pathlib import Path
+
+    from .runtime.simulate import load_run_config, simulate_spheres
+
+    root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-spheres-"))
+    runs = []
+    for mode in modes:
+        for seed in seeds:
+            cfg = load_run_config(None, objects=objects, trajectory=trajectory, period=period, mode=mode,
+                                  duration=duration, seed=seed)
+            if controller:
+                cfg.controller = dict(controller)
+            s = simulate_spheres(cfg, root / f"{mode}-{seed}")
+            runs.append({"mode": mode, "seed": seed, "rms_error_mm": s["rms_error_mm"],
+                         "max_error_mm": s["max_error_mm"], "min_distance_mm": s["min_distance_mm"],
+                         "realtime_factor": s["realtime_factor"], "compute_ms_p50": s["compute_ms_p50"],
+                         "compute_ms_p99": s["compute_ms_p99"], "overruns": s["overruns"],
+                         "max_commanded_amplitude_pa": s.get("max_commanded_amplitude_pa"),
+                         "field_match_fraction": s.get("field_match_fraction"),
+                         "backend": "see log", "log": s["log"]})
+    return {"benchmark": "spheres", "machine": machine_info(),
+            "settings": {"objects": objects, "trajectory": trajectory, "period": period, "duration": duration,
+                         "seeds": list(seeds), "controller": controller or "thesis defaults"},
+            "runs": runs}

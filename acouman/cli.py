@@ -234,6 +234,111 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_sphere_summary(s: dict[str, Any]) -> None:
+    print(f"{s['mode']} control, {s['trajectory']['name']}, {s['objects']} ball(s), {s['periods']} periods "
+          f"({'complete' if s['complete'] else 'interrupted'})")
+    print(f"{'ball':>4}  {'RMS error (mm)':>14}  {'max error (mm)':>14}")
+    for i, (r, m) in enumerate(zip(s["rms_error_mm"], s["max_error_mm"])):
+        print(f"{i + 1:>4}  {r:14.2f}  {m:14.2f}")
+    if s.get("min_distance_mm") is not None:
+        print(f"closest approach of two balls: {s['min_distance_mm']:.1f} mm")
+    if s.get("max_commanded_amplitude_pa") is not None:
+        print(f"largest commanded amplitude {s['max_commanded_amplitude_pa']:.0f} Pa (cap {s['amplitude_cap_pa']:.0f}); "
+              f"field within 5 % of the command in {100 * s['field_match_fraction']:.1f} % of periods")
+    print(f"compute per period: median {s['compute_ms_p50']:.2f} ms, 99th percentile {s['compute_ms_p99']:.2f} ms, "
+          f"{s['overruns']} overrun(s); {s['realtime_factor']:.1f}x faster than real time")
+    if s.get("n_messages"):
+        print(f"{s['n_messages']} period(s) kept their last phases (see summary.json)")
+    print(f"log: {s['log']}")
+
+
+def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Path | None = None,
+                 progress: bool = False):
+    from .runtime.simulate import default_run_dir, load_run_config, simulate_spheres
+
+    cfg = load_run_config(args.config, objects=args.objects, trajectory=args.trajectory, period=args.period,
+                          mode=mode or args.mode, duration=args.duration, seed=args.seed, backend=args.backend)
+    out = out_dir or (Path(args.out) if args.out else default_run_dir(f"spheres-{cfg.mode}"))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(round(cfg.duration / 0.04)), desc=f"{cfg.mode} control", unit="period",
+                   file=sys.stderr, leave=False)
+    try:
+        summary = simulate_spheres(cfg, out, progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    return summary, out
+
+
+def cmd_simulate_spheres(args: argparse.Namespace) -> int:
+    from .runtime.figures import plot_comparison, plot_tracking
+
+    summary, out = _run_spheres(args, progress=not args.json)
+    plot_tracking(out / "log.npz", out / "tracking.png")
+    if args.plot:
+        other = "gradient" if summary["mode"] == "amplitude" else "amplitude"
+        s2, out2 = _run_spheres(args, mode=other, out_dir=out / other, progress=not args.json)
+        logs = {summary["mode"]: out / "log.npz", other: out2 / "log.npz"}
+        plot_comparison(dict(sorted(logs.items())), out / "comparison.png")
+        summary["comparison"] = {"figure": str(out / "comparison.png"), other: s2}
+        (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        _print_sphere_summary(summary)
+        if args.plot:
+            print(f"{other} control on the same case: RMS error (mm) "
+                  + ", ".join(f"{v:.2f}" for v in summary["comparison"][other]["rms_error_mm"]))
+            print(f"wrote {out / 'tracking.png'} and {out / 'comparison.png'}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .runtime.figures import animate_run, plot_tracking
+    from .runtime.simulate import default_run_dir
+
+    ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
+                            duration=args.duration, seed=args.seed, backend=args.backend, out=None)
+    out = Path(args.out) if args.out else default_run_dir("demo")
+    print(f"acouman demo: three balls on the Infinity trajectory (40 mm, T = 20 s) for {args.duration:g} s "
+          "on the simulated rig", file=sys.stderr)
+    summary, out = _run_spheres(ns, out_dir=out, progress=True)
+    plot_tracking(out / "log.npz", out / "tracking.png", title="acouman demo: amplitude control, Infinity, 3 balls")
+    frames = animate_run(out / "log.npz", out / "animation.gif")
+    summary["figures"] = {"tracking": str(out / "tracking.png"), "animation": str(out / "animation.gif"),
+                          "animation_frames": frames}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    _print_sphere_summary(summary)
+    print(f"wrote {out}/: log.npz, tracking.png, animation.gif, summary.json")
+    return 0
+
+
+def cmd_bench_spheres(args: argparse.Namespace) -> int:
+    from .bench import bench_spheres
+
+    ctrl = {}
+    for item in args.controller or []:
+        if "=" not in item:
+            raise InputError(f"--controller {item!r}: expected NAME=VALUE")
+        k, v = item.split("=", 1)
+        ctrl[k] = _float(v, f"--controller {item!r}")
+    res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+    print(f"{'mode':10s} {'seed':>4s} {'RMS error per ball (mm)':>26s} {'min dist':>9s} {'x real time':>11s} "
+          f"{'max cmd Pa':>10s} {'field 5 %':>9s}")
+    for r in res["runs"]:
+        rms = ", ".join(f"{v:.2f}" for v in r["rms_error_mm"])
+        cmd = "" if r["max_commanded_amplitude_pa"] is None else f"{r['max_commanded_amplitude_pa']:.0f}"
+        fm = "" if r["field_match_fraction"] is None else f"{100 * r['field_match_fraction']:.1f} %"
+        print(f"{r['mode']:10s} {r['seed']:4d} {rms:>26s} {r['min_distance_mm']:9.1f} {r['realtime_factor']:11.1f} "
+              f"{cmd:>10s} {fm:>9s}")
+    return 0
+
+
 def _add_problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--criterion", default="local_max", help="registered criterion (default local_max)")
     p.add_argument("--point", action="append", metavar="X,Y,Z:TARGET",
@@ -281,6 +386,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_criteria)
 
+    sim = sub.add_parser("simulate", help="closed-loop runs on the simulated rig")
+    ssub = sim.add_subparsers(dest="simulate_command", parser_class=_Parser)
+    p = ssub.add_parser("spheres", help="floating balls (thesis chapter 4)")
+    p.add_argument("--objects", type=int, default=None, help="number of balls (default 3)")
+    p.add_argument("--trajectory", default=None, choices=["infinity", "double-link", "hold", "switch"])
+    p.add_argument("--period", type=float, default=None, help="trajectory period T, s")
+    p.add_argument("--mode", default=None, choices=["amplitude", "gradient"])
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 60)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--config", metavar="FILE.toml", help="[run], [plant], [camera], [controller] settings")
+    p.add_argument("--backend", default=None, choices=["auto", "numpy", "c", "c-float"])
+    p.add_argument("--out", help="run folder (default runs/<timestamp>-spheres-<mode>/)")
+    p.add_argument("--plot", action="store_true", help="also run the other mode and write figure 4.7a-b")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate_spheres)
+
+    p = sub.add_parser("demo", help="three balls on the Infinity trajectory on the simulated rig")
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
+    p.add_argument("--out", help="run folder (default runs/<timestamp>-demo/)")
+    p.set_defaults(func=cmd_demo)
+
     p = sub.add_parser("codegen", help="generate, compile and check C code for the registered problems")
     p.add_argument("--out", help="output folder (default: generated/ of the checkout, or $ACOUMAN_GENERATED)")
     p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
@@ -305,6 +433,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench_field)
+    p = bsub.add_parser("spheres", help="issue targets for spheres: 3 balls on Infinity, both modes")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--controller", action="append", metavar="NAME=VALUE",
+                   help="controller setting, e.g. g=9.4e-5 for an identified gain")
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_bench_spheres)
     return parser
 
 
@@ -341,8 +476,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"acouman: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("acouman: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        why = f" ({exc})" if str(exc) else ""
+        print(f"acouman: interrupted{why}; outputs are off and logs are written up to the interruption",
+              file=sys.stderr)
         return 130
     except Exception as exc:  # a bug: still one line, with the way to see more
         if args.debug:

@@ -49,8 +49,10 @@ FEATURES: tuple[str, ...] = ("p", "px", "py", "pz", "pxx", "pyy", "pzz", "pxy", 
 _SECOND_PAIRS: tuple[tuple[int, int], ...] = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 _FEATURE_ORDER = {name: (0 if i == 0 else 1 if i < 4 else 2) for i, name in enumerate(FEATURES)}
 
-# Below this value of s = k a sin(theta) the Bessel ratios use their Taylor series.
-_SMALL_S = 1e-3
+# Below this value of s = k a sin(theta) the Bessel ratios use their Taylor series; above it
+# J2 and J3 come from J0 and J1 by the recurrence J_{n+1} = (2n/s) J_n - J_{n-1} (scipy's
+# general-order jv costs ten times more), whose cancellation error at s = 0.05 is about 1e-12.
+_SMALL_S = 0.05
 
 
 def as_points(points: Iterable[Sequence[float]] | np.ndarray) -> np.ndarray:
@@ -71,13 +73,21 @@ def _bessel_ratios(s: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, n
     small = s < _SMALL_S
     ss = np.where(small, 1.0, s)
     s2 = s * s
-    r1 = np.where(small, 0.5 - s2 / 16.0 + s2 * s2 / 384.0, special.j1(ss) / ss)
+    j1 = special.j1(ss)
+    r1 = np.where(small, 0.5 - s2 / 16.0 + s2 * s2 / 384.0 - s2**3 / 18432.0, j1 / ss)
     if order < 1:
         return r1, np.zeros_like(s), np.zeros_like(s)
-    r2 = np.where(small, 1.0 / 8.0 - s2 / 96.0 + s2 * s2 / 3072.0, special.jv(2, ss) / ss**2)
+    j2 = 2.0 * j1 / ss - special.j0(ss)
+    r2 = np.where(small, 1.0 / 8.0 - s2 / 96.0 + s2 * s2 / 3072.0 - s2**3 / 184320.0, j2 / ss**2)
     if order < 2:
         return r1, r2, np.zeros_like(s)
-    r3 = np.where(small, 1.0 / 48.0 - s2 / 768.0, special.jv(3, ss) / ss**3)
+    # J3 loses more to cancellation: its series holds up to s = 0.5 (error below 1e-16 there)
+    small3 = s < 0.5
+    s3 = np.where(small3, 1.0, s)
+    j3 = 4.0 * (2.0 * special.j1(s3) / s3 - special.j0(s3)) / s3 - special.j1(s3)
+    series3 = 1.0 / 48.0 - s2 / 768.0 + s2**2 / 30720.0 - s2**3 / 2211840.0 + s2**4 / 247726080.0 \
+        - s2**5 / 39636172800.0
+    r3 = np.where(small3, series3, j3 / s3**3)
     return r1, r2, r3
 
 
@@ -210,16 +220,16 @@ def propagators(
     const = array.constants
     k = const.wavenumber
     ka = k * const.radius
-    r = pts[:, None, :] - array.positions[None, :, :]  # (K, N, 3)
-    d2 = np.einsum("kni,kni->kn", r, r)
+    # per-component (K, N) arrays: no (K, N, 3) temporaries on the hot path
+    r = [pts[:, i, None] - array.positions[None, :, i] for i in range(3)]
+    nrm = [array.normals[None, :, i] for i in range(3)]
+    d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
     if np.any(d2 < (1e-6) ** 2):
         raise InputError("a field point coincides with a transducer")
     d = np.sqrt(d2)
-    nrm = array.normals[None, :, :]  # (1, N, 3)
-    c = np.einsum("kni,ni->kn", r, array.normals)
+    c = r[0] * nrm[0] + r[1] * nrm[1] + r[2] * nrm[2]
     cos2 = np.minimum(c * c / d2, 1.0)
-    sigma = 1.0 - cos2
-    sin_t = np.sqrt(sigma)
+    sin_t = np.sqrt(1.0 - cos2)
     if model == "exact":
         D, Ds, Dss = directivity(sin_t, ka, order)
     elif model == "table":
@@ -227,31 +237,37 @@ def propagators(
     else:
         raise InputError(f"unknown directivity model {model!r}; use 'exact' or 'table'")
     live = (c > 0.0) & array.enabled[None, :]
-    g = np.exp(1j * k * d) / d
-    g = np.where(live, g, 0.0)
+    inv_d = np.where(live, 1.0 / d, 0.0)
+    kd = k * d
+    g = (np.cos(kd) + 1j * np.sin(kd)) * inv_d  # exp(j k d) / d, zero where not live
     P0 = const.P0
-    m = P0 * D * g
+    pg = P0 * g
+    m = pg * D
     if order == 0:
         return Propagators(m)
 
-    inv_d = 1.0 / d
-    g1 = g * (1j * k - inv_d)  # dg/dd
-    rhat = r * inv_d[..., None]
-    grad_sigma = (2.0 * c / d2)[..., None] * (c[..., None] * r / d2[..., None] - nrm)
-    grad_g = g1[..., None] * rhat
-    dm = P0 * ((Ds * g)[..., None] * grad_sigma + D[..., None] * grad_g)  # (K, N, 3)
-    dm = np.moveaxis(dm, 2, 1)
+    # dM/da = P0 g [Ds dsigma/da + D (j k - 1/d) r_a / d]
+    w = 2.0 * c / d2
+    grad_sigma = [w * (c * r[i] / d2 - nrm[i]) for i in range(3)]
+    rhat = [r[i] * inv_d for i in range(3)]
+    dm = np.empty((pts.shape[0], 3, array.n), dtype=complex)
+    for i in range(3):
+        re = Ds * grad_sigma[i] - D * inv_d * rhat[i]
+        im = k * D * rhat[i]
+        dm[:, i] = pg * (re + 1j * im)
     if order == 1:
         return Propagators(m, dm)
 
+    g1 = g * (1j * k - inv_d)  # dg/dd
     g2 = g * ((1j * k - inv_d) ** 2 + inv_d**2)  # d2g/dd2
+    grad_g = [g1 * rhat[i] for i in range(3)]
     d4 = d2 * d2
     d6 = d4 * d2
     d2m = np.empty((pts.shape[0], 6, array.n), dtype=complex)
     for idx, (a, b) in enumerate(_SECOND_PAIRS):
         delta = 1.0 if a == b else 0.0
-        ra, rb = r[..., a], r[..., b]
-        na, nb = nrm[..., a], nrm[..., b]
+        ra, rb = r[a], r[b]
+        na, nb = nrm[a], nrm[b]
         h_sigma = (
             -2.0 * na * nb / d2
             + 4.0 * c * (na * rb + ra * nb) / d4
@@ -259,8 +275,8 @@ def propagators(
             - 8.0 * c * c * ra * rb / d6
         )
         h_g = g2 * ra * rb / d2 + g1 * (delta - ra * rb / d2) * inv_d
-        gs_a, gs_b = grad_sigma[..., a], grad_sigma[..., b]
-        gg_a, gg_b = grad_g[..., a], grad_g[..., b]
+        gs_a, gs_b = grad_sigma[a], grad_sigma[b]
+        gg_a, gg_b = grad_g[a], grad_g[b]
         d2m[:, idx] = P0 * (
             Dss * g * gs_a * gs_b + Ds * g * h_sigma + Ds * (gs_a * gg_b + gg_a * gs_b) + D * h_g
         )

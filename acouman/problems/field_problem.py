@@ -14,7 +14,7 @@ from scipy.optimize import brentq
 
 from ..array import AMPLITUDE_CAP, GRADIENT_CAP, TransducerArray
 from ..errors import AmplitudeCapError, CriterionDefinitionError, InputError, UnreachableTargetError
-from ..field import DirectivityModel, as_points, feature_rows, focus_phases, propagators
+from ..field import _FEATURE_ORDER, DirectivityModel, as_points, focus_phases, propagators
 from .registry import Criterion, get_criterion
 
 __all__ = ["FieldProblem", "MIN_POINT_SPACING", "load_criteria_file"]
@@ -75,10 +75,14 @@ class FieldProblem:
         self.targets = self._targets(targets)
         self.options = self.criterion.option_values(dict(options or {}))
         self.model = model
-        if validate:
-            self._validate()
         K, nf, N = self.n_points, self.criterion.n_features, array.n
-        self.rows = feature_rows(array, self.points, self.criterion.features, model)  # (K, nf, N)
+        order = max(1, max(_FEATURE_ORDER[f] for f in self.criterion.features))
+        prop = propagators(array, self.points, order, model)  # once: validation, features, results
+        if validate:
+            self._validate(prop)
+        self.rows = np.stack([prop.feature(f) for f in self.criterion.features], axis=1)  # (K, nf, N)
+        #: Propagator rows of P, dP/dx, dP/dy (K, 3, N), to report the achieved field.
+        self.field_rows = np.stack([prop.m, prop.dm[:, 0], prop.dm[:, 1]], axis=1)
         self._nr = self.criterion.n_residuals
         self._split = 2 * nf
         if backend == "python":
@@ -130,7 +134,7 @@ class FieldProblem:
             raise InputError("a target value is NaN or infinite")
         return np.array(arr, dtype=float)
 
-    def _validate(self) -> None:
+    def _validate(self, prop) -> None:
         c, pts, K = self.criterion, self.points, self.points.shape[0]
         for i in range(K):
             for j in range(i):
@@ -139,7 +143,6 @@ class FieldProblem:
                         f"points {j} and {i} are {1e3 * np.linalg.norm(pts[i] - pts[j]):.3g} mm apart; "
                         f"control points must be at least {1e3 * MIN_POINT_SPACING:g} mm apart"
                     )
-        prop = propagators(self.array, pts, order=1, model=self.model)
         reach_amp = np.abs(prop.m).sum(axis=1)  # the best any phases can do: one focus
         reach_grad = 2.0 * reach_amp * np.abs(prop.dm[:, :2]).sum(axis=2).max(axis=1)
         kinds = [t.kind for t in c.targets]

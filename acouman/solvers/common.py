@@ -6,7 +6,6 @@ import numpy as np
 
 from ..array import AMPLITUDE_CAP
 from ..errors import InputError
-from ..field import field_values
 from ..phases import degrees_to_phases, duties, quantise_phases, wrap
 from ..problems.field_problem import FieldProblem
 from .result import FieldSolution
@@ -51,10 +50,16 @@ def make_solution(
     phi = wrap(phases)
     r = problem.residual(phi) if residual is None else residual
     deg = quantise_phases(phi)
-    fv = field_values(arr, problem.points, phi, order=1, model=problem.model)
-    fq = field_values(arr, problem.points, degrees_to_phases(deg), order=1, model=problem.model)
+    rows = problem.field_rows  # (K, 3, N): P, dP/dx, dP/dy
+
+    def achieved(ph: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f = rows @ np.exp(1j * ph)  # (K, 3)
+        grad = 2.0 * np.real(np.conj(f[:, :1]) * f[:, 1:])
+        return np.abs(f[:, 0]), grad
+
+    amps, grads = achieved(phi)
+    amps_q, grads_q = achieved(degrees_to_phases(deg))
     warn = list(warnings or [])
-    amps = fv.amplitude
     for i in np.flatnonzero(amps > AMPLITUDE_CAP * (1.0 + CAP_SLACK)):
         warn.append(
             f"achieved amplitude {amps[i]:.0f} Pa at point {i} exceeds the {AMPLITUDE_CAP:g} Pa cap"
@@ -71,9 +76,9 @@ def make_solution(
         points=problem.points.copy(),
         targets=problem.target_dict(),
         amplitudes=amps,
-        gradients=fv.grad_abs2[:, :2],
-        amplitudes_quantised=fq.amplitude,
-        gradients_quantised=fq.grad_abs2[:, :2],
+        gradients=grads,
+        amplitudes_quantised=amps_q,
+        gradients_quantised=grads_q,
         cost=0.5 * float(r @ r),
         max_residual=float(np.abs(r).max()) if r.size else 0.0,
         iterations=int(iterations),

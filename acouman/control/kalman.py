@@ -1,0 +1,105 @@
+"""The Kalman predictor that compensates the two-period measurement delay (thesis 4.2.1, 4.8)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from ..errors import ConfigError
+from .models import AxisModel
+
+__all__ = ["steady_state_gain", "DelayedKalmanPredictor", "THESIS_W_AMPLITUDE", "THESIS_W_GRADIENT",
+           "THESIS_V"]
+
+# 4.21 in the thesis's units (mm/s, mm): every entry is a product of two mm-based states, so
+# the SI covariance is 1e-6 times the printed one.
+THESIS_W_AMPLITUDE = np.array([[12.0, 0.12], [0.12, 0.00162]]) * 1e-6
+THESIS_W_GRADIENT = np.array([[24.7, 0.247], [0.247, 0.00333]]) * 1e-6
+#: Measurement noise variance, m^2 (4.3.2: 1.17 mm^2).
+THESIS_V = 1.17e-6
+
+
+def steady_state_gain(model: AxisModel, W: np.ndarray, V: float) -> tuple[np.ndarray, np.ndarray]:
+    """Filter gain M and a-priori covariance P of the steady-state Kalman filter.
+
+    ``P`` solves the filter Riccati equation; ``M = P C' (C P C' + V)^-1`` corrects a prior
+    with a measurement.
+    """
+    Ad, _ = model.discrete
+    C = model.C
+    W = np.asarray(W, dtype=float)
+    if W.shape != (2, 2) or not np.allclose(W, W.T) or np.linalg.eigvalsh(W).min() < 0:
+        raise ConfigError("process noise W must be a symmetric positive semi-definite 2x2 matrix")
+    if not (np.isfinite(V) and V > 0):
+        raise ConfigError(f"measurement noise V must be positive, got {V}")
+    P = scipy.linalg.solve_discrete_are(Ad.T, C.T, W, np.array([[V]]))
+    M = P @ C.T / (C @ P @ C.T + V).item()
+    return M[:, 0], P
+
+
+class DelayedKalmanPredictor:
+    """Per-object, per-axis estimator for a measurement ``delay`` periods old.
+
+    Each period: the measurement of ``x(t - delay)`` corrects the delayed estimate, which is
+    then propagated ``delay`` periods with the inputs already applied:
+    ``x(t) = A^2 x(t-2) + A B u(t-2) + B u(t-1)`` for delay 2 (4.8). A missing measurement
+    (NaN) skips the correction.
+
+    Parameters
+    ----------
+    model : AxisModel
+    W, V : process and measurement noise covariances (SI)
+    n_objects : int
+    delay : int
+        Measurement delay in periods (2 on the rig).
+    """
+
+    def __init__(self, model: AxisModel, W: np.ndarray, V: float, n_objects: int, delay: int = 2) -> None:
+        if delay < 0:
+            raise ConfigError("delay must be >= 0")
+        self.model = model
+        self.delay = int(delay)
+        self.M, self.P = steady_state_gain(model, W, V)
+        self.Ad, Bd = model.discrete
+        self.Bd = Bd[:, 0]
+        self.n = int(n_objects)
+        # delayed estimates x(t - delay | t - delay) per object and axis: (n, 2 axes, 2 states)
+        self.xd = np.full((self.n, 2, 2), np.nan)
+        # inputs applied in the last ``delay + 1`` periods, newest last: (delay + 1, n, 2)
+        self.u_hist = np.zeros((self.delay + 1, self.n, 2))
+        self.missed = np.zeros(self.n, dtype=int)
+
+    def reset(self, positions: np.ndarray) -> None:
+        """Start at rest at ``positions`` (n, 2)."""
+        self.xd[:, :, 0] = 0.0
+        self.xd[:, :, 1] = positions
+        self.u_hist[:] = 0.0
+        self.missed[:] = 0
+
+    def update(self, measured: np.ndarray) -> np.ndarray:
+        """Take the (delayed) measurement of this period and return current estimates (n, 2, 2).
+
+        The returned array holds ``[v, x]`` per object and axis at the current time.
+        """
+        y = np.asarray(measured, dtype=float).reshape(self.n, 2)
+        A, B = self.Ad, self.Bd
+        # time update of the delayed estimate with the input applied delay+1 periods ago
+        prior = np.einsum("ij,naj->nai", A, self.xd) + self.u_hist[0][:, :, None] * B
+        first = np.isnan(self.xd[:, 0, 1])
+        seen = np.all(np.isfinite(y), axis=1)
+        prior[first & seen] = np.stack([np.zeros_like(y[first & seen]), y[first & seen]], axis=-1)
+        innov = y - prior[:, :, 1]
+        corr = np.where(seen[:, None, None] & ~first[:, None, None], innov[:, :, None] * self.M, 0.0)
+        self.xd = prior + corr
+        self.missed = np.where(seen, 0, self.missed + 1)
+        self.innovation = np.where(seen[:, None], innov, np.nan)
+        # propagate delay periods with the inputs applied since
+        x = self.xd.copy()
+        for k in range(1, self.delay + 1):
+            x = np.einsum("ij,naj->nai", A, x) + self.u_hist[k][:, :, None] * B
+        return x
+
+    def push_input(self, u: np.ndarray) -> None:
+        """Record the input applied this period (n, 2)."""
+        self.u_hist = np.roll(self.u_hist, -1, axis=0)
+        self.u_hist[-1] = np.asarray(u, dtype=float).reshape(self.n, 2)

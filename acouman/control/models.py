@@ -1,0 +1,91 @@
+"""Control-oriented models of floating objects (thesis 4.1, 4.3.1, 5.1).
+
+Each axis is a two-state system ``[v, x]`` with ``A = [[-d, 0], [1, 0]]``, ``B = [g, 0]'``,
+``C = [0, 1]`` (4.17), discretised with a zero-order hold. Everything is in SI units: the
+thesis's identified values in mm, kPa and kPa^2/m are converted where they are defined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import control
+import numpy as np
+
+from ..errors import ConfigError
+
+__all__ = [
+    "AxisModel",
+    "SPHERE_AMPLITUDE",
+    "SPHERE_GRADIENT",
+    "CONTROL_PERIOD",
+    "DEAD_ZONE",
+]
+
+#: Control period, s (25 Hz, thesis 4.2).
+CONTROL_PERIOD = 0.040
+#: Amplitude below which a high-pressure point exerts no force, Pa (4.3).
+DEAD_ZONE = 800.0
+
+
+@dataclass(frozen=True)
+class AxisModel:
+    """``v' = -d v + g u``, ``x' = v`` on one axis.
+
+    Parameters
+    ----------
+    d : float
+        Drag rate, 1/s.
+    g : float
+        Input gain, m/s^2 per unit of input (per Pa in amplitude mode, per Pa^2/m in gradient
+        mode).
+    Ts : float
+        Sampling period for the discretisation, s.
+    name : str
+        Label.
+    """
+
+    d: float
+    g: float
+    Ts: float = CONTROL_PERIOD
+    name: str = "axis"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.d) and self.d > 0):
+            raise ConfigError(f"{self.name}: drag d must be positive, got {self.d}")
+        if not (np.isfinite(self.g) and self.g != 0):
+            raise ConfigError(f"{self.name}: gain g must be finite and non-zero, got {self.g}")
+        if not (np.isfinite(self.Ts) and self.Ts > 0):
+            raise ConfigError(f"{self.name}: period Ts must be positive, got {self.Ts}")
+
+    @property
+    def A(self) -> np.ndarray:
+        return np.array([[-self.d, 0.0], [1.0, 0.0]])
+
+    @property
+    def B(self) -> np.ndarray:
+        return np.array([[self.g], [0.0]])
+
+    @property
+    def C(self) -> np.ndarray:
+        return np.array([[0.0, 1.0]])
+
+    @cached_property
+    def discrete(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Ad, Bd) by zero-order hold at ``Ts`` (python-control ``sample_system``)."""
+        sysd = control.sample_system(control.ss(self.A, self.B, self.C, 0.0), self.Ts, method="zoh")
+        return np.asarray(sysd.A), np.asarray(sysd.B)
+
+    def with_params(self, d: float | None = None, g: float | None = None) -> "AxisModel":
+        return AxisModel(self.d if d is None else d, self.g if g is None else g, self.Ts, self.name)
+
+    def as_dict(self) -> dict[str, float | str]:
+        return {"name": self.name, "d": self.d, "g": self.g, "Ts": self.Ts}
+
+
+# Thesis 4.3.1: dp = 2.48 1/s, gp = 134 mm/s^2 per kPa; dg = 2.20 1/s, gg = -0.122 mm/s^2 per kPa^2/m.
+#: Sphere, amplitude fitting (4.5): u = -max(P - 800 Pa, 0) cos(alpha), Pa.
+SPHERE_AMPLITUDE = AxisModel(2.48, 134e-3 / 1e3, name="sphere-amplitude")
+#: Sphere, gradient fitting (4.7): u = d|P|^2/dx at the ball, Pa^2/m.
+SPHERE_GRADIENT = AxisModel(2.20, -0.122e-3 / 1e6, name="sphere-gradient")

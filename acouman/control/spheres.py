@@ -1,0 +1,178 @@
+"""The controller for floating spheres (thesis 4.2): predictor, LQR, collision avoidance,
+two-dimensional saturation and conversion to field targets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z, GRADIENT_CAP
+from ..errors import ConfigError
+from .kalman import THESIS_V, THESIS_W_AMPLITUDE, THESIS_W_GRADIENT, DelayedKalmanPredictor
+from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
+from .models import CONTROL_PERIOD, DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
+
+__all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController", "FieldTargets"]
+
+Mode = Literal["amplitude", "gradient"]
+
+
+def saturate_2d(u: np.ndarray, u_max: float) -> np.ndarray:
+    """Scale each row of ``u`` (n, 2) down to length ``u_max`` where longer (4.13)."""
+    u = np.asarray(u, dtype=float)
+    norm = np.linalg.norm(u, axis=-1, keepdims=True)
+    # the 1e-12 margin keeps the scaled length at or below u_max despite rounding
+    scale = np.where(norm > u_max, u_max * (1 - 1e-12) / np.where(norm > 0, norm, 1.0), 1.0)
+    return u * scale
+
+
+def repulsion(positions: np.ndarray, coefficient: float, active: np.ndarray | None = None) -> np.ndarray:
+    """``c sum_j (x_i - x_j) / d_ij^3`` for every object (4.9); inactive objects neither push nor feel."""
+    p = np.asarray(positions, dtype=float)
+    n = p.shape[0]
+    act = np.ones(n, bool) if active is None else np.asarray(active, bool)
+    diff = p[:, None, :] - p[None, :, :]
+    d = np.linalg.norm(diff, axis=-1)
+    mask = act[:, None] & act[None, :] & ~np.eye(n, dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(mask, 1.0 / np.maximum(d, 1e-6) ** 3, 0.0)
+    return coefficient * np.einsum("ij,ijk->ik", w, np.nan_to_num(diff))
+
+
+@dataclass
+class SphereControllerConfig:
+    """Settings of :class:`SphereController` (SI units).
+
+    Attributes
+    ----------
+    mode : {"amplitude", "gradient"}
+        Amplitude fitting (a high-pressure point beside each ball) or gradient fitting.
+    model : AxisModel, optional
+        Default: the thesis's identified model of the mode.
+    R : float, optional
+        LQR input weight; default from the rule of 4.3.2 (no saturation below 10 mm error).
+    Q : ndarray
+        LQR state weight, default diag(1, 10) in mm units (4.18).
+    W, V : process and measurement noise of the predictor, default 4.21 and 1.17 mm^2.
+    delay : int
+        Measurement delay, periods (2).
+    offset : float
+        Distance R of the high-pressure point from the ball centre, m (4.2).
+    repulsion : float
+        Collision avoidance coefficient as an acceleration: a ball at distance d from another
+        feels ``repulsion / d^2`` m/s^2, m^3/s^2 (4.9).
+    z : float
+        Height of the object plane, m.
+    lost_after : int
+        Periods without a detection after which a ball's field point is released.
+    feedforward : bool
+        Add the model's input for the reference motion, ``(a_ref + d v_ref) / g``, to the LQR
+        feedback. Not in the thesis: without it a ball lags a reference moving at 20 mm/s by
+        about 2 mm (the drag must be balanced by a position error).
+    """
+
+    mode: Mode = "amplitude"
+    model: AxisModel | None = None
+    R: float | None = None
+    Q: np.ndarray = field(default_factory=lambda: THESIS_Q.copy())
+    W: np.ndarray | None = None
+    V: float = THESIS_V
+    delay: int = 2
+    offset: float = 0.004
+    repulsion: float = 2.0e-6
+    z: float = DEFAULT_OBJECT_PLANE_Z
+    lost_after: int = 10
+    feedforward: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("amplitude", "gradient"):
+            raise ConfigError(f"mode must be 'amplitude' or 'gradient', got {self.mode!r}")
+        if self.model is None:
+            self.model = SPHERE_AMPLITUDE if self.mode == "amplitude" else SPHERE_GRADIENT
+        if self.W is None:
+            self.W = THESIS_W_AMPLITUDE if self.mode == "amplitude" else THESIS_W_GRADIENT
+        if not 0 < self.offset < 0.03:
+            raise ConfigError(f"offset of the high-pressure point must be in (0, 30 mm), got {self.offset}")
+        if self.repulsion < 0:
+            raise ConfigError("repulsion must be >= 0")
+        if self.lost_after < 1:
+            raise ConfigError("lost_after must be at least 1 period")
+
+    @property
+    def u_max(self) -> float:
+        """Input bound: 1700 Pa above the dead zone (4.11) or the gradient bound (4.12)."""
+        return AMPLITUDE_CAP - DEAD_ZONE if self.mode == "amplitude" else GRADIENT_CAP
+
+
+@dataclass
+class FieldTargets:
+    """What the controller asks of the field this period.
+
+    ``points`` (m, one row per active ball) and either ``amplitudes`` (Pa, amplitude mode) or
+    ``gradients`` (Pa^2/m, gradient mode); ``objects`` maps rows to ball indices.
+    """
+
+    mode: str
+    points: np.ndarray
+    amplitudes: np.ndarray | None
+    gradients: np.ndarray | None
+    objects: np.ndarray
+    u: np.ndarray  # (n, 2) the saturated inputs of every ball (0 for inactive)
+
+
+class SphereController:
+    """LQR + delayed Kalman predictor + collision avoidance for ``n`` balls."""
+
+    def __init__(self, n_objects: int, config: SphereControllerConfig | None = None) -> None:
+        self.config = cfg = config or SphereControllerConfig()
+        self.n = int(n_objects)
+        if self.n < 1:
+            raise ConfigError("at least one object is needed")
+        R = cfg.R if cfg.R is not None else r_for_no_saturation(cfg.model, cfg.u_max, 0.010, cfg.Q)
+        self.R = float(R)
+        self.K = dlqr_gain(cfg.model, cfg.Q, self.R)
+        self.predictor = DelayedKalmanPredictor(cfg.model, cfg.W, cfg.V, self.n, cfg.delay)
+        self._direction = np.tile([1.0, 0.0], (self.n, 1))
+        self.estimate = np.full((self.n, 2, 2), np.nan)
+
+    def describe(self) -> dict:
+        c = self.config
+        return {"mode": c.mode, "model": c.model.as_dict(), "R": self.R, "K": self.K.tolist(),
+                "Q": np.asarray(c.Q).tolist(), "W": np.asarray(c.W).tolist(), "V": c.V, "delay": c.delay,
+                "offset": c.offset, "repulsion": c.repulsion, "u_max": c.u_max,
+                "feedforward": c.feedforward}
+
+    def step(self, measured: np.ndarray, reference: np.ndarray, reference_velocity: np.ndarray,
+             reference_acceleration: np.ndarray | None = None) -> FieldTargets:
+        """One period: measurement (n, 2, NaN where missed, ``delay`` periods old), references
+        (n, 2), their velocities and accelerations (n, 2) -> field targets. Records the input
+        for the predictor."""
+        cfg = self.config
+        est = self.predictor.update(measured)  # (n, 2 axes, [v, x])
+        self.estimate = est
+        active = np.isfinite(est[:, 0, 1]) & (self.predictor.missed < cfg.lost_after)
+        xr = np.stack([np.asarray(reference_velocity, float), np.asarray(reference, float)], axis=-1)
+        err = est - xr  # (n, 2, 2)
+        u = -np.einsum("j,naj->na", self.K[0], np.nan_to_num(err))
+        if cfg.feedforward:
+            acc = np.zeros_like(u) if reference_acceleration is None else np.asarray(reference_acceleration, float)
+            u += (acc + cfg.model.d * np.asarray(reference_velocity, float)) / cfg.model.g
+        pos = est[:, :, 1]
+        # collision avoidance: an acceleration, converted to the mode's input by 1/g
+        u += repulsion(np.nan_to_num(pos), cfg.repulsion, active) / cfg.model.g
+        u = saturate_2d(u, cfg.u_max)
+        u[~active] = 0.0
+        self.predictor.push_input(u)
+        idx = np.flatnonzero(active)
+        z = np.full(idx.size, cfg.z)
+        if cfg.mode == "gradient":
+            pts = np.column_stack([pos[idx], z])
+            return FieldTargets("gradient", pts, None, u[idx].copy(), idx, u)
+        mag = np.linalg.norm(u, axis=1)
+        moving = mag > 1e-9
+        self._direction[moving] = -u[moving] / mag[moving, None]  # (4.15): the point sits opposite u
+        pts = np.column_stack([pos[idx] + cfg.offset * self._direction[idx], z])
+        amps = np.minimum(mag[idx] + DEAD_ZONE, AMPLITUDE_CAP)  # (4.16)
+        return FieldTargets("amplitude", pts, amps, None, idx, u)

@@ -1,0 +1,99 @@
+"""Reference trajectories (thesis 4.4 and 5.4): Infinity (4.22), Double link (4.23), hold,
+orbit (5.41), and switching between them (figure 4.7d)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..errors import ConfigError
+
+__all__ = ["Trajectory", "infinity", "double_link", "hold", "switching", "TRAJECTORIES"]
+
+
+@dataclass
+class Trajectory:
+    """Positions (n, 2) in m of ``n`` objects as a function of time, and their velocities."""
+
+    name: str
+    n: int
+    fn: Callable[[float], np.ndarray]
+    params: dict = field(default_factory=dict)
+
+    def __call__(self, t: float) -> np.ndarray:
+        return self.fn(float(t))
+
+    def velocity(self, t: float, h: float = 1e-4) -> np.ndarray:
+        """Central difference of the position, m/s."""
+        return (self.fn(t + h) - self.fn(t - h)) / (2 * h)
+
+    def acceleration(self, t: float, h: float = 1e-3) -> np.ndarray:
+        """Second central difference of the position, m/s^2."""
+        return (self.fn(t + h) - 2 * self.fn(t) + self.fn(t - h)) / (h * h)
+
+
+def _check(n: int, **positive: float) -> None:
+    if n < 1:
+        raise ConfigError("a trajectory needs at least one object")
+    for k, v in positive.items():
+        if not (np.isfinite(v) and v > 0):
+            raise ConfigError(f"trajectory parameter {k} must be positive, got {v}")
+
+
+def infinity(n: int, rx: float = 0.040, ry: float = 0.040, period: float = 20.0) -> Trajectory:
+    """x = rx cos(theta_i), y = ry sin(2 theta_i), theta_i = 2 pi / T (t + i T / n) (4.22)."""
+    _check(n, rx=rx, ry=ry, period=period)
+    i = np.arange(n)
+
+    def fn(t: float) -> np.ndarray:
+        th = 2 * np.pi / period * (t + i * period / n)
+        return np.column_stack([rx * np.cos(th), ry * np.sin(2 * th)])
+
+    return Trajectory("infinity", n, fn, {"rx": rx, "ry": ry, "period": period})
+
+
+def double_link(n: int, r1: float = 0.030, r2: float = 0.020, period: float = 60.0, ratio: float = 3.0) -> Trajectory:
+    """The end of a two-link arm (4.23): link 1 of radius r1 and period T1 = ``period``,
+    link 2 of radius r2 and period T2 = T1 / ``ratio``, object i shifted by i T2 / n."""
+    _check(n, r1=r1, r2=r2, period=period, ratio=ratio)
+    T1, T2 = period, period / ratio
+    i = np.arange(n)
+
+    def fn(t: float) -> np.ndarray:
+        a1 = 2 * np.pi / T1 * t
+        a2 = 2 * np.pi / T2 * (t + i * T2 / n)
+        return np.column_stack([r1 * np.cos(a1) + r2 * np.cos(a2), r1 * np.sin(a1) + r2 * np.sin(a2)])
+
+    return Trajectory("double-link", n, fn, {"r1": r1, "r2": r2, "period": period, "ratio": ratio})
+
+
+def hold(n: int, positions: Sequence[Sequence[float]] | None = None, radius: float = 0.030) -> Trajectory:
+    """Fixed positions; by default a regular polygon of ``radius``."""
+    if positions is None:
+        a = 2 * np.pi * np.arange(n) / n
+        pos = np.column_stack([radius * np.cos(a), radius * np.sin(a)]) if n > 1 else np.zeros((1, 2))
+    else:
+        pos = np.array(positions, float).reshape(n, 2)
+
+    return Trajectory("hold", n, lambda t: pos.copy(), {"positions": pos.tolist()})
+
+
+def switching(parts: Sequence[tuple[float, Trajectory]]) -> Trajectory:
+    """Follow ``parts[k][1]`` from time ``parts[k][0]`` on (figure 4.7d)."""
+    if not parts or parts[0][0] != 0:
+        raise ConfigError("a switching trajectory starts with a part at t = 0")
+    starts = [p[0] for p in parts]
+    if any(b <= a for a, b in zip(starts, starts[1:])):
+        raise ConfigError("switching times must increase")
+    n = parts[0][1].n
+
+    def fn(t: float) -> np.ndarray:
+        k = int(np.searchsorted(starts, t, side="right") - 1)
+        return parts[max(k, 0)][1](t)
+
+    return Trajectory("switching", n, fn, {"parts": [(s, p.name) for s, p in parts]})
+
+
+TRAJECTORIES = {"infinity": infinity, "double-link": double_link, "hold": hold}

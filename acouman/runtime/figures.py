@@ -1,0 +1,141 @@
+"""Figures of sphere runs: tracking in the style of thesis figure 4.7, the amplitude-against-
+gradient comparison (4.7a-b), and an animation of balls and field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..array import TransducerArray
+from ..field import propagators
+from .log import load_log
+
+__all__ = ["plot_tracking", "plot_comparison", "animate_run"]
+
+_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_tracking(log_path: str | Path, out: str | Path, title: str = "") -> None:
+    """Reference (dashed) and true position (solid) in the plane and over time, per ball."""
+    plt = _plt()
+    a, cfg = load_log(log_path)
+    t, ref, tru = a["t"], a["reference"] * 1e3, a["true"] * 1e3
+    K = ref.shape[1]
+    fig = plt.figure(figsize=(11, 5.2), dpi=110)
+    ax0 = fig.add_subplot(1, 2, 1)
+    for i in range(K):
+        c = _COLORS[i % len(_COLORS)]
+        ax0.plot(ref[:, i, 0], ref[:, i, 1], "--", color=c, lw=1)
+        ax0.plot(tru[:, i, 0], tru[:, i, 1], "-", color=c, lw=1.2, label=f"ball {i + 1}")
+    ax0.set_aspect("equal")
+    ax0.set_xlabel("x (mm)")
+    ax0.set_ylabel("y (mm)")
+    ax0.legend(fontsize=8)
+    ax0.set_title("plane: reference dashed, ball solid")
+    for j, lab in enumerate(("x", "y")):
+        ax = fig.add_subplot(2, 2, 2 + 2 * j)
+        for i in range(K):
+            c = _COLORS[i % len(_COLORS)]
+            ax.plot(t, ref[:, i, j], "--", color=c, lw=1)
+            ax.plot(t, tru[:, i, j], "-", color=c, lw=1.1)
+        ax.set_ylabel(f"{lab} (mm)")
+        ax.grid(alpha=0.3)
+    ax.set_xlabel("t (s)")
+    run = cfg.get("run", {})
+    fig.suptitle(title or f"{run.get('mode', '')} control, {cfg.get('trajectory', {}).get('name', '')}, "
+                 f"{K} ball(s)")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def plot_comparison(logs: dict[str, str | Path], out: str | Path, settle: float = 5.0) -> None:
+    """Thesis figure 4.7a-b: distance from the reference over time for each mode, and paths."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), dpi=110)
+    for m, (label, path) in enumerate(logs.items()):
+        a, _ = load_log(path)
+        err = np.linalg.norm(a["true"] - a["reference"], axis=2) * 1e3
+        rms = np.sqrt(np.mean(err[a["t"] >= settle] ** 2))
+        axes[0].plot(a["t"], err.mean(axis=1), label=f"{label} (RMS {rms:.2f} mm)", lw=1.1)
+        tru, ref = a["true"] * 1e3, a["reference"] * 1e3
+        for i in range(tru.shape[1]):
+            axes[1].plot(tru[:, i, 0], tru[:, i, 1], lw=0.9, color=_COLORS[m], alpha=0.8,
+                         label=label if i == 0 else None)
+        if m == 0:
+            for i in range(ref.shape[1]):
+                axes[1].plot(ref[:, i, 0], ref[:, i, 1], "k--", lw=0.8, label="reference" if i == 0 else None)
+    axes[0].set_xlabel("t (s)")
+    axes[0].set_ylabel("mean distance from reference (mm)")
+    axes[0].grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[1].set_aspect("equal")
+    axes[1].set_xlabel("x (mm)")
+    axes[1].set_ylabel("y (mm)")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def animate_run(log_path: str | Path, out: str | Path, array: TransducerArray | None = None,
+                every: int = 10, fps: int = 10, grid: int = 96, half_width: float = 0.06) -> int:
+    """A GIF of |P| in the object plane with the balls, their references and high-pressure points.
+
+    One frame every ``every`` periods; returns the number of frames.
+    """
+    plt = _plt()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    a, cfg = load_log(log_path)
+    array = array or TransducerArray.acouman16()
+    z = float(cfg.get("plant", {}).get("z", 0.075))
+    radius = float(cfg.get("plant", {}).get("radius", 0.005))
+    xs = np.linspace(-half_width, half_width, grid)
+    X, Y = np.meshgrid(xs, xs)
+    pts = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
+    M = propagators(array, pts).m  # (G, N), once
+    frames = list(range(0, len(a["t"]), every))
+    fig, ax = plt.subplots(figsize=(5.6, 4.8), dpi=75)
+    mm = 1e3
+    im = ax.imshow(np.zeros((grid, grid)), origin="lower", cmap="viridis", vmin=0, vmax=2500,
+                   extent=[-half_width * mm, half_width * mm, -half_width * mm, half_width * mm])
+    fig.colorbar(im, ax=ax, label="|P| (Pa)", fraction=0.046)
+    K = a["true"].shape[1]
+    balls = [plt.Circle((0, 0), radius * mm, fill=False, color="white", lw=1.5) for _ in range(K)]
+    for b in balls:
+        ax.add_patch(b)
+    refs, = ax.plot([], [], "x", color="#ff4136", ms=7, mew=2)
+    hp, = ax.plot([], [], ".", color="#ffdc00", ms=6)
+    label = ax.text(0.02, 0.96, "", transform=ax.transAxes, color="white", va="top", fontsize=9)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    fig.tight_layout()
+
+    def draw(k: int):
+        amp = np.abs(M @ np.exp(1j * a["phases"][k])).reshape(grid, grid)
+        im.set_data(amp)
+        for i, b in enumerate(balls):
+            b.center = (a["true"][k, i, 0] * mm, a["true"][k, i, 1] * mm)
+        refs.set_data(a["reference"][k, :, 0] * mm, a["reference"][k, :, 1] * mm)
+        p = a["points"][k]
+        ok = np.isfinite(p[:, 0])
+        hp.set_data(p[ok, 0] * mm, p[ok, 1] * mm)
+        label.set_text(f"t = {a['t'][k]:5.1f} s")
+        return [im, refs, hp, label, *balls]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    anim.save(str(out), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return len(frames)

@@ -1,0 +1,90 @@
+"""Run logs: one self-describing ``.npz`` per run, rewritten atomically during the run so that
+an interrupted run leaves a complete log up to the interruption."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RunLog", "load_log"]
+
+
+class RunLog:
+    """Collects per-period records and writes them to ``path``.
+
+    Parameters
+    ----------
+    path : path
+        The ``.npz`` file.
+    static : dict of arrays
+        Arrays written once (``transducers``...).
+    config : dict
+        The configuration of the run, stored as JSON text under ``config``.
+    flush_every : float
+        Seconds of wall time between rewrites of the file during the run.
+    """
+
+    def __init__(self, path: str | Path, static: dict[str, np.ndarray], config: dict[str, Any],
+                 flush_every: float = 2.0) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.static = {k: np.asarray(v) for k, v in static.items()}
+        self.config = config
+        self.flush_every = float(flush_every)
+        self.records: dict[str, list[np.ndarray]] = {}
+        self._last_flush = time.monotonic()
+        self.complete = False
+
+    def __len__(self) -> int:
+        return len(next(iter(self.records.values()), []))
+
+    def record(self, **values: Any) -> None:
+        """Append one period; every period must give the same keys."""
+        if self.records and set(values) != set(self.records):
+            missing = set(self.records) ^ set(values)
+            raise ValueError(f"log record keys differ from earlier periods: {sorted(missing)}")
+        for k, v in values.items():
+            self.records.setdefault(k, []).append(np.asarray(v))
+        if time.monotonic() - self._last_flush >= self.flush_every:
+            self.flush()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.stack(v) if v else np.zeros(0) for k, v in self.records.items()}
+        out.update(self.static)
+        return out
+
+    def flush(self, complete: bool = False) -> Path:
+        """Write everything recorded so far (atomically: a reader never sees half a file)."""
+        self.complete = complete or self.complete
+        arrays = self.arrays()
+        arrays["config"] = np.array(json.dumps(self.config, default=_jsonable))
+        arrays["complete"] = np.array(self.complete)
+        arrays["periods"] = np.array(len(self))
+        tmp = self.path.with_name(self.path.name + ".tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, self.path)
+        self._last_flush = time.monotonic()
+        return self.path
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Arrays of a run log and its configuration."""
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    config = json.loads(str(arrays.pop("config")))
+    return arrays, config

@@ -1,0 +1,268 @@
+"""The simulated rig: floating balls in a pool, moved by the field the sent phases make, and a
+delayed, noisy camera that sometimes misses a ball.
+
+The plant is physics, not the controller's model: the force on a ball is proportional to the
+mean of -grad |P|^2 over its footprint on the water (the waterline circle of a floating
+polypropylene ball), computed from the field of the phases as sent (whole degrees), with
+linear drag, ball-ball and wall contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from ..array import DEFAULT_OBJECT_PLANE_Z, TransducerArray
+from ..control.models import CONTROL_PERIOD, SPHERE_GRADIENT
+from ..errors import ConfigError
+from ..field import propagators
+
+__all__ = ["PlantConfig", "SpherePlant", "CameraConfig", "SimulatedCamera", "waterline_radius",
+           "calibrate_force_gain"]
+
+
+def waterline_radius(radius: float, density_ratio: float) -> float:
+    """Radius of the waterline circle of a floating sphere of relative density ``density_ratio``."""
+    if not 0 < density_ratio < 1:
+        raise ConfigError("a floating ball needs a density ratio between 0 and 1")
+    # exposed cap of height h = a r holds (1 - density_ratio) of the volume: a^2 (3 - a) = 4 (1 - rho)
+    lo, hi = 0.0, 2.0
+    for _ in range(60):
+        a = 0.5 * (lo + hi)
+        if a * a * (3 - a) < 4 * (1 - density_ratio):
+            lo = a
+        else:
+            hi = a
+    return radius * math.sqrt(max(0.0, 1 - (1 - a) ** 2))
+
+
+@dataclass
+class PlantConfig:
+    """Parameters of the simulated pool and balls (SI units).
+
+    Attributes
+    ----------
+    radius : float
+        Ball radius, m (10 mm polypropylene balls).
+    density_ratio : float
+        Ball density over water density (polypropylene 0.9); sets the footprint.
+    drag : float
+        Linear drag rate, 1/s (the gradient model's identified 2.20).
+    force_gain : float, optional
+        Acceleration per Pa^2/m of footprint-mean gradient, m/s^2 / (Pa^2/m); default calibrated
+        so that commanded gradients act with the gradient model's gain (-0.122 mm/s^2 per kPa^2/m).
+    rim_points : int
+        Quadrature points on the footprint's rim (the mean gradient over a disc is
+        ``(2/r) mean(|P|^2 n)`` on its rim, by the divergence theorem).
+    pool_half_width : float
+        The pool's walls are at +-this, m.
+    substeps : int
+        Integration steps per control period (contacts are resolved at each).
+    z : float
+        Height of the water surface above the array, m.
+    """
+
+    radius: float = 0.005
+    density_ratio: float = 0.9
+    drag: float = SPHERE_GRADIENT.d
+    force_gain: float | None = None
+    rim_points: int = 16
+    pool_half_width: float = 0.060
+    substeps: int = 8
+    z: float = DEFAULT_OBJECT_PLANE_Z
+
+    def __post_init__(self) -> None:
+        if not 0 < self.radius < 0.05:
+            raise ConfigError(f"ball radius must be in (0, 50 mm), got {self.radius}")
+        if self.drag <= 0:
+            raise ConfigError("drag must be positive")
+        if self.rim_points < 8:
+            raise ConfigError("rim_points must be at least 8")
+        if self.pool_half_width <= 2 * self.radius:
+            raise ConfigError("the pool is too small for a ball")
+        if self.substeps < 1:
+            raise ConfigError("substeps must be at least 1")
+        if self.force_gain is not None and not self.force_gain > 0:
+            raise ConfigError("force_gain must be positive")
+
+    @property
+    def footprint(self) -> float:
+        return waterline_radius(self.radius, self.density_ratio)
+
+
+def _rim(n: int) -> np.ndarray:
+    a = 2 * np.pi * (np.arange(n) + 0.5) / n
+    return np.column_stack([np.cos(a), np.sin(a)])
+
+
+def footprint_gradient(array: TransducerArray, phases: np.ndarray, positions: np.ndarray, radius: float,
+                       z: float, rim_points: int = 16) -> np.ndarray:
+    """Mean of grad |P|^2 over discs of ``radius`` centred at ``positions`` (n, 2), Pa^2/m."""
+    pos = np.asarray(positions, float).reshape(-1, 2)
+    nrm = _rim(rim_points)
+    pts = (pos[:, None, :] + radius * nrm[None, :, :]).reshape(-1, 2)
+    pts3 = np.column_stack([pts, np.full(pts.shape[0], z)])
+    p = propagators(array, pts3).m @ np.exp(1j * np.asarray(phases, float))
+    f = (p.real**2 + p.imag**2).reshape(pos.shape[0], rim_points)
+    return (2.0 / radius) * np.einsum("nq,qk->nk", f, nrm) / rim_points
+
+
+@lru_cache(maxsize=16)
+def _calibrated_gain(array_key: tuple, radius: float, z: float, rim_points: int, samples: int) -> float:
+    from ..solvers import solve_lm
+    from ..problems import FieldProblem
+
+    array = _ARRAYS[array_key]
+    rng = np.random.default_rng(4242)
+    num = den = 0.0
+    for _ in range(samples):
+        p = rng.uniform(-0.04, 0.04, 2)
+        mag, th = rng.uniform(1e8, 9e8), rng.uniform(0, 2 * np.pi)
+        g = np.array([mag * np.cos(th), mag * np.sin(th)])
+        sol = solve_lm(FieldProblem("gradient", array, [[p[0], p[1], z]], [g]), backend="numpy")
+        G = footprint_gradient(array, sol.phases, p[None, :], radius, z, rim_points)[0]
+        num += float(G @ g)
+        den += float(G @ G)
+    # least-squares fit of  g_model * g_commanded  =  -force_gain * G
+    return float(-SPHERE_GRADIENT.g * num / den)
+
+
+_ARRAYS: dict[tuple, TransducerArray] = {}
+
+
+def calibrate_force_gain(array: TransducerArray, radius: float, z: float = DEFAULT_OBJECT_PLANE_Z,
+                         rim_points: int = 16, samples: int = 40) -> float:
+    """The plant's force gain that makes commanded gradients act as the gradient model says.
+
+    Solves ``samples`` seeded random gradient-fitting problems, measures the footprint-mean
+    gradient each produces, and fits the gain by least squares (cached per array and radius).
+    """
+    key = (array.name, array.n, float(np.abs(array.positions).sum()), tuple(array.constants.as_dict().values()),
+           int(array.enabled.sum()))
+    _ARRAYS[key] = array
+    return _calibrated_gain(key, float(radius), float(z), int(rim_points), int(samples))
+
+
+class SpherePlant:
+    """Balls on the water: positions and velocities (n, 2), advanced one period at a time."""
+
+    def __init__(self, array: TransducerArray, positions: np.ndarray, config: PlantConfig | None = None) -> None:
+        self.array = array
+        self.config = cfg = config or PlantConfig()
+        self.p = np.array(positions, float).reshape(-1, 2)
+        self.v = np.zeros_like(self.p)
+        self.n = self.p.shape[0]
+        self.footprint = cfg.footprint
+        self.gain = cfg.force_gain if cfg.force_gain is not None else calibrate_force_gain(
+            array, self.footprint, cfg.z, cfg.rim_points)
+        self._resolve_contacts()
+
+    def describe(self) -> dict:
+        d = asdict(self.config)
+        d.update({"footprint_radius": self.footprint, "force_gain": self.gain, "n_balls": self.n})
+        return d
+
+    def acceleration(self, phases: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        G = footprint_gradient(self.array, phases, positions, self.footprint, self.config.z, self.config.rim_points)
+        return -self.gain * G
+
+    def step(self, phases: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
+        """Advance ``Ts`` with the field of ``phases`` (rad, as applied) held constant.
+
+        The field force is evaluated at the start and at the predicted midpoint of the period
+        (second order); drag is integrated exactly; contacts are resolved at every substep.
+        """
+        cfg = self.config
+        d = cfg.drag
+        a0 = self.acceleration(phases, self.p)
+        e = math.exp(-d * Ts / 2)
+        mid = self.p + self.v * (1 - e) / d + a0 * (Ts / 2 - (1 - e) / d) / d
+        a = self.acceleration(phases, mid)
+        h = Ts / cfg.substeps
+        eh = math.exp(-d * h)
+        for _ in range(cfg.substeps):
+            # exact solution of v' = -d v + a over h
+            dp = self.v * (1 - eh) / d + a * (h - (1 - eh) / d) / d
+            self.v = self.v * eh + a * (1 - eh) / d
+            self.p = self.p + dp
+            self._resolve_contacts()
+
+    def step_free(self, Ts: float = CONTROL_PERIOD) -> None:
+        """Advance ``Ts`` with every output off: drag and contacts only."""
+        cfg = self.config
+        h = Ts / cfg.substeps
+        eh = math.exp(-cfg.drag * h)
+        for _ in range(cfg.substeps):
+            self.p = self.p + self.v * (1 - eh) / cfg.drag
+            self.v = self.v * eh
+            self._resolve_contacts()
+
+    def _resolve_contacts(self) -> None:
+        """Keep balls inside the pool and apart: push overlapping pairs apart along their
+        centre line and remove the approaching part of their relative velocity (inelastic)."""
+        r, L = self.config.radius, self.config.pool_half_width - self.config.radius
+        for k in range(2):
+            lo, hi = self.p[:, k] < -L, self.p[:, k] > L
+            self.p[lo, k], self.p[hi, k] = -L, L
+            self.v[lo & (self.v[:, k] < 0), k] = 0.0
+            self.v[hi & (self.v[:, k] > 0), k] = 0.0
+        for _ in range(3):
+            moved = False
+            for i in range(self.n):
+                for j in range(i + 1, self.n):
+                    dvec = self.p[j] - self.p[i]
+                    dist = float(np.hypot(*dvec))
+                    if dist < 2 * r:
+                        nvec = dvec / dist if dist > 1e-12 else np.array([1.0, 0.0])
+                        push = 0.5 * (2 * r - dist) * nvec
+                        self.p[i] -= push
+                        self.p[j] += push
+                        rel = float((self.v[j] - self.v[i]) @ nvec)
+                        if rel < 0:
+                            self.v[i] += 0.5 * rel * nvec
+                            self.v[j] -= 0.5 * rel * nvec
+                        moved = True
+            if not moved:
+                break
+
+
+@dataclass
+class CameraConfig:
+    """The simulated camera: delay in periods, noise variance (m^2) per axis, miss probability."""
+
+    delay: int = 2
+    noise_variance: float = 1.17e-6
+    miss_probability: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.delay < 0:
+            raise ConfigError("camera delay must be >= 0 periods")
+        if self.noise_variance < 0:
+            raise ConfigError("camera noise variance must be >= 0")
+        if not 0 <= self.miss_probability < 1:
+            raise ConfigError("miss_probability must be in [0, 1)")
+
+
+class SimulatedCamera:
+    """Reports the true positions of ``delay`` periods ago with noise; NaN for a miss."""
+
+    def __init__(self, n: int, config: CameraConfig | None = None, rng: np.random.Generator | None = None) -> None:
+        self.config = config or CameraConfig()
+        self.rng = rng or np.random.default_rng()
+        self.n = n
+        self._buffer: list[np.ndarray] = []
+
+    def observe(self, true_positions: np.ndarray) -> np.ndarray:
+        """Take this period's true positions; return the measurement available now (n, 2)."""
+        cfg = self.config
+        self._buffer.append(np.array(true_positions, float).reshape(self.n, 2))
+        if len(self._buffer) <= cfg.delay:
+            return np.full((self.n, 2), np.nan)
+        seen = self._buffer.pop(0)
+        y = seen + self.rng.normal(0.0, math.sqrt(cfg.noise_variance), seen.shape)
+        miss = self.rng.random(self.n) < cfg.miss_probability
+        y[miss] = np.nan
+        return y

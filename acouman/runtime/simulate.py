@@ -1,0 +1,267 @@
+"""Simulated runs of the sphere loop (``acouman simulate spheres``, ``acouman demo``)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..array import AMPLITUDE_CAP, TransducerArray
+from ..control.models import CONTROL_PERIOD, SPHERE_AMPLITUDE, SPHERE_GRADIENT
+from ..control.spheres import SphereController, SphereControllerConfig
+from ..control.trajectories import Trajectory, double_link, hold, infinity, switching
+from ..errors import ConfigError
+from ..field import propagators
+from ..shaping import FieldShaper
+from .log import RunLog, load_log
+from .loop import SphereLoop
+from .sim import CameraConfig, PlantConfig, SimulatedCamera, SpherePlant
+
+__all__ = ["SimulatedRig", "SphereRunConfig", "simulate_spheres", "summarise", "load_run_config", "make_trajectory"]
+
+
+class SimulatedRig:
+    """The edges of the loop in simulation: a camera on a plant that feels the applied field."""
+
+    def __init__(self, plant: SpherePlant, camera: SimulatedCamera) -> None:
+        self.plant = plant
+        self.camera = camera
+        self.applied = np.zeros(plant.array.n)
+        self.duties = np.zeros(plant.array.n, dtype=int)  # power-up: every output off
+        self.switched_off = False
+
+    def measure(self) -> np.ndarray:
+        return self.camera.observe(self.plant.p)
+
+    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
+        self.applied = np.radians(np.asarray(phases_deg, float))
+        self.duties = np.asarray(duties).copy()
+        self.switched_off = False
+        return True
+
+    def advance(self, period: float) -> None:
+        if np.any(self.duties > 0):
+            on = self.duties > 0
+            if on.all():
+                self.plant.step(self.applied, period)
+            else:  # channels with duty 0 do not radiate
+                arr = self.plant.array
+                self.plant.array = arr.with_enabled(arr.enabled & on)
+                try:
+                    self.plant.step(self.applied, period)
+                finally:
+                    self.plant.array = arr
+        else:
+            self.plant.step_free(period)
+
+    def truth(self) -> np.ndarray:
+        return self.plant.p.copy()
+
+    def off(self) -> None:
+        self.duties = np.zeros_like(self.duties)
+        self.switched_off = True
+
+
+def make_trajectory(name: str, n: int, period: float | None = None) -> Trajectory:
+    """A named reference: ``infinity`` (T default 20 s), ``double-link`` (T1 default 60 s),
+    ``hold``, or ``switch`` (Infinity, then Double link after half... see figure 4.7d)."""
+    if name == "infinity":
+        return infinity(n, period=period or 20.0)
+    if name == "double-link":
+        return double_link(n, period=period or 60.0)
+    if name == "hold":
+        return hold(n)
+    if name == "switch":
+        T = period or 20.0
+        return switching([(0.0, infinity(n, period=T)), (2 * T, double_link(n, period=3 * T))])
+    raise ConfigError(f"unknown trajectory {name!r}; choose infinity, double-link, hold or switch")
+
+
+@dataclass
+class SphereRunConfig:
+    """Everything a simulated sphere run needs; built from CLI options and an optional TOML file."""
+
+    objects: int = 3
+    trajectory: str = "infinity"
+    period: float | None = None
+    mode: str = "amplitude"
+    duration: float = 60.0
+    seed: int = 0
+    backend: str = "auto"
+    criterion: str | None = None
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    controller: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.objects <= 8:
+            raise ConfigError(f"objects must be between 1 and 8, got {self.objects}")
+        if not self.duration > 0:
+            raise ConfigError("duration must be positive")
+        if self.mode not in ("amplitude", "gradient"):
+            raise ConfigError(f"mode must be amplitude or gradient, got {self.mode!r}")
+        if self.period is not None and not self.period > 0:
+            raise ConfigError("period must be positive")
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        return d
+
+
+def _dataclass_from(cls, table: dict[str, Any], where: str):
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+    try:
+        return cls(**table)
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def load_run_config(path: str | Path | None, **overrides: Any) -> SphereRunConfig:
+    """Read a TOML file ([run], [plant], [camera], [controller] tables), apply CLI overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {str(p)!r} does not exist")
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - {"run", "plant", "camera", "controller"})
+    if unknown:
+        raise ConfigError(f"config: unknown table(s) {', '.join(unknown)}; use run, plant, camera, controller")
+    run = dict(data.get("run", {}))
+    run.update({k: v for k, v in overrides.items() if v is not None})
+    plant = _dataclass_from(PlantConfig, data.get("plant", {}), "[plant]")
+    camera = _dataclass_from(CameraConfig, data.get("camera", {}), "[camera]")
+    controller = dict(data.get("controller", {}))
+    allowed = {"R", "V", "delay", "offset", "repulsion", "lost_after", "feedforward", "d", "g"}
+    bad = sorted(set(controller) - allowed)
+    if bad:
+        raise ConfigError(f"[controller]: unknown key(s) {', '.join(bad)}; known: {', '.join(sorted(allowed))}")
+    return _dataclass_from(SphereRunConfig, {**run, "plant": plant, "camera": camera, "controller": controller},
+                           "[run]")
+
+
+def start_positions(traj: Trajectory, rng: np.random.Generator) -> np.ndarray:
+    """The reference at t = 0 plus up to 3 mm of scatter."""
+    return traj(0.0) + rng.uniform(-0.003, 0.003, (traj.n, 2))
+
+
+def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: TransducerArray | None = None,
+                     progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run the sphere loop on the simulated rig; write ``log.npz`` into ``out_dir``; return the summary."""
+    array = array or TransducerArray.acouman16()
+    rng = np.random.default_rng(cfg.seed)
+    traj = make_trajectory(cfg.trajectory, cfg.objects, cfg.period)
+    plant = SpherePlant(array, start_positions(traj, rng), cfg.plant)
+    camera = SimulatedCamera(cfg.objects, cfg.camera, rng)
+    ctrl = dict(cfg.controller)
+    base = SPHERE_AMPLITUDE if cfg.mode == "amplitude" else SPHERE_GRADIENT
+    if "d" in ctrl or "g" in ctrl:  # identified parameters of the rig replace the thesis's
+        ctrl["model"] = base.with_params(ctrl.pop("d", None), ctrl.pop("g", None))
+    ctrl_cfg = SphereControllerConfig(mode=cfg.mode, **ctrl)
+    controller = SphereController(cfg.objects, ctrl_cfg)
+    criteria = {"amplitude": "local_max", "gradient": "gradient"}
+    if cfg.criterion:
+        criteria[cfg.mode] = cfg.criterion
+    shaper = FieldShaper(array, criteria, backend=cfg.backend)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config = {"run": cfg.as_dict(), "plant": plant.describe(), "controller": controller.describe(),
+              "trajectory": {"name": traj.name, **traj.params}, "array": array.describe(),
+              "criteria": criteria, "period": CONTROL_PERIOD}
+    log = RunLog(out / "log.npz", {"transducers": array.positions}, config)
+    rig = SimulatedRig(plant, camera)
+    loop = SphereLoop(controller, shaper, traj, rig, log, CONTROL_PERIOD)
+    periods = int(round(cfg.duration / CONTROL_PERIOD))
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):  # turn SIGTERM into an exception so that the finally clauses run
+        raise KeyboardInterrupt("SIGTERM")
+
+    signal.signal(signal.SIGTERM, on_term)
+    t0 = time.perf_counter()
+    try:
+        loop.run(periods, progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    wall = time.perf_counter() - t0
+    summary = summarise(out / "log.npz", array)
+    summary.update(loop.stats.percentiles())
+    summary.update({"overruns": loop.stats.overruns, "realtime_factor": cfg.duration / wall,
+                    "wall_time_s": wall, "plant": plant.describe(), "log": str(out / "log.npz"),
+                    "messages": loop.messages[:20], "n_messages": len(loop.messages)})
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    return summary
+
+
+def achieved_amplitudes(arrays: dict[str, np.ndarray], array: TransducerArray) -> np.ndarray:
+    """|P| that the logged phases make at the logged commanded points (T, K); NaN where none."""
+    pts = arrays["points"]
+    T, K, _ = pts.shape
+    out = np.full((T, K), np.nan)
+    u = np.exp(1j * arrays["phases"])
+    for k in range(T):
+        ok = np.all(np.isfinite(pts[k]), axis=1)
+        if ok.any():
+            out[k, ok] = np.abs(propagators(array, pts[k, ok]).m @ u[k])
+    return out
+
+
+def summarise(log_path: str | Path, array: TransducerArray | None = None, settle: float = 5.0) -> dict[str, Any]:
+    """Tracking and safety figures of a sphere run from its log alone."""
+    arrays, config = load_log(log_path)
+    array = array or TransducerArray.acouman16()
+    t = arrays["t"]
+    late = t >= settle
+    err = np.linalg.norm(arrays["true"] - arrays["reference"], axis=2) * 1e3  # (T, K) mm
+    true = arrays["true"]
+    K = true.shape[1]
+    dmin = np.inf
+    for i in range(K):
+        for j in range(i + 1, K):
+            dmin = min(dmin, float(np.min(np.linalg.norm(true[:, i] - true[:, j], axis=1))))
+    cmd = arrays["amplitudes"]
+    res: dict[str, Any] = {
+        "mode": config["run"]["mode"], "trajectory": config["trajectory"], "objects": K,
+        "periods": int(arrays["periods"]), "complete": bool(arrays["complete"]),
+        "rms_error_mm": [float(np.sqrt(np.mean(err[late, i] ** 2))) if late.any() else float("nan") for i in range(K)],
+        "max_error_mm": [float(np.max(err[late, i])) if late.any() else float("nan") for i in range(K)],
+        "min_distance_mm": float(dmin * 1e3) if np.isfinite(dmin) else None,
+        "solve_failures": int(np.sum(~arrays["solve_ok"])),
+        "missed_detections": int(np.sum(~np.isfinite(arrays["measured"][:, :, 0]))),
+    }
+    if np.isfinite(cmd).any():
+        got = achieved_amplitudes(arrays, array)
+        rel = np.abs(got / cmd - 1)
+        commanded = np.isfinite(cmd).any(axis=1)
+        ok = np.all((rel <= 0.05) | ~np.isfinite(cmd), axis=1)
+        res["max_commanded_amplitude_pa"] = float(np.nanmax(cmd))
+        res["amplitude_cap_pa"] = AMPLITUDE_CAP
+        res["field_match_fraction"] = float(ok[commanded].mean()) if commanded.any() else float("nan")
+        res["max_achieved_amplitude_pa"] = float(np.nanmax(got))
+    else:
+        res["max_commanded_amplitude_pa"] = None
+    return res
+
+
+def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
+    """``runs/<timestamp>-<kind>/``, made unique."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{stamp}-{kind}"
+    p, i = base, 1
+    while p.exists():
+        p = Path(f"{base}-{i}")
+        i += 1
+    return p

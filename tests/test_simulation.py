@@ -1,0 +1,205 @@
+"""The simulated rig and the sphere loop: physics, camera, logs, safety, interruption."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acouman import TransducerArray
+from acouman.errors import ConfigError
+from acouman.runtime.log import RunLog, load_log
+from acouman.runtime.sim import (
+    CameraConfig,
+    PlantConfig,
+    SimulatedCamera,
+    SpherePlant,
+    footprint_gradient,
+    waterline_radius,
+)
+from acouman.runtime.simulate import load_run_config, simulate_spheres, summarise
+
+LOG_KEYS = {"t", "phases", "points", "amplitudes", "reference", "measured", "true", "transducers", "config"}
+
+
+def test_waterline_radius():
+    assert waterline_radius(0.005, 0.5) == pytest.approx(0.005)  # half submerged: the equator
+    assert waterline_radius(0.005, 0.9) == pytest.approx(0.00397, abs=2e-5)  # polypropylene
+
+
+def test_footprint_mean_equals_the_area_average_of_the_gradient(array16, rng):
+    """The rim formula (divergence theorem) against a direct average over the disc's area."""
+    from acouman.field import field_values
+
+    phases = rng.uniform(0, 2 * np.pi, 256)
+    c, r = np.array([0.012, -0.007]), 0.004
+    g = footprint_gradient(array16, phases, c[None, :], r, 0.075, 16)[0]
+    n = 201
+    xs = np.linspace(-r, r, n)
+    X, Y = np.meshgrid(xs, xs)
+    inside = X**2 + Y**2 <= r * r
+    pts = np.column_stack([c[0] + X[inside], c[1] + Y[inside], np.full(inside.sum(), 0.075)])
+    area = field_values(array16, pts, phases, order=1).grad_abs2[:, :2].mean(axis=0)
+    assert np.allclose(g, area, rtol=0.02, atol=0.02 * np.abs(area).max())
+
+
+def test_free_drift_decays_with_the_drag(array16):
+    plant = SpherePlant(array16, [[0.0, 0.0]], PlantConfig(force_gain=1e-10))
+    plant.v[:] = [0.01, 0.0]
+    plant.step_free(1.0)
+    assert plant.v[0, 0] == pytest.approx(0.01 * np.exp(-2.2), rel=1e-9)
+    assert plant.p[0, 0] == pytest.approx(0.01 * (1 - np.exp(-2.2)) / 2.2, rel=1e-9)
+
+
+def test_contacts_and_walls(array16):
+    plant = SpherePlant(array16, [[0.0, 0.0], [0.004, 0.0], [0.1, 0.0]], PlantConfig(force_gain=1e-10))
+    d = np.linalg.norm(plant.p[0] - plant.p[1])
+    assert d >= 0.010 - 1e-9  # no overlap of two 10 mm balls
+    assert plant.p[2, 0] <= 0.060 - 0.005 + 1e-12  # inside the pool
+
+
+def test_field_pushes_the_ball_away_from_a_focus(array16):
+    from acouman import shape_field
+
+    plant = SpherePlant(array16, [[0.01, 0.0]])
+    sol = shape_field([[0.006, 0.0, 0.075]], [2200.0], "local_max")  # focus 4 mm on the -x side
+    acc = plant.acceleration(sol.phases, plant.p)
+    assert acc[0, 0] > 0.05 and abs(acc[0, 1]) < 0.3 * acc[0, 0]
+
+
+def test_camera_delay_noise_and_misses():
+    cam = SimulatedCamera(1, CameraConfig(delay=2, noise_variance=1.17e-6, miss_probability=0.1),
+                          np.random.default_rng(0))
+    out = [cam.observe(np.array([[k * 1e-3, 0.0]])) for k in range(5000)]
+    assert np.isnan(out[0]).all() and np.isnan(out[1]).all()
+    y = np.array(out[2:])[:, 0]
+    true = np.arange(5000 - 2) * 1e-3
+    seen = np.isfinite(y[:, 0])
+    assert 0.08 < 1 - seen.mean() < 0.12
+    resid = y[seen, 0] - true[seen]
+    assert np.var(resid) == pytest.approx(1.17e-6, rel=0.1) and abs(resid.mean()) < 1e-4
+
+
+def _short(tmp_path, **kw):
+    args = dict(objects=2, trajectory="hold", duration=6.0, mode="amplitude", seed=1)
+    args.update(kw)
+    cfg = load_run_config(None, **args)
+    return simulate_spheres(cfg, tmp_path)
+
+
+def test_a_short_run_holds_and_logs_everything(tmp_path, array16):
+    s = _short(tmp_path)
+    a, cfg = load_log(tmp_path / "log.npz")
+    assert LOG_KEYS <= set(a) | {"config"}
+    T = len(a["t"])
+    assert T == 150 and a["phases"].shape == (T, 256) and a["points"].shape == (T, 2, 3)
+    assert a["amplitudes"].shape == (T, 2) and a["true"].shape == (T, 2, 2) and a["transducers"].shape == (256, 3)
+    # phases as sent: whole degrees
+    deg = np.degrees(a["phases"])
+    assert np.allclose(deg, np.round(deg), atol=1e-9)
+    assert np.nanmax(a["amplitudes"]) <= 2500.0
+    assert bool(a["complete"]) and bool(a["outputs_off_at_exit"])
+    assert cfg["run"]["objects"] == 2 and "plant" in cfg
+    assert max(s["rms_error_mm"]) < 2.5 and s["field_match_fraction"] >= 0.95
+    assert s["realtime_factor"] > 1 and s["compute_ms_p99"] >= s["compute_ms_p50"]
+    assert summarise(tmp_path / "log.npz")["rms_error_mm"] == s["rms_error_mm"]
+
+
+def test_gradient_mode_logs_nan_amplitudes(tmp_path):
+    s = _short(tmp_path, mode="gradient", duration=3.0)
+    a, _ = load_log(tmp_path / "log.npz")
+    assert np.isnan(a["amplitudes"]).all() and np.isfinite(a["gradients"][10:]).all()
+    assert s["mode"] == "gradient"
+
+
+def test_an_interrupted_run_leaves_a_complete_log(tmp_path):
+    cfg = load_run_config(None, objects=2, trajectory="hold", duration=20.0, seed=2)
+    count = [0]
+
+    def progress(n):
+        count[0] += n
+        if count[0] == 40:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate_spheres(cfg, tmp_path, progress=progress)
+    a, _ = load_log(tmp_path / "log.npz")
+    assert len(a["t"]) == 40 and not bool(a["complete"]) and bool(a["outputs_off_at_exit"])
+
+
+def test_sigterm_during_a_cli_run(tmp_path):
+    env = dict(os.environ, ACOUMAN_GENERATED=str(tmp_path / "nobuild"))
+    p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "simulate", "spheres", "--duration", "600",
+                          "--trajectory", "hold", "--objects", "2", "--out", str(tmp_path / "run"), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    log = tmp_path / "run" / "log.npz"
+    deadline = time.time() + 60
+    while not log.exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode != 0 and "interrupted" in err and "Traceback" not in err
+    a, _ = load_log(log)
+    assert not bool(a["complete"]) and bool(a["outputs_off_at_exit"]) and 0 < len(a["t"]) < 15000
+
+
+def test_run_log_refuses_changing_keys(tmp_path):
+    log = RunLog(tmp_path / "x.npz", {}, {})
+    log.record(a=1, b=2)
+    with pytest.raises(ValueError, match="differ"):
+        log.record(a=1)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[plant]\nradius = -1\n", "radius"),
+    ("[plant]\nwhatever = 1\n", "unknown key"),
+    ("[bogus]\n", "unknown table"),
+    ("[run]\nobjects = 99\n", "objects"),
+    ("[controller]\noffset = 0.5\n", "offset"),
+    ("not toml", "not valid TOML"),
+])
+def test_bad_config_files(tmp_path, text, message):
+    f = tmp_path / "c.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        cfg = load_run_config(f)
+        from acouman.control import SphereControllerConfig
+
+        SphereControllerConfig(**cfg.controller)
+
+
+def test_cli_simulate_json_and_bad_config(tmp_path, capsys):
+    from acouman.cli import main
+
+    code = main(["simulate", "spheres", "--objects", "2", "--trajectory", "hold", "--duration", "3",
+                 "--out", str(tmp_path / "r"), "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert code == 0
+    for key in ("rms_error_mm", "max_error_mm", "min_distance_mm", "compute_ms_p50", "compute_ms_p99",
+                "overruns", "realtime_factor", "plant", "log"):
+        assert key in d
+    assert len(d["rms_error_mm"]) == 2 and Path(d["log"]).is_file()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[camera]\nmiss_probability = 2\n")
+    code = main(["simulate", "spheres", "--config", str(bad), "--duration", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "miss_probability" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_demo_writes_its_files(tmp_path, capsys):
+    from acouman.cli import main
+
+    code = main(["demo", "--duration", "4", "--out", str(tmp_path / "demo")])
+    out = capsys.readouterr().out
+    assert code == 0 and "RMS error" in out
+    for f in ("log.npz", "tracking.png", "animation.gif", "summary.json"):
+        assert (tmp_path / "demo" / f).stat().st_size > 1000
+    assert (tmp_path / "demo" / "animation.gif").read_bytes()[:6] == b"GIF89a"
+    s = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert s["objects"] == 3 and s["figures"]["animation_frames"] == 10
