@@ -144,7 +144,11 @@ def test_trajectories():
         centre = q.mean(axis=0)
         d = np.linalg.norm(q - centre, axis=1)
         assert np.allclose(d, 0.02)  # a regular polygon about the first link's end
-    sw = switching([(0.0, hold(3)), (10.0, inf)])
+    sw = switching([(0.0, hold(3)), (10.0, inf)], blend=0.0)
     assert np.allclose(sw(5.0), hold(3)(0.0)) and np.allclose(sw(12.0), inf(12.0))
+    smooth = switching([(0.0, hold(3)), (10.0, inf)], blend=4.0)
+    assert np.allclose(smooth(10.0), hold(3)(0.0)) and np.allclose(smooth(14.5), inf(14.5))
+    steps = np.array([np.abs(smooth(t + 0.04) - smooth(t)).max() for t in np.arange(9.0, 15.0, 0.04)])
+    assert steps.max() < 0.002  # no jump at the switch
     with pytest.raises(ConfigError):
         switching([(1.0, inf)])

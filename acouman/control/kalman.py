@@ -8,7 +8,7 @@ import scipy.linalg
 from ..errors import ConfigError
 from .models import AxisModel
 
-__all__ = ["steady_state_gain", "DelayedKalmanPredictor", "THESIS_W_AMPLITUDE", "THESIS_W_GRADIENT",
+__all__ = ["augmented", "steady_state_gain", "DelayedKalmanPredictor", "THESIS_W_AMPLITUDE", "THESIS_W_GRADIENT",
            "THESIS_V"]
 
 # 4.21 in the thesis's units (mm/s, mm): every entry is a product of two mm-based states, so
@@ -19,17 +19,31 @@ THESIS_W_GRADIENT = np.array([[24.7, 0.247], [0.247, 0.00333]]) * 1e-6
 THESIS_V = 1.17e-6
 
 
-def steady_state_gain(model: AxisModel, W: np.ndarray, V: float) -> tuple[np.ndarray, np.ndarray]:
+def augmented(model: AxisModel) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH model with a third state, an unknown acceleration ``w`` (a random walk):
+    ``v' = -d v + g u + w``, ``x' = v``, ``w' = 0``; states ``[v, x, w]``."""
+    from scipy.linalg import expm
+
+    A = np.array([[-model.d, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    B = np.array([[model.g], [0.0], [0.0]])
+    E = expm(np.block([[A, B], [np.zeros((1, 4))]]) * model.Ts)
+    return E[:3, :3], E[:3, 3]
+
+
+def steady_state_gain(model: AxisModel, W: np.ndarray, V: float,
+                      Ad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Filter gain M and a-priori covariance P of the steady-state Kalman filter.
 
     ``P`` solves the filter Riccati equation; ``M = P C' (C P C' + V)^-1`` corrects a prior
-    with a measurement.
+    with a measurement. ``Ad`` overrides the model's own discrete matrix (augmented models).
     """
-    Ad, _ = model.discrete
-    C = model.C
+    Ad = model.discrete[0] if Ad is None else Ad
+    ns = Ad.shape[0]
+    C = np.zeros((1, ns))
+    C[0, 1] = 1.0
     W = np.asarray(W, dtype=float)
-    if W.shape != (2, 2) or not np.allclose(W, W.T) or np.linalg.eigvalsh(W).min() < 0:
-        raise ConfigError("process noise W must be a symmetric positive semi-definite 2x2 matrix")
+    if W.shape != (ns, ns) or not np.allclose(W, W.T) or np.linalg.eigvalsh(W).min() < 0:
+        raise ConfigError(f"process noise W must be a symmetric positive semi-definite {ns}x{ns} matrix")
     if not (np.isfinite(V) and V > 0):
         raise ConfigError(f"measurement noise V must be positive, got {V}")
     P = scipy.linalg.solve_discrete_are(Ad.T, C.T, W, np.array([[V]]))
@@ -54,32 +68,44 @@ class DelayedKalmanPredictor:
         Measurement delay in periods (2 on the rig).
     """
 
-    def __init__(self, model: AxisModel, W: np.ndarray, V: float, n_objects: int, delay: int = 2) -> None:
+    def __init__(self, model: AxisModel, W: np.ndarray, V: float, n_objects: int, delay: int = 2,
+                 disturbance: float | None = None) -> None:
         if delay < 0:
             raise ConfigError("delay must be >= 0")
         self.model = model
         self.delay = int(delay)
-        self.M, self.P = steady_state_gain(model, W, V)
-        self.Ad, Bd = model.discrete
-        self.Bd = Bd[:, 0]
+        if disturbance is None:
+            self.Ad, Bd = model.discrete
+            self.Bd = Bd[:, 0]
+            Wa = np.asarray(W, float)
+        else:
+            if not disturbance > 0:
+                raise ConfigError("the disturbance variance per period must be positive")
+            self.Ad, self.Bd = augmented(model)
+            Wa = np.zeros((3, 3))
+            Wa[:2, :2] = W
+            Wa[2, 2] = disturbance
+        self.ns = self.Ad.shape[0]
+        self.M, self.P = steady_state_gain(model, Wa, V, self.Ad)
         self.n = int(n_objects)
-        # delayed estimates x(t - delay | t - delay) per object and axis: (n, 2 axes, 2 states)
-        self.xd = np.full((self.n, 2, 2), np.nan)
+        # delayed estimates x(t - delay | t - delay) per object and axis: (n, 2 axes, states)
+        self.xd = np.full((self.n, 2, self.ns), np.nan)
         # inputs applied in the last ``delay + 1`` periods, newest last: (delay + 1, n, 2)
         self.u_hist = np.zeros((self.delay + 1, self.n, 2))
         self.missed = np.zeros(self.n, dtype=int)
 
     def reset(self, positions: np.ndarray) -> None:
         """Start at rest at ``positions`` (n, 2)."""
-        self.xd[:, :, 0] = 0.0
+        self.xd[:] = 0.0
         self.xd[:, :, 1] = positions
         self.u_hist[:] = 0.0
         self.missed[:] = 0
 
     def update(self, measured: np.ndarray) -> np.ndarray:
-        """Take the (delayed) measurement of this period and return current estimates (n, 2, 2).
+        """Take the (delayed) measurement of this period and return current estimates (n, 2, ns).
 
-        The returned array holds ``[v, x]`` per object and axis at the current time.
+        The returned array holds ``[v, x]`` (and ``w`` with a disturbance state) per object and
+        axis at the current time.
         """
         y = np.asarray(measured, dtype=float).reshape(self.n, 2)
         A, B = self.Ad, self.Bd
@@ -87,7 +113,9 @@ class DelayedKalmanPredictor:
         prior = np.einsum("ij,naj->nai", A, self.xd) + self.u_hist[0][:, :, None] * B
         first = np.isnan(self.xd[:, 0, 1])
         seen = np.all(np.isfinite(y), axis=1)
-        prior[first & seen] = np.stack([np.zeros_like(y[first & seen]), y[first & seen]], axis=-1)
+        start = np.zeros(y[first & seen].shape + (self.ns,))
+        start[..., 1] = y[first & seen]
+        prior[first & seen] = start
         innov = y - prior[:, :, 1]
         corr = np.where(seen[:, None, None] & ~first[:, None, None], innov[:, :, None] * self.M, 0.0)
         self.xd = prior + corr

@@ -71,6 +71,11 @@ class SphereControllerConfig:
         Add the model's input for the reference motion, ``(a_ref + d v_ref) / g``, to the LQR
         feedback. Not in the thesis: without it a ball lags a reference moving at 20 mm/s by
         about 2 mm (the drag must be balanced by a position error).
+    disturbance : float or None
+        Variance per period (m^2/s^4) of an unknown acceleration the predictor estimates as a
+        third state (a random walk) and the controller cancels; None for the thesis's
+        two-state predictor. Not in the thesis: it absorbs a mismatch between the model's
+        gain and the rig's, and the pull of neighbouring balls' fields.
     """
 
     mode: Mode = "amplitude"
@@ -85,6 +90,7 @@ class SphereControllerConfig:
     z: float = DEFAULT_OBJECT_PLANE_Z
     lost_after: int = 10
     feedforward: bool = True
+    disturbance: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("amplitude", "gradient"):
@@ -133,7 +139,7 @@ class SphereController:
         R = cfg.R if cfg.R is not None else r_for_no_saturation(cfg.model, cfg.u_max, 0.010, cfg.Q)
         self.R = float(R)
         self.K = dlqr_gain(cfg.model, cfg.Q, self.R)
-        self.predictor = DelayedKalmanPredictor(cfg.model, cfg.W, cfg.V, self.n, cfg.delay)
+        self.predictor = DelayedKalmanPredictor(cfg.model, cfg.W, cfg.V, self.n, cfg.delay, cfg.disturbance)
         self._direction = np.tile([1.0, 0.0], (self.n, 1))
         self.estimate = np.full((self.n, 2, 2), np.nan)
 
@@ -142,7 +148,7 @@ class SphereController:
         return {"mode": c.mode, "model": c.model.as_dict(), "R": self.R, "K": self.K.tolist(),
                 "Q": np.asarray(c.Q).tolist(), "W": np.asarray(c.W).tolist(), "V": c.V, "delay": c.delay,
                 "offset": c.offset, "repulsion": c.repulsion, "u_max": c.u_max,
-                "feedforward": c.feedforward}
+                "feedforward": c.feedforward, "disturbance": c.disturbance}
 
     def step(self, measured: np.ndarray, reference: np.ndarray, reference_velocity: np.ndarray,
              reference_acceleration: np.ndarray | None = None) -> FieldTargets:
@@ -154,11 +160,13 @@ class SphereController:
         self.estimate = est
         active = np.isfinite(est[:, 0, 1]) & (self.predictor.missed < cfg.lost_after)
         xr = np.stack([np.asarray(reference_velocity, float), np.asarray(reference, float)], axis=-1)
-        err = est - xr  # (n, 2, 2)
+        err = est[:, :, :2] - xr  # (n, 2, 2)
         u = -np.einsum("j,naj->na", self.K[0], np.nan_to_num(err))
         if cfg.feedforward:
             acc = np.zeros_like(u) if reference_acceleration is None else np.asarray(reference_acceleration, float)
             u += (acc + cfg.model.d * np.asarray(reference_velocity, float)) / cfg.model.g
+        if est.shape[2] == 3:  # cancel the estimated unknown acceleration
+            u -= np.nan_to_num(est[:, :, 2]) / cfg.model.g
         pos = est[:, :, 1]
         # collision avoidance: an acceleration, converted to the mode's input by 1/g
         u += repulsion(np.nan_to_num(pos), cfg.repulsion, active) / cfg.model.g

@@ -80,20 +80,32 @@ def hold(n: int, positions: Sequence[Sequence[float]] | None = None, radius: flo
     return Trajectory("hold", n, lambda t: pos.copy(), {"positions": pos.tolist()})
 
 
-def switching(parts: Sequence[tuple[float, Trajectory]]) -> Trajectory:
-    """Follow ``parts[k][1]`` from time ``parts[k][0]`` on (figure 4.7d)."""
+def switching(parts: Sequence[tuple[float, Trajectory]], blend: float = 4.0) -> Trajectory:
+    """Follow ``parts[k][1]`` from time ``parts[k][0]`` on (figure 4.7d).
+
+    At each switch the reference moves from the old trajectory to the new one over ``blend``
+    seconds (a smooth-step mix of the two), so that no ball is asked to jump 80 mm at once;
+    ``blend = 0`` switches abruptly.
+    """
     if not parts or parts[0][0] != 0:
         raise ConfigError("a switching trajectory starts with a part at t = 0")
     starts = [p[0] for p in parts]
     if any(b <= a for a, b in zip(starts, starts[1:])):
         raise ConfigError("switching times must increase")
+    if blend < 0:
+        raise ConfigError("blend must be >= 0 s")
     n = parts[0][1].n
 
     def fn(t: float) -> np.ndarray:
-        k = int(np.searchsorted(starts, t, side="right") - 1)
-        return parts[max(k, 0)][1](t)
+        k = max(int(np.searchsorted(starts, t, side="right") - 1), 0)
+        new = parts[k][1](t)
+        if k == 0 or blend == 0 or t - starts[k] >= blend:
+            return new
+        s = (t - starts[k]) / blend
+        w = s * s * (3 - 2 * s)
+        return (1 - w) * parts[k - 1][1](t) + w * new
 
-    return Trajectory("switching", n, fn, {"parts": [(s, p.name) for s, p in parts]})
+    return Trajectory("switching", n, fn, {"parts": [(s, p.name) for s, p in parts], "blend": blend})
 
 
 TRAJECTORIES = {"infinity": infinity, "double-link": double_link, "hold": hold}

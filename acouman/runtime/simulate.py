@@ -145,7 +145,7 @@ def load_run_config(path: str | Path | None, **overrides: Any) -> SphereRunConfi
     plant = _dataclass_from(PlantConfig, data.get("plant", {}), "[plant]")
     camera = _dataclass_from(CameraConfig, data.get("camera", {}), "[camera]")
     controller = dict(data.get("controller", {}))
-    allowed = {"R", "V", "delay", "offset", "repulsion", "lost_after", "feedforward", "d", "g"}
+    allowed = {"R", "V", "delay", "offset", "repulsion", "lost_after", "feedforward", "disturbance", "d", "g"}
     bad = sorted(set(controller) - allowed)
     if bad:
         raise ConfigError(f"[controller]: unknown key(s) {', '.join(bad)}; known: {', '.join(sorted(allowed))}")
