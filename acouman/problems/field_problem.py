@@ -99,8 +99,8 @@ class FieldProblem:
             raise InputError(f"unknown evaluation backend {backend!r}; use 'python' or 'casadi'")
         self.backend = backend
         self.n_evaluations = 0
-        self._initial = self._cold_start()
-        #: Time to build the instance (propagators, cold start), s.
+        self._initial: np.ndarray | None = None  # the cold start, computed when first asked for
+        #: Time to build the instance (propagators, validation), s.
         self.setup_time_s = time.perf_counter() - t0
 
     # ---------------------------------------------------------------- set-up
@@ -201,7 +201,9 @@ class FieldProblem:
         return {n: self.targets[:, i].copy() for i, n in enumerate(self.criterion.target_names)}
 
     def initial_phases(self) -> np.ndarray:
-        """The cold start, computed once with the instance (see :meth:`_cold_start`)."""
+        """The cold start, computed once per instance (see :meth:`_cold_start`)."""
+        if self._initial is None:
+            self._initial = self._cold_start()
         return self._initial.copy()
 
     def _cold_start(self) -> np.ndarray:

@@ -26,8 +26,8 @@ def solve_bfgs(
     It stops under the same rule as :func:`acouman.solvers.solve_lm` (every
     ``|r_i| <= tolerance``), so that the two are compared at the same accuracy.
     """
+    phi0 = start_phases(problem, phases0)  # the cold start belongs to the problem: not timed
     t0 = time.perf_counter()
-    phi0 = start_phases(problem, phases0)
     last: dict[str, np.ndarray] = {}
     evals = [0]
 

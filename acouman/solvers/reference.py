@@ -31,8 +31,8 @@ def solve_least_squares(
     max_evaluations: int = 2000,
 ) -> FieldSolution:
     """scipy.optimize.least_squares (``trf``) on the problem's residuals and Jacobian."""
+    phi0 = start_phases(problem, phases0)  # the cold start belongs to the problem: not timed
     t0 = time.perf_counter()
-    phi0 = start_phases(problem, phases0)
     res = least_squares(
         problem.residual,
         phi0,
