@@ -340,6 +340,49 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_emulate_generators(args: argparse.Namespace) -> int:
+    import signal
+    import time as _time
+
+    from .runtime.emulator import Faults, GeneratorEmulator
+
+    faults = Faults(seed=args.seed)
+    for item in (args.faults.split(",") if args.faults else []):
+        if "=" not in item:
+            raise InputError(f"--faults {item!r}: expected lost=P, corrupt=P or silence=P")
+        k, v = item.split("=", 1)
+        if k not in ("lost", "corrupt", "silence"):
+            raise InputError(f"--faults: unknown fault {k!r}; use lost, corrupt, silence")
+        p = _float(v, f"--faults {item!r}")
+        if not 0 <= p <= 1:
+            raise InputError(f"--faults {item!r}: a probability between 0 and 1")
+        setattr(faults, k, p)
+    if not 1 <= args.boards <= 16:
+        raise InputError("--boards must be between 1 and 16")
+    emu = GeneratorEmulator(args.boards, chained=not args.standalone, faults=faults)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    print(f"{args.boards} emulated generator board(s), {'standalone' if args.standalone else 'chained'} mode "
+          f"(board 0 is the master); ports:", flush=True)
+    for p in emu.paths:
+        print(p, flush=True)
+    try:
+        while not stop:
+            _time.sleep(0.2)
+            if args.duration is not None:
+                args.duration -= 0.2
+                if args.duration <= 0:
+                    break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for st in emu.states:
+            print(f"board {st.index}: {st.frames_good} good frame(s), {st.frames_bad} bad, "
+                  f"{len(st.applied)} application(s)", file=sys.stderr)
+        emu.close()
+    return 0
+
+
 def _add_problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--criterion", default="local_max", help="registered criterion (default local_max)")
     p.add_argument("--point", action="append", metavar="X,Y,Z:TARGET",
@@ -409,6 +452,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-demo/)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("emulate-generators", help="emulated FPGA generator boards on pseudo-terminals")
+    p.add_argument("--boards", type=int, default=4)
+    p.add_argument("--faults", help="e.g. lost=0.05,corrupt=0.05,silence=0.01 (per-frame probabilities)")
+    p.add_argument("--standalone", action="store_true", help="apply frames on receipt (no trigger line)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until stopped)")
+    p.set_defaults(func=cmd_emulate_generators)
 
     p = sub.add_parser("codegen", help="generate, compile and check C code for the registered problems")
     p.add_argument("--out", help="output folder (default: generated/ of the checkout, or $ACOUMAN_GENERATED)")

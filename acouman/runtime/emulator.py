@@ -1,0 +1,220 @@
+"""An emulator of the four FPGA generator boards on pseudo-terminals.
+
+Each board reads its port byte by byte as the firmware does: a code byte, then exactly the
+number of data bytes that code takes and a CRC byte, with no inter-byte timeout (a lost byte
+makes it swallow the next frame's first byte); an invalid code byte is answered at once with
+low nibble 8 and a stale high nibble. In chained mode new phases and duties are held until a
+trigger; in standalone mode they apply on receipt. Faults can be injected per frame: a lost
+byte, a corrupted byte, or no reply. Every application is recorded.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+from . import protocol as P
+
+__all__ = ["BoardState", "GeneratorEmulator", "Faults"]
+
+
+@dataclass
+class Faults:
+    """Per-frame fault probabilities."""
+
+    lost: float = 0.0
+    corrupt: float = 0.0
+    silence: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class BoardState:
+    """Registers and history of one emulated board."""
+
+    index: int
+    master: bool
+    phases: list[int] = field(default_factory=lambda: [0] * P.CHANNELS)
+    duties: list[int] = field(default_factory=lambda: [0] * P.CHANNELS)  # power-up: off
+    pending_phases: list[int] | None = None
+    pending_duties: list[int] | None = None
+    applied: list[tuple[float, tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
+    frames_good: int = 0
+    frames_bad: int = 0
+    synced: bool = False
+
+
+class GeneratorEmulator:
+    """``boards`` emulated generators, each behind its own pseudo-terminal.
+
+    Parameters
+    ----------
+    boards : int
+        Number of boards (board 0 is the master).
+    chained : bool
+        Hold new registers until :meth:`trigger` (True) or apply on receipt (standalone).
+    faults : Faults
+        Fault injection.
+    """
+
+    def __init__(self, boards: int = 4, chained: bool = True, faults: Faults | None = None) -> None:
+        self.chained = chained
+        self.faults = faults or Faults()
+        self._rng = random.Random(self.faults.seed)
+        self._lock = threading.Lock()
+        self.states = [BoardState(i, master=(i == 0)) for i in range(boards)]
+        self._fds: list[tuple[int, int]] = []
+        self.paths: list[str] = []
+        for _ in range(boards):
+            master_fd, slave_fd = os.openpty()
+            tty.setraw(slave_fd)
+            tty.setraw(master_fd)
+            self._fds.append((master_fd, slave_fd))
+            self.paths.append(os.ttyname(slave_fd))
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._serve, args=(i,), daemon=True) for i in range(boards)]
+        for t in self._threads:
+            t.start()
+
+    # ------------------------------------------------------------------ board side
+    def _read(self, fd: int) -> int | None:
+        while not self._stop.is_set():
+            import select
+
+            r, _, _ = select.select([fd], [], [], 0.05)
+            if r:
+                try:
+                    b = os.read(fd, 1)
+                except OSError:
+                    return None
+                if b:
+                    return b[0]
+        return None
+
+    def _serve(self, i: int) -> None:
+        fd = self._fds[i][0]
+        st = self.states[i]
+        last_reply_high = 0xF0
+        while not self._stop.is_set():
+            code = self._read(fd)
+            if code is None:
+                return
+            if code not in P.DATA_LENGTH:  # answered at once, high nibble stale
+                os.write(fd, bytes([last_reply_high | P.R_INVALID]))
+                continue
+            with self._lock:
+                fault = self._draw()
+            n = P.DATA_LENGTH[code] + 1
+            body = []
+            skip_at = self._rng.randrange(n) if fault == "lost" else -1
+            k = 0
+            while len(body) < n:
+                b = self._read(fd)
+                if b is None:
+                    return
+                if k == skip_at:  # this byte is lost on the line
+                    k += 1
+                    continue
+                k += 1
+                body.append(b)
+            if fault == "corrupt":
+                j = self._rng.randrange(n)
+                body[j] ^= 1 << self._rng.randrange(8)
+            data, crc = bytes(body[:-1]), body[-1]
+            good = P.crc8(bytes([code]) + data) == crc
+            reply = self._execute(st, code, data) if good else {
+                P.SET_PHASES: P.R_PHASES, P.SET_DUTIES: P.R_DUTIES, P.PLL: P.R_PLL}.get(code, P.R_INVALID)
+            high = 0xF0 if good else 0x00
+            last_reply_high = high
+            with self._lock:
+                if good:
+                    st.frames_good += 1
+                else:
+                    st.frames_bad += 1
+            if fault != "silence":
+                os.write(fd, bytes([high | reply]))
+
+    def _draw(self) -> str | None:
+        f, x = self.faults, self._rng.random()
+        if x < f.lost:
+            return "lost"
+        if x < f.lost + f.corrupt:
+            return "corrupt"
+        if x < f.lost + f.corrupt + f.silence:
+            return "silence"
+        return None
+
+    def _execute(self, st: BoardState, code: int, data: bytes) -> int:
+        with self._lock:
+            if code == P.SET_PHASES:
+                vals = P.unpack9(data)
+                if self.chained:
+                    st.pending_phases = vals
+                else:
+                    st.phases = vals
+                    self._record(st)
+                return P.R_PHASES
+            if code == P.SET_DUTIES:
+                vals = P.unpack9(data)
+                if self.chained:
+                    st.pending_duties = vals
+                else:
+                    st.duties = vals
+                    self._record(st)
+                return P.R_DUTIES
+            if code == P.PLL:
+                return P.R_PLL
+            if code == P.INQUIRE:
+                return P.R_MASTER if st.master else P.R_SLAVE
+            # SYNC
+            if not st.master:
+                return P.R_SYNC_IGNORED
+        time.sleep(0.010)  # the master synchronises for about 10 ms
+        with self._lock:
+            for s in self.states:
+                s.synced = True
+        return P.R_SYNC_DONE
+
+    def _record(self, st: BoardState) -> None:
+        st.applied.append((time.monotonic(), tuple(st.phases), tuple(st.duties)))
+
+    # ----------------------------------------------------------------- host side
+    def trigger(self) -> None:
+        """The shared TRIGGER line pulled low: every board applies its pending registers."""
+        if not self.chained:
+            return
+        with self._lock:
+            for st in self.states:
+                changed = False
+                if st.pending_phases is not None:
+                    st.phases, st.pending_phases, changed = st.pending_phases, None, True
+                if st.pending_duties is not None:
+                    st.duties, st.pending_duties, changed = st.pending_duties, None, True
+                if changed:
+                    self._record(st)
+
+    def outputs(self) -> list[tuple[list[int], list[int]]]:
+        """(phases, duties) each board drives now."""
+        with self._lock:
+            return [(list(s.phases), list(s.duties)) for s in self.states]
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        for a, b in self._fds:
+            for fd in (a, b):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def __enter__(self) -> "GeneratorEmulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

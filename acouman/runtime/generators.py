@@ -1,0 +1,229 @@
+"""The driver of the FPGA generator boards over serial ports (pyserial).
+
+Per period: every board is sent its phase frame (and its duty frame when a channel's on/off
+state changed) and must acknowledge it; only then is the trigger pulsed. A bad or missing
+reply makes the driver resynchronise the board's parser and retry, up to ``attempts`` times;
+a board that still fails marks the period failed and the trigger is *not* pulsed, so no board
+ever applies new registers while another keeps old ones.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..errors import AcoumanError, ConfigError
+from . import protocol as P
+
+__all__ = ["GeneratorError", "GeneratorBus", "BoardMap", "PeriodReport"]
+
+log = logging.getLogger("acouman.generators")
+
+
+class GeneratorError(AcoumanError):
+    """A generator port cannot be opened or a board does not answer."""
+
+
+@dataclass(frozen=True)
+class BoardMap:
+    """Transducer index -> (board, channel); default transducer i -> (i // 64, i % 64)."""
+
+    board: np.ndarray
+    channel: np.ndarray
+
+    @classmethod
+    def default(cls, n: int, boards: int = 4) -> "BoardMap":
+        if n > boards * P.CHANNELS:
+            raise ConfigError(f"{n} transducers need more than {boards} boards of 64 channels")
+        i = np.arange(n)
+        return cls(i // P.CHANNELS, i % P.CHANNELS)
+
+    def split(self, values: np.ndarray, boards: int, fill: int) -> list[list[int]]:
+        out = [[fill] * P.CHANNELS for _ in range(boards)]
+        for v, b, c in zip(np.asarray(values).tolist(), self.board.tolist(), self.channel.tolist()):
+            out[b][c] = int(v)
+        return out
+
+
+@dataclass
+class PeriodReport:
+    ok: bool
+    attempts: list[int] = field(default_factory=list)
+    failed_boards: list[int] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+class GeneratorBus:
+    """Four boards on four serial ports.
+
+    Parameters
+    ----------
+    ports : sequence of str
+        Serial device paths (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``, or pseudo-terminals).
+    trigger : callable, optional
+        Pulses the shared TRIGGER line; None when the boards run standalone.
+    attempts : int
+        Tries per frame before a board is given up for the period.
+    timeout : float
+        Seconds to wait for one reply byte: a 74-byte frame takes 3.2 ms on the wire at
+        230400 baud and an FTDI adapter adds its latency timer (set it to 1 ms), so 10 ms.
+    board_map : BoardMap, optional
+        Transducer to (board, channel); default i -> (i // 64, i % 64).
+    """
+
+    def __init__(self, ports: Sequence[str], trigger: Callable[[], None] | None = None, attempts: int = 3,
+                 timeout: float = 0.010, board_map: BoardMap | None = None, n_transducers: int = 256,
+                 baudrate: int = 230400) -> None:
+        import serial
+
+        if attempts < 1:
+            raise ConfigError("attempts must be at least 1")
+        self.trigger = trigger
+        self.attempts = attempts
+        self.timeout = timeout
+        self.ports = []
+        for p in ports:
+            try:
+                self.ports.append(serial.Serial(p, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
+                                                timeout=timeout, write_timeout=1.0))
+            except (serial.SerialException, OSError) as exc:
+                self.close()
+                raise GeneratorError(f"cannot open generator port {p}: {exc}") from None
+        try:
+            self.map = board_map or BoardMap.default(n_transducers, len(ports))
+        except ConfigError:
+            self.close()
+            raise
+        self._duties_sent: list[list[int] | None] = [None] * len(self.ports)
+        self.master: int | None = None
+
+    # --------------------------------------------------------------- low level
+    def _exchange(self, b: int, data: bytes) -> int | None:
+        s = self.ports[b]
+        s.write(data)
+        s.flush()
+        r = s.read(1)
+        return r[0] if r else None
+
+    def resynchronise(self, b: int, tries: int = 200) -> bool:
+        """Bring board ``b``'s parser back to a frame boundary (single 0x00 bytes until an
+        invalid-code reply comes back), draining its input before and after."""
+        s = self.ports[b]
+        s.reset_input_buffer()
+        for _ in range(tries):
+            r = self._exchange(b, b"\x00")
+            if r is not None and P.reply_kind(r) == P.R_INVALID:
+                time.sleep(0.001)
+                s.reset_input_buffer()
+                return True
+        return False
+
+    def _send_frame(self, b: int, code: int, data: bytes, expect: int) -> int:
+        """Send one frame with retries; return the attempts used, or 0 if the board failed."""
+        fr = P.frame(code, data)
+        for attempt in range(1, self.attempts + 1):
+            r = self._exchange(b, fr)
+            if r is not None and P.reply_ok(r) and P.reply_kind(r) == expect:
+                return attempt
+            log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
+            self.resynchronise(b)
+        return 0
+
+    # -------------------------------------------------------------- start-up
+    def discover(self) -> int:
+        """Find the master board (inquire every port) and synchronise the dividers."""
+        masters = []
+        for b in range(len(self.ports)):
+            self.resynchronise(b)
+            r = None
+            for _ in range(self.attempts):
+                r = self._exchange(b, P.frame(P.INQUIRE))
+                if r is not None and P.reply_ok(r) and P.reply_kind(r) in (P.R_MASTER, P.R_SLAVE):
+                    break
+                self.resynchronise(b)
+            if r is None or not P.reply_ok(r):
+                raise GeneratorError(f"generator on {self.ports[b].port} does not answer")
+            if P.reply_kind(r) == P.R_MASTER:
+                masters.append(b)
+        if len(masters) != 1:
+            raise GeneratorError(f"expected exactly one master board, found {len(masters)}")
+        self.master = masters[0]
+        s = self.ports[self.master]
+        old = s.timeout
+        s.timeout = max(old, 0.1)  # the master ignores bytes for about 10 ms while it syncs
+        try:
+            r = self._exchange(self.master, P.frame(P.SYNC))
+        finally:
+            s.timeout = old
+        if r is None or P.reply_kind(r) != P.R_SYNC_DONE:
+            raise GeneratorError("the master did not confirm synchronisation")
+        return self.master
+
+    # ------------------------------------------------------------- per period
+    def send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
+        """Write every board and pulse the trigger only when all acknowledged."""
+        t0 = time.perf_counter()
+        nb = len(self.ports)
+        ph = self.map.split(np.asarray(phases_deg) % 360, nb, 0)
+        du = self.map.split(duties, nb, 0)
+        rep = PeriodReport(ok=True)
+        for b in range(nb):
+            a = self._send_frame(b, P.SET_PHASES, P.pack9(ph[b]), P.R_PHASES)
+            if a and du[b] != self._duties_sent[b]:
+                a2 = self._send_frame(b, P.SET_DUTIES, P.pack9(du[b]), P.R_DUTIES)
+                if a2:
+                    self._duties_sent[b] = du[b]
+                a = a and a2
+            rep.attempts.append(a)
+            if not a:
+                rep.failed_boards.append(b)
+        rep.ok = not rep.failed_boards
+        if rep.ok and self.trigger is not None:
+            self.trigger()
+        rep.seconds = time.perf_counter() - t0
+        return rep
+
+    def off(self) -> bool:
+        """Duty 0 on every channel of every board (and trigger); True when all acknowledged."""
+        ok = True
+        zeros = P.pack9([0] * P.CHANNELS)
+        for b in range(len(self.ports)):
+            try:
+                a = self._send_frame(b, P.SET_DUTIES, zeros, P.R_DUTIES)
+            except Exception as exc:  # a dead port: keep switching the others off
+                log.error("board %d: could not switch off: %s", b, exc)
+                a = 0
+            ok = ok and bool(a)
+            self._duties_sent[b] = [0] * P.CHANNELS if a else None
+        if self.trigger is not None:
+            self.trigger()
+        return ok
+
+    def close(self) -> None:
+        for s in self.ports:
+            try:
+                s.close()
+            except Exception:
+                pass
+
+
+def latency_warning(port: str, sysfs: str = "/sys/bus/usb-serial/devices") -> str | None:
+    """A warning when an FTDI port's latency timer is above 1 ms (it defaults to 16 ms, which
+    holds every reply that long and eats the 40 ms period); None when fine or not an FTDI port."""
+    import os
+
+    name = os.path.basename(os.path.realpath(port))
+    path = os.path.join(sysfs, name, "latency_timer")
+    try:
+        with open(path) as fh:
+            ms = int(fh.read().strip())
+    except (OSError, ValueError):
+        return None
+    if ms > 1:
+        return (f"{port}: FTDI latency timer is {ms} ms; set it to 1 ms "
+                f"(echo 1 > {path}) or every reply waits that long")
+    return None
