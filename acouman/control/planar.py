@@ -1,0 +1,154 @@
+"""Controllers for planar objects (thesis 5.2): the identified models, LQR with the
+brute-force table selection (5.14-5.18), MPC with PSO over table indices (5.19-5.35), the
+orbit trajectory (5.41), and seeded QP instances for the cross-validation suite."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+from .models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
+from .mpc import DP_MAX, MPCWeights, agp, condensed_qp, prediction_matrices, pso_indices
+from .triangles import LookupTable, rotation
+from .trajectories import Trajectory
+
+__all__ = ["TRIANGLE_TRANSLATION", "TRIANGLE_ROTATION", "LQR_WEIGHTS", "MPC_WEIGHTS", "select_lqr",
+           "select_lqr_reference", "orbit", "qp_instances", "MPCPlanner"]
+
+# (5.36) in the thesis's units (mm, kPa): dt = 0.814, gt = 5.99 mm/s^2 per kPa of f dP;
+# dr = 1.16, gr = 0.0243 rad/s^2 per kPa mm of tau dP. In SI: gt = 5.99e-6 m/s^2 per Pa,
+# gr = 0.0243 rad/s^2 per Pa m.
+TRIANGLE_TRANSLATION = AxisModel(0.814, 5.99e-6, name="triangle-translation")
+TRIANGLE_ROTATION = AxisModel(1.16, 0.0243, name="triangle-rotation")
+
+#: (5.37): Qt = diag(1, 10) (mm/s, mm), Rt = 40 (kPa^2); Qr = diag(1, 10) (rad/s, rad), Rr = 8e-5.
+LQR_WEIGHTS = {"Qt": np.diag([1.0, 10.0]) * 1e6, "Rt": 40.0 * 1e-6, "Qr": np.diag([1.0, 10.0]), "Rr": 8e-5 * 1e-6}
+#: (5.38): Qt = diag(1, 10), Qr = 100 diag(1, 10), R = 1 (kPa^2), hc = 5, hp = 10.
+MPC_WEIGHTS = MPCWeights(Qt=np.diag([1.0, 10.0]) * 1e6, Qr=100 * np.diag([1.0, 10.0]), R=1e-6, hp=10, hc=5)
+
+
+def select_lqr(values: np.ndarray, u_body: np.ndarray, u_theta: float, w_tau: float,
+               dp_max: float = DP_MAX) -> tuple[int, float, float]:
+    """The table entry and amplitude that best realise the LQR inputs (5.15), by brute force.
+
+    For each entry i the amplitude minimising ``(u_x - f_x dP)^2 + (u_y - f_y dP)^2 +
+    w_tau (u_theta - tau dP)^2`` on ``[0, dp_max]`` is the clipped least-squares value
+    ``(u_x f_x + u_y f_y + w_tau u_theta tau) / (f_x^2 + f_y^2 + w_tau tau^2)``; the entry with
+    the smallest cost wins. (The printed (5.16), an average of ratios, is not this minimiser.)
+
+    Returns (index, dP, cost), all entries evaluated at once.
+    """
+    fx, fy, tau = values[:, 0], values[:, 1], values[:, 2]
+    ux, uy = float(u_body[0]), float(u_body[1])
+    den = fx * fx + fy * fy + w_tau * tau * tau
+    dp = np.clip((ux * fx + uy * fy + w_tau * u_theta * tau) / np.maximum(den, 1e-300), 0.0, dp_max)
+    cost = (ux - fx * dp) ** 2 + (uy - fy * dp) ** 2 + w_tau * (u_theta - tau * dp) ** 2
+    i = int(np.argmin(cost))
+    return i, float(dp[i]), float(cost[i])
+
+
+def select_lqr_reference(values: np.ndarray, u_body: np.ndarray, u_theta: float, w_tau: float,
+                         dp_max: float = DP_MAX) -> tuple[int, float, float]:
+    """The same mixed-integer problem solved another way: a bounded scalar minimisation per entry."""
+    from scipy.optimize import minimize_scalar
+
+    best = (-1, 0.0, np.inf)
+    for i, (fx, fy, tau) in enumerate(values):
+        def c(p, fx=fx, fy=fy, tau=tau):
+            return (u_body[0] - fx * p) ** 2 + (u_body[1] - fy * p) ** 2 + w_tau * (u_theta - tau * p) ** 2
+
+        r = minimize_scalar(c, bounds=(0.0, dp_max), method="bounded", options={"xatol": 1e-10})
+        cand = min((c(0.0), 0.0), (c(dp_max), dp_max), (r.fun, r.x))
+        if cand[0] < best[2]:
+            best = (i, float(cand[1]), float(cand[0]))
+    return best
+
+
+def orbit(n: int, radius: float = 0.025, orbit_period: float = 30.0, rotation_period: float = 30.0,
+          centres: np.ndarray | None = None) -> Trajectory:
+    """x, y = centre + r (cos, sin)(2 pi / To (t + i To / n)); theta = omega (t + i Tr / n) (5.41).
+
+    Returns a trajectory of (n, 3) poses ``[x, y, theta]``.
+    """
+    c = np.zeros((n, 2)) if centres is None else np.asarray(centres, float).reshape(n, 2)
+    i = np.arange(n)
+    om = 2 * np.pi / rotation_period
+
+    def fn(t: float) -> np.ndarray:
+        a = 2 * np.pi / orbit_period * (t + i * orbit_period / n)
+        th = om * (t + i * rotation_period / n)
+        return np.column_stack([c[:, 0] + radius * np.cos(a), c[:, 1] + radius * np.sin(a), th])
+
+    return Trajectory("orbit", n, fn, {"radius": radius, "orbit_period": orbit_period,
+                                       "rotation_period": rotation_period})
+
+
+def qp_instances(count: int, seed: int = 0, table: LookupTable | None = None,
+                 weights: MPCWeights = MPC_WEIGHTS) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Seeded (H, F) of the condensed QP from realistic states: poses near the orbit with up to
+    10 mm and 20 degrees of error and realistic velocities, the orbit's references over the
+    horizon, and random table sequences."""
+    table = table or LookupTable()
+    rng = np.random.default_rng(seed)
+    traj = orbit(1)
+    tr = prediction_matrices(TRIANGLE_TRANSLATION, weights.hp)
+    ro = prediction_matrices(TRIANGLE_ROTATION, weights.hp)
+    out = []
+    for _ in range(count):
+        t = rng.uniform(0, 30)
+        ref = traj(t)[0]
+        x, y = ref[:2] + rng.uniform(-0.010, 0.010, 2)
+        th = ref[2] + np.radians(rng.uniform(-20, 20))
+        x0 = np.array([rng.normal(0, 0.005), x, rng.normal(0, 0.005), y, rng.normal(0, 0.1), th])
+        Xr = np.array([[0.0, *traj(t + CONTROL_PERIOD * (k + 1))[0][:1], 0.0,
+                        traj(t + CONTROL_PERIOD * (k + 1))[0][1], 0.0,
+                        traj(t + CONTROL_PERIOD * (k + 1))[0][2]] for k in range(weights.hp)])
+        Xr = Xr[:, [0, 1, 2, 3, 4, 5]]
+        _, vals = table.world(x, y, th)
+        idx = rng.integers(0, table.m, weights.hc)
+        out.append(condensed_qp(tr, ro, vals[idx], x0, Xr, weights))
+    return out
+
+
+@dataclass
+class MPCPlanner:
+    """One object's MPC: PSO over table-index sequences, each scored by its condensed QP
+    solved with accelerated gradient projection."""
+
+    table: LookupTable = field(default_factory=LookupTable)
+    weights: MPCWeights = MPC_WEIGHTS
+    particles: int = 5
+    iterations: int = 7
+    agp_iterations: int = 35
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.tr = prediction_matrices(TRIANGLE_TRANSLATION, self.weights.hp)
+        self.ro = prediction_matrices(TRIANGLE_ROTATION, self.weights.hp)
+        self.rng = np.random.default_rng(self.seed)
+        self.previous: np.ndarray | None = None
+        self.qps = 0
+
+    def plan(self, x0: np.ndarray, Xr: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """Best first high-pressure point (world, (2,)), its amplitude P (Pa), and the table index."""
+        w = self.weights
+        pts, vals = self.table.world(x0[1], x0[3], x0[5])
+        sols: dict[tuple, np.ndarray] = {}
+
+        def cost(idx: np.ndarray) -> float:
+            H, F = condensed_qp(self.tr, self.ro, vals[idx], x0, Xr, w)
+            r = agp(H, F, iterations=self.agp_iterations)
+            self.qps += 1
+            sols[tuple(idx)] = r.x
+            return float(0.5 * r.x @ H @ r.x + F @ r.x)
+
+        warm = None if self.previous is None else np.concatenate([self.previous[1:], self.previous[-1:]])
+        best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, warm)
+        self.previous = best
+        dp = sols.get(tuple(best))
+        if dp is None:
+            cost(best)
+            dp = sols[tuple(best)]
+        return pts[best[0]], float(dp[0]) + DEAD_ZONE, int(best[0])

@@ -1,0 +1,189 @@
+"""Planar objects: force models, lookup table, LQR selection, the condensed MPC QP, and the
+cross-validation of accelerated gradient projection against OSQP, CVXPY and qpsolvers."""
+
+import numpy as np
+import pytest
+
+from acouman.control.mpc import DP_MAX, agp, condensed_qp, condensed_qp_dense, prediction_matrices, pso_indices
+from acouman.control.planar import (
+    MPC_WEIGHTS,
+    TRIANGLE_ROTATION,
+    TRIANGLE_TRANSLATION,
+    MPCPlanner,
+    orbit,
+    qp_instances,
+    select_lqr,
+    select_lqr_reference,
+)
+from acouman.control.triangles import LookupTable, Triangle, pseudo_force
+
+N_INSTANCES = 200
+
+
+def test_triangle_geometry():
+    t = Triangle(0.020, 0.025)
+    V = t.vertices
+    assert np.allclose(V.mean(axis=0), 0.0)  # centroid at the origin
+    assert V[2, 1] == 0 and V[2, 0] > 0  # apex on +x: orientation = angle of H -> G
+    assert np.linalg.norm(V[1] - V[0]) == pytest.approx(0.020)
+    assert t.contains(np.array([[0.0, 0.0], [0.05, 0.0]])).tolist() == [True, False]
+
+
+def test_volume_quadrature_converges_and_has_the_right_symmetry():
+    t = Triangle()
+    p = np.array([[0.025, 0.0], [-0.015, 0.004], [0.003, 0.016]])
+    a, b = pseudo_force(t, p, "volume", 24), pseudo_force(t, p, "volume", 96)
+    assert np.allclose(a, b, rtol=1e-9, atol=1e-12)
+    # a point on the axis beyond the apex pushes straight back, without torque
+    on_axis = pseudo_force(t, [[0.03, 0.0]], "volume")[0]
+    assert on_axis[0] < 0 and abs(on_axis[1]) < 1e-12 and abs(on_axis[2]) < 1e-14
+    # mirror symmetry: y -> -y flips fy and tau
+    m1, m2 = pseudo_force(t, [[0.0, 0.012], [0.0, -0.012]], "volume")
+    assert np.allclose(m1 * [1, -1, -1], m2)
+
+
+def test_far_field_limit_is_a_point_charge():
+    t = Triangle()
+    d = 1.0
+    f = pseudo_force(t, [[-d, 0.0]], "volume")[0]
+    assert f[0] == pytest.approx(t.area / d**2, rel=1e-3)
+
+
+def test_edge_and_closest_models():
+    t = Triangle()
+    e = pseudo_force(t, [[-0.015, 0.0]], "edges")[0]
+    c = pseudo_force(t, [[-0.015, 0.0]], "closest")[0]
+    assert e[0] > 0 and c[0] > 0  # behind the base: pushed towards +x
+    assert c[0] == pytest.approx(1 / (0.015 - 0.025 / 3) ** 2)
+
+
+def test_lookup_table_points_surround_the_triangle():
+    tab = LookupTable()
+    assert tab.points.shape == (300, 2) and tab.values.shape == (300, 3)
+    assert not tab.triangle.contains(tab.points).any()
+    steps = np.linalg.norm(np.diff(np.vstack([tab.points, tab.points[:1]]), axis=0), axis=1)
+    assert steps.max() / steps.min() < 1.05  # evenly spaced
+    # every pseudo-force points away from its high-pressure point into the triangle's side
+    assert np.all(np.einsum("ij,ij->i", tab.values[:, :2], -tab.points) > 0)
+
+
+def test_lqr_selection_equals_an_exhaustive_reference(rng):
+    tab = LookupTable(m=60)
+    for _ in range(25):
+        u = rng.normal(0, 2000, 2)
+        ut = rng.normal(0, 10)
+        a = select_lqr(tab.values, u, ut, 1e4)
+        b = select_lqr_reference(tab.values, u, ut, 1e4)
+        assert a[2] <= b[2] * (1 + 1e-9) + 1e-9
+        assert a[2] == pytest.approx(b[2], rel=1e-6, abs=1e-6)
+
+
+def test_block_structured_qp_equals_the_dense_construction(rng):
+    tab = LookupTable()
+    w = MPC_WEIGHTS
+    tr, ro = prediction_matrices(TRIANGLE_TRANSLATION, w.hp), prediction_matrices(TRIANGLE_ROTATION, w.hp)
+    for _ in range(10):
+        th = rng.uniform(0, 2 * np.pi)
+        _, vals = tab.world(0.0, 0.0, th)
+        nu = vals[rng.integers(0, 300, w.hc)]
+        x0 = rng.normal(0, 0.01, 6)
+        Xr = rng.normal(0, 0.01, (w.hp, 6))
+        H, F = condensed_qp(tr, ro, nu, x0, Xr, w)
+        H2, F2 = condensed_qp_dense(TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, nu, x0, Xr, w)
+        assert np.allclose(H, H2, rtol=1e-12, atol=1e-12 * np.abs(H).max())
+        assert np.allclose(F, F2, rtol=1e-12, atol=1e-12 * np.abs(F).max())
+
+
+@pytest.fixture(scope="module")
+def instances():
+    return qp_instances(N_INSTANCES, seed=11)
+
+
+def _references(H, F):
+    import cvxpy as cp
+    import osqp
+    from qpsolvers import solve_qp
+    from scipy import sparse
+
+    n = H.shape[0]
+    lb, ub = np.zeros(n), np.full(n, DP_MAX)
+    refs = {}
+    for name in ("daqp", "quadprog", "proxqp"):
+        kw = {"eps_abs": 1e-12, "eps_rel": 0.0} if name == "proxqp" else {}
+        refs[name] = solve_qp(H, F, lb=lb, ub=ub, solver=name, **kw)
+    # OSQP on the unscaled problem (H of order 1e-5) stops 4e-7 away; on the unit box with the
+    # objective normalised it agrees with the active-set solvers to 1e-14
+    sc = np.abs(np.diag(H)).max()
+    s = osqp.OSQP()
+    s.setup(sparse.csc_matrix(H * DP_MAX**2 / sc), F * DP_MAX / sc, sparse.eye(n, format="csc"), lb / DP_MAX,
+            ub / DP_MAX, eps_abs=1e-12, eps_rel=1e-12, polishing=True, polish_refine_iter=10, max_iter=200000,
+            verbose=False)
+    refs["osqp"] = s.solve(raise_error=True).x * DP_MAX
+    x = cp.Variable(n)
+    cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(H)) + F @ x), [x >= lb, x <= ub]).solve(
+        solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    refs["cvxpy"] = x.value
+    return refs
+
+
+def objective_scale(H, F):
+    """Size of the objective's variation over the box, for relative errors near J* = 0."""
+    n = H.shape[0]
+    return np.abs(F).sum() * DP_MAX + 0.5 * np.linalg.eigvalsh(H)[-1] * n * DP_MAX**2
+
+
+def test_agp_against_osqp_cvxpy_and_qpsolvers(instances):
+    """Every exact reference within 1e-8 of the others; AGP's relative suboptimality <= 1e-3."""
+    conds, subopt = [], []
+    for H, F in instances:
+        refs = _references(H, F)
+        xs = np.array([np.clip(r, 0, DP_MAX) for r in refs.values()])
+        spread = np.abs(xs - xs[0]).max() / DP_MAX
+        assert spread <= 1e-8, f"references disagree by {spread:.2e}: {list(refs)}"
+        x_ref = xs[0]
+        J = 0.5 * x_ref @ H @ x_ref + F @ x_ref
+        x = agp(H, F, iterations=35).x
+        Ja = 0.5 * x @ H @ x + F @ x
+        subopt.append((Ja - J) / max(abs(J), 1e-6 * objective_scale(H, F)))
+        conds.append(np.linalg.cond(H))
+    assert max(subopt) <= 1e-3
+    assert min(subopt) >= -1e-8  # AGP never beats the exact optimum (feasible iterates)
+    print(f"cond(H): min {min(conds):.3g}, median {np.median(conds):.3g}, max {max(conds):.3g}; "
+          f"AGP 35 iterations, worst relative suboptimality {max(subopt):.2e}")
+
+
+def test_agp_stays_in_the_box_and_reaches_a_known_optimum():
+    H = np.diag([1.0, 2.0])
+    F = np.array([-5000.0, 10.0])  # unconstrained optimum (5000, -5): both bounds active
+    x = agp(H, F, lb=0.0, ub=1700.0, iterations=200).x
+    assert np.allclose(x, [1700.0, 0.0])
+
+
+def test_pso_finds_a_planted_sequence(rng):
+    target = np.array([10, 200, 30, 77, 150])
+
+    def cost(idx):
+        d = (idx - target + 150) % 300 - 150
+        return float(np.sum(d.astype(float) ** 2))
+
+    best, c, evals = pso_indices(cost, 300, 5, rng, particles=30, iterations=60)
+    assert evals == 30 * 60 and c <= cost(rng.integers(0, 300, 5))
+    warm_best, warm_c, _ = pso_indices(cost, 300, 5, rng, particles=5, iterations=7, warm=target)
+    assert warm_c == 0.0 and np.array_equal(warm_best, target)  # the warm start is kept
+
+
+def test_mpc_planner_pushes_towards_the_reference():
+    p = MPCPlanner(seed=3)
+    x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    Xr = np.tile([0.0, 0.010, 0.0, 0.0, 0.0, 0.0], (MPC_WEIGHTS.hp, 1))  # move +x by 10 mm
+    point, P, idx = p.plan(x0, Xr)
+    assert 800 <= P <= 2500 and p.qps == 35
+    assert point[0] < 0  # the high-pressure point sits behind the triangle
+
+
+def test_orbit_trajectory():
+    o = orbit(2, 0.025, 30.0, 30.0)
+    q = o(0.0)
+    assert q[0] == pytest.approx([0.025, 0.0, 0.0])
+    assert q[1] == pytest.approx([-0.025, 0.0, np.pi], abs=1e-12)
+    assert np.allclose(o(30.0)[:, :2], q[:, :2])
