@@ -41,9 +41,6 @@ def test_gradient_points_take_two_targets(capsys):
     d = json.loads(out)
     assert code == 0 and np.allclose(d["gradients"][0], [-7e8, -7e8], rtol=1e-3)
     assert d["amplitudes"][0] <= 2450 * (1 + 1e-4)  # the ceiling of the gradient criterion
-    code, out, _ = run(capsys, "field", "solve", "--criterion", "gradient", "--option", "ceiling=1e9",
-                       "--point", "0,0,0.075:-7e8,-7e8", "--json")
-    assert any("exceeds the 2500 Pa cap" in w for w in json.loads(out)["warnings"])
 
 
 def test_readable_summary(capsys):

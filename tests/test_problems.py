@@ -191,12 +191,15 @@ def test_gradient_criterion_keeps_the_amplitude_under_the_ceiling(array16):
     """Bare (3.8) reaches about 3.7 kPa on the case of figure 3.3; the ceiling keeps it safe."""
     from acouman.solvers import solve_lm
 
+    from acouman.field import focus_phases
+
     pt, g = [[0, 0, 0.075]], [[-7e8, -7e8]]
-    bare = solve_lm(FieldProblem("gradient", array16, pt, g, options={"ceiling": 1e9}))
-    safe = solve_lm(FieldProblem("gradient", array16, pt, g))
+    start = focus_phases(array16, [[-0.0014, -0.0014, 0.075]])  # a full-power focus beside the point
+    bare = solve_lm(FieldProblem("gradient", array16, pt, g, options={"ceiling": 1e9}), start)
+    safe = solve_lm(FieldProblem("gradient", array16, pt, g), start)
     assert bare.success and safe.success
-    assert bare.amplitudes[0] > 2500
-    assert safe.amplitudes[0] <= 2450 * (1 + 1e-4)
+    assert bare.amplitudes[0] > 2500 and any("exceeds the 2500 Pa cap" in w for w in bare.warnings)
+    assert safe.amplitudes[0] <= 2450 * (1 + 1e-4) and not safe.warnings
     assert np.allclose(safe.gradients[0], [-7e8, -7e8], rtol=1e-3)
 
 

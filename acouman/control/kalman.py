@@ -69,7 +69,7 @@ class DelayedKalmanPredictor:
     """
 
     def __init__(self, model: AxisModel, W: np.ndarray, V: float, n_objects: int, delay: int = 2,
-                 disturbance: float | None = None) -> None:
+                 disturbance: float | None = None, axes: int = 2) -> None:
         if delay < 0:
             raise ConfigError("delay must be >= 0")
         self.model = model
@@ -88,10 +88,11 @@ class DelayedKalmanPredictor:
         self.ns = self.Ad.shape[0]
         self.M, self.P = steady_state_gain(model, Wa, V, self.Ad)
         self.n = int(n_objects)
-        # delayed estimates x(t - delay | t - delay) per object and axis: (n, 2 axes, states)
-        self.xd = np.full((self.n, 2, self.ns), np.nan)
-        # inputs applied in the last ``delay + 1`` periods, newest last: (delay + 1, n, 2)
-        self.u_hist = np.zeros((self.delay + 1, self.n, 2))
+        self.axes = int(axes)
+        # delayed estimates x(t - delay | t - delay) per object and axis: (n, axes, states)
+        self.xd = np.full((self.n, self.axes, self.ns), np.nan)
+        # inputs applied in the last ``delay + 1`` periods, newest last: (delay + 1, n, axes)
+        self.u_hist = np.zeros((self.delay + 1, self.n, self.axes))
         self.missed = np.zeros(self.n, dtype=int)
 
     def reset(self, positions: np.ndarray) -> None:
@@ -107,7 +108,7 @@ class DelayedKalmanPredictor:
         The returned array holds ``[v, x]`` (and ``w`` with a disturbance state) per object and
         axis at the current time.
         """
-        y = np.asarray(measured, dtype=float).reshape(self.n, 2)
+        y = np.asarray(measured, dtype=float).reshape(self.n, self.axes)
         A, B = self.Ad, self.Bd
         # time update of the delayed estimate with the input applied delay+1 periods ago
         prior = np.einsum("ij,naj->nai", A, self.xd) + self.u_hist[0][:, :, None] * B
@@ -130,4 +131,4 @@ class DelayedKalmanPredictor:
     def push_input(self, u: np.ndarray) -> None:
         """Record the input applied this period (n, 2)."""
         self.u_hist = np.roll(self.u_hist, -1, axis=0)
-        self.u_hist[-1] = np.asarray(u, dtype=float).reshape(self.n, 2)
+        self.u_hist[-1] = np.asarray(u, dtype=float).reshape(self.n, self.axes)

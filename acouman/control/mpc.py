@@ -57,10 +57,8 @@ def _subsystem_blocks(powers: np.ndarray, AB: np.ndarray, drive: np.ndarray, x0:
                       Q: np.ndarray, hp: int, hc: int) -> tuple[np.ndarray, np.ndarray]:
     """H and F contributions of one subsystem: C_s' Qbar C_s and (A_hat x0 - X_r)' Qbar C_s."""
     # C_s[i, j] (2-vector) = A^{i-j} B drive_j for j < hc, j <= i  (rows i = 0..hp-1 for x(t+i+1))
-    Cs = np.zeros((hp, hc, 2))
-    for j in range(hc):
-        for i in range(j, hp):
-            Cs[i, j] = AB[i - j] * drive[j]
+    lag = np.arange(hp)[:, None] - np.arange(hc)[None, :]
+    Cs = np.where((lag >= 0)[..., None], AB[np.clip(lag, 0, hp - 1)], 0.0) * drive[None, :, None]
     free = np.einsum("kij,j->ki", powers[1:hp + 1], x0) - xr  # (hp, 2)
     QC = np.einsum("ab,ijb->ija", Q, Cs)  # (hp, hc, 2)
     H = np.einsum("ija,ika->jk", Cs, QC)

@@ -47,6 +47,13 @@ class FieldProblem:
     validate : bool
         Check the amplitude cap, the gradient bound, the spacing of the points and whether the
         array can produce the targets at all. Leave on except in tests of the solvers.
+    start : {"blur", "detune"}
+        Cold start when no warm start is given. ``blur``: superposed foci blurred by a fixed
+        pseudo-random pattern down to the targets (a sharp focus in speckle; the best push
+        on a 10 mm ball, measured); ``detune``: superposed foci weakened by detuning the
+        weakest transducers in cancelling pairs (a sharp focus in a quiet plane; the force on
+        a 20 x 25 mm triangle then follows the pseudo-force model, measured). See
+        docs/simulation.md.
     backend : {"python", "casadi"}
         How the criterion is evaluated: straight-line Python generated from its SX algorithm
         (default, no per-call conversion cost) or a call of the CasADi function itself.
@@ -67,8 +74,12 @@ class FieldProblem:
         model: DirectivityModel = "exact",
         validate: bool = True,
         backend: str = "python",
+        start: str = "blur",
     ) -> None:
         t0 = time.perf_counter()
+        if start not in ("blur", "detune"):
+            raise InputError(f"unknown cold start {start!r}; use 'blur' or 'detune'")
+        self.start = start
         self.criterion = get_criterion(criterion)
         self.array = array
         self.points = as_points(points)
@@ -207,6 +218,10 @@ class FieldProblem:
         return self._initial.copy()
 
     def _cold_start(self) -> np.ndarray:
+        """The cold start of :attr:`start` (``blur``, default, or ``detune``)."""
+        return self._cold_start_detune() if self.start == "detune" else self._cold_start_blur()
+
+    def _cold_start_blur(self) -> np.ndarray:
         """A cold start: superposed foci on the control points.
 
         For a criterion with a gradient target the focus of each point is moved 2 mm along
@@ -236,6 +251,61 @@ class FieldProblem:
                 xi = np.random.default_rng(20200601).uniform(-1.0, 1.0, self.n_phases)
                 phi = phi + alpha * np.pi * xi
         return phi
+
+    def _cold_start_detune(self) -> np.ndarray:
+        """A cold start: superposed foci on the control points, weakened to the targets.
+
+        For a criterion with a gradient target the focus of each point is moved 2 mm along
+        the required gradient, towards the high-pressure side. A focus much stronger than
+        the required amplitude is weakened by detuning the transducers that contribute least,
+        in pairs by +pi/2 and -pi/2 (so that each pair nearly cancels at the focus), as many
+        as bring the median ratio of amplitude to target to one. The focus stays sharp and
+        the rest of the plane quiet; blurring all phases instead scatters speckle of up to
+        1.5 kPa over the plane, and moving the focus out of the plane widens it past a ball's
+        footprint (both measured in docs/simulation.md). Deterministic.
+        """
+        pts = self.points.copy()
+        kinds = [t.kind for t in self.criterion.targets]
+        want = None
+        if "amplitude" in kinds:
+            want = self.targets[:, kinds.index("amplitude")]
+        if "gradient_x" in kinds:
+            g = self.targets[:, [kinds.index("gradient_x"), kinds.index("gradient_y")]]
+            norm = np.linalg.norm(g, axis=1, keepdims=True)
+            direction = np.where(norm > 0, g / np.where(norm > 0, norm, 1.0), 0.0)
+            pts[:, :2] += 2.0e-3 * direction
+            if want is None:  # |grad |P|^2| ~ k |P|^2 near a focus
+                want = np.clip(np.sqrt(norm[:, 0] / self.array.constants.wavenumber), 300.0, 2000.0)
+        if "gradient_x" in kinds:
+            phi = focus_phases(self.array, pts)
+        else:
+            phi = focus_phases(self.array, pts, rows=self.rows[:, self.criterion.features.index("p")])
+        if want is None:
+            return phi
+        m = self.rows[:, self.criterion.features.index("p")]
+        order = np.argsort(np.abs(m).sum(axis=0), kind="stable")
+        order = order[np.abs(m).sum(axis=0)[order] > 0]  # disabled transducers do not count
+
+        def detuned(count: int) -> np.ndarray:
+            ph = phi.copy()
+            sel = order[:count]
+            ph[sel[0::2]] += np.pi / 2
+            ph[sel[1::2]] -= np.pi / 2
+            return ph
+
+        def ratio(count: int) -> float:
+            return float(np.median(np.abs(m @ np.exp(1j * detuned(count))) / want))
+
+        if ratio(0) <= 1.0:
+            return phi
+        lo, hi = 0, order.size
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ratio(mid) > 1.0:
+                lo = mid
+            else:
+                hi = mid
+        return detuned(hi)
 
     def packed(self, dtype: np.dtype | type = np.float64):
         """Contiguous real arrays for compiled code: rows re, rows im (K, nf, N), targets, options."""

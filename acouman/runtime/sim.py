@@ -266,3 +266,155 @@ class SimulatedCamera:
         miss = self.rng.random(self.n) < cfg.miss_probability
         y[miss] = np.nan
         return y
+
+
+# ------------------------------------------------------------------------------- triangles
+@dataclass
+class TrianglePlantConfig:
+    """Parameters of simulated floating triangles (SI units).
+
+    The force is ``-k_t`` times the integral of grad |P|^2 over the triangle, the torque about
+    the centroid ``-k_r`` times the integral of ``r x grad |P|^2``; both integrals are taken on
+    the boundary (divergence and Green's theorems) with ``edge_points`` Gauss points per edge.
+    ``k_t`` and ``k_r`` default to values calibrated so that high-pressure points of the
+    lookup table act as the thesis's identified models (5.36) say on average.
+    """
+
+    base: float = 0.020
+    height: float = 0.025
+    drag: float = 0.814
+    rotational_drag: float = 1.16
+    force_gain: float | None = None
+    torque_gain: float | None = None
+    edge_points: int = 12
+    pool_half_width: float = 0.060
+    substeps: int = 4
+    z: float = DEFAULT_OBJECT_PLANE_Z
+
+    def __post_init__(self) -> None:
+        if self.drag <= 0 or self.rotational_drag <= 0:
+            raise ConfigError("drags must be positive")
+        if self.edge_points < 4:
+            raise ConfigError("edge_points must be at least 4")
+
+
+def triangle_wrench(array: TransducerArray, phases: np.ndarray, poses: np.ndarray, tri, z: float,
+                    edge_points: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Integrals over each triangle (poses (n, 3)) of grad |P|^2 (n, 2) and of r x grad |P|^2 (n,)."""
+    g, w = np.polynomial.legendre.leggauss(edge_points)
+    g, w = 0.5 * (g + 1), 0.5 * w
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    pts, meta = [], []
+    for x, y, th in poses:
+        V = tri.world_vertices(x, y, th)
+        c = np.array([x, y])
+        for i in range(3):
+            a, b = V[i], V[(i + 1) % 3]
+            L = np.linalg.norm(b - a)
+            t = (b - a) / L
+            q = a + g[:, None] * (b - a)
+            pts.append(q)
+            meta.append((t, L, q - c))
+    P = np.vstack(pts)
+    f = np.abs(propagators(array, np.column_stack([P, np.full(P.shape[0], z)])).m @ np.exp(1j * phases)) ** 2
+    f = f.reshape(len(poses), 3, edge_points)
+    grad = np.zeros((len(poses), 2))
+    curl = np.zeros(len(poses))
+    for k in range(len(poses)):
+        for i in range(3):
+            t, L, r = meta[3 * k + i]
+            ccw = tri._ccw  # the vertex order's orientation is kept by rotations
+            n = np.array([t[1], -t[0]]) if ccw else np.array([-t[1], t[0]])
+            sgn = 1.0 if ccw else -1.0
+            fi = f[k, i]
+            grad[k] += L * (w @ fi) * n  # int grad f dA = oint f n ds
+            curl[k] += -sgn * L * (w * fi) @ (r @ t)  # int r x grad f dA = -oint f (r . t) ds
+    return grad, curl
+
+
+class TrianglePlant:
+    """Floating triangles: poses ``[x, y, theta]`` and rates (n, 3), advanced one period at a time."""
+
+    def __init__(self, array: TransducerArray, poses: np.ndarray, config: TrianglePlantConfig | None = None) -> None:
+        from ..control.triangles import Triangle
+
+        self.array = array
+        self.config = cfg = config or TrianglePlantConfig()
+        self.tri = Triangle(cfg.base, cfg.height)
+        self.q = np.array(poses, float).reshape(-1, 3)
+        self.v = np.zeros_like(self.q)
+        self.n = self.q.shape[0]
+        if cfg.force_gain is None or cfg.torque_gain is None:
+            kt, kr = calibrate_triangle_gains(array, self.tri, cfg.z, cfg.edge_points)
+        self.kt = cfg.force_gain if cfg.force_gain is not None else kt
+        self.kr = cfg.torque_gain if cfg.torque_gain is not None else kr
+
+    def describe(self) -> dict:
+        d = asdict(self.config)
+        d.update({"force_gain": self.kt, "torque_gain": self.kr, "n_objects": self.n})
+        return d
+
+    def acceleration(self, phases: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        grad, curl = triangle_wrench(self.array, phases, poses, self.tri, self.config.z, self.config.edge_points)
+        return np.column_stack([-self.kt * grad, -self.kr * curl])
+
+    def step(self, phases: np.ndarray | None, Ts: float = CONTROL_PERIOD) -> None:
+        cfg = self.config
+        d = np.array([cfg.drag, cfg.drag, cfg.rotational_drag])
+        if phases is None:
+            a = np.zeros_like(self.q)
+        else:
+            a0 = self.acceleration(phases, self.q)
+            e = np.exp(-d * Ts / 2)
+            mid = self.q + self.v * (1 - e) / d + a0 * (Ts / 2 - (1 - e) / d) / d
+            a = self.acceleration(phases, mid)
+        h = Ts / cfg.substeps
+        eh = np.exp(-d * h)
+        L = cfg.pool_half_width
+        for _ in range(cfg.substeps):
+            dq = self.v * (1 - eh) / d + a * (h - (1 - eh) / d) / d
+            self.v = self.v * eh + a * (1 - eh) / d
+            self.q = self.q + dq
+            for k in range(2):  # centroids stay in the pool
+                out = np.abs(self.q[:, k]) > L
+                self.q[out, k] = np.sign(self.q[out, k]) * L
+                self.v[out, k] = 0.0
+
+
+@lru_cache(maxsize=8)
+def _triangle_gains(array_key: tuple, base: float, height: float, z: float, edge_points: int) -> tuple[float, float]:
+    from ..control.planar import TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
+    from ..control.triangles import LookupTable, Triangle
+    from ..problems import FieldProblem
+    from ..solvers import solve_lm
+
+    array = _ARRAYS[array_key]
+    tri = Triangle(base, height)
+    table = LookupTable(tri)
+    rng = np.random.default_rng(777)
+    num_t = den_t = num_r = den_r = 0.0
+    for _ in range(30):
+        x, y = rng.uniform(-0.03, 0.03, 2)
+        th = rng.uniform(0, 2 * np.pi)
+        i = int(rng.integers(0, table.m))
+        P = rng.uniform(1200, 2500)
+        pts, vals = table.world(x, y, th)
+        sol = solve_lm(FieldProblem("local_max", array, [[*pts[i], z]], [P]), backend="numpy")
+        grad, curl = triangle_wrench(array, sol.phases, [[x, y, th]], tri, z, edge_points)
+        want_t = TRIANGLE_TRANSLATION.g * vals[i, :2] * (P - 800.0)
+        want_r = TRIANGLE_ROTATION.g * vals[i, 2] * (P - 800.0)
+        num_t += float(-grad[0] @ want_t)
+        den_t += float(grad[0] @ grad[0])
+        num_r += float(-curl[0] * want_r)
+        den_r += float(curl[0] ** 2)
+    return num_t / den_t, num_r / den_r
+
+
+def calibrate_triangle_gains(array: TransducerArray, tri, z: float = DEFAULT_OBJECT_PLANE_Z,
+                             edge_points: int = 12) -> tuple[float, float]:
+    """Force and torque gains that make table points act as the identified models (5.36) on
+    average (least squares over 30 seeded table points and amplitudes; cached)."""
+    key = (array.name, array.n, float(np.abs(array.positions).sum()), tuple(array.constants.as_dict().values()),
+           int(array.enabled.sum()))
+    _ARRAYS[key] = array
+    return _triangle_gains(key, float(tri.base), float(tri.height), float(z), int(edge_points))
