@@ -237,9 +237,12 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 def _print_sphere_summary(s: dict[str, Any]) -> None:
     print(f"{s['mode']} control, {s['trajectory']['name']}, {s['objects']} ball(s), {s['periods']} periods "
           f"({'complete' if s['complete'] else 'interrupted'})")
-    print(f"{'ball':>4}  {'RMS error (mm)':>14}  {'max error (mm)':>14}")
-    for i, (r, m) in enumerate(zip(s["rms_error_mm"], s["max_error_mm"])):
-        print(f"{i + 1:>4}  {r:14.2f}  {m:14.2f}")
+    if s["rms_error_mm"] and s["rms_error_mm"][0] is None:
+        print("(the run is shorter than the 5 s settling time: no tracking figures)")
+    else:
+        print(f"{'ball':>4}  {'RMS error (mm)':>14}  {'max error (mm)':>14}")
+        for i, (r, m) in enumerate(zip(s["rms_error_mm"], s["max_error_mm"])):
+            print(f"{i + 1:>4}  {r:14.2f}  {m:14.2f}")
     if s.get("min_distance_mm") is not None:
         print(f"closest approach of two balls: {s['min_distance_mm']:.1f} mm")
     if s.get("max_commanded_amplitude_pa") is not None:
@@ -293,6 +296,38 @@ def cmd_simulate_spheres(args: argparse.Namespace) -> int:
             print(f"{other} control on the same case: RMS error (mm) "
                   + ", ".join(f"{v:.2f}" for v in summary["comparison"][other]["rms_error_mm"]))
             print(f"wrote {out / 'tracking.png'} and {out / 'comparison.png'}")
+    return 0
+
+
+def cmd_simulate_triangles(args: argparse.Namespace) -> int:
+    from .runtime.simulate import TriangleRunConfig, default_run_dir, simulate_triangles
+
+    cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
+                            duration=args.duration, seed=args.seed, backend=args.backend)
+    out = Path(args.out) if args.out else default_run_dir(f"triangles-{cfg.controller}")
+    bar = None
+    if not args.json:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(round(cfg.duration / 0.04)), desc=f"{cfg.controller}", unit="period",
+                   file=sys.stderr, leave=False)
+    try:
+        s = simulate_triangles(cfg, out, progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        print(json.dumps(s, default=float))
+        return 0
+    print(f"{s['controller']} control, {s['trajectory']['name']}, {s['objects']} triangle(s), {s['periods']} periods")
+    if s["rms_position_mm"][0] is None:
+        print("(the run is shorter than the 5 s settling time: no tracking figures)")
+    else:
+        for i, (p_, o_) in enumerate(zip(s["rms_position_mm"], s["rms_orientation_deg"])):
+            print(f"triangle {i + 1}: RMS position error {p_:.2f} mm, RMS orientation error {o_:.1f} deg")
+    print(f"compute per period: median {s['compute_ms_p50']:.2f} ms, 99th percentile {s['compute_ms_p99']:.2f} ms, "
+          f"{s['overruns']} overrun(s); {s['realtime_factor']:.1f}x faster than real time")
+    print(f"log: {s['log']}")
     return 0
 
 
@@ -445,6 +480,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", action="store_true", help="also run the other mode and write figure 4.7a-b")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate_spheres)
+
+    p = ssub.add_parser("triangles", help="floating triangles (thesis chapter 5)")
+    p.add_argument("--controller", default="mpc", choices=["lqr", "mpc"])
+    p.add_argument("--objects", type=int, default=1)
+    p.add_argument("--trajectory", default="orbit", choices=["orbit", "hold"])
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
+    p.add_argument("--out", help="run folder (default runs/<timestamp>-triangles-<controller>/)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_simulate_triangles)
 
     p = sub.add_parser("demo", help="three balls on the Infinity trajectory on the simulated rig")
     p.add_argument("--duration", type=float, default=60.0)

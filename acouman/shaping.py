@@ -80,11 +80,13 @@ class FieldShaper:
         LM stopping tolerance.
     max_iterations : int
         LM iteration budget per period.
+    start : {"blur", "detune"}
+        Cold start of the first solve (see :class:`acouman.problems.FieldProblem`).
     """
 
     def __init__(self, array: TransducerArray, criteria: Mapping[str, str] | None = None,
                  backend: str = "auto", tolerance: float = 1e-4, max_iterations: int = 30,
-                 accept_residual: float = 1e-2) -> None:
+                 accept_residual: float = 1e-2, start: str = "blur") -> None:
         from .problems import get_criterion
 
         self.array = array
@@ -95,6 +97,7 @@ class FieldShaper:
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.accept_residual = accept_residual
+        self.start = start
         self.phases = np.zeros(array.n)
         self.has_solution = False
 
@@ -107,7 +110,7 @@ class FieldShaper:
             return {"phases": self.phases.copy(), "ok": True, "status": "idle", "iterations": 0,
                     "backend": "none", "message": "", "solution": None}
         try:
-            problem = FieldProblem(self.criteria[mode], self.array, points, targets)
+            problem = FieldProblem(self.criteria[mode], self.array, points, targets, start=self.start)
             sol = solve(problem, "lm", self.phases if self.has_solution else None,
                         tolerance=self.tolerance, max_iterations=self.max_iterations, backend=self.backend)
         except AcoumanError as exc:

@@ -152,3 +152,119 @@ class MPCPlanner:
             cost(best)
             dp = sols[tuple(best)]
         return pts[best[0]], float(dp[0]) + DEAD_ZONE, int(best[0])
+
+
+# (5.39)-(5.40) in the thesis's units, converted: translation (mm/s, mm) x 1e-6, rotation (rad/s, rad).
+TRIANGLE_W_TRANSLATION = np.array([[0.933, 0.0187], [0.0187, 0.965]]) * 1e-6
+TRIANGLE_W_ROTATION = np.array([[5.09, 0.102], [0.102, 5.25]]) * 1e-3
+TRIANGLE_V_TRANSLATION = 0.873e-6
+TRIANGLE_V_ROTATION = 0.001
+
+
+@dataclass
+class TriangleControllerConfig:
+    """Settings of :class:`TriangleController` (SI units, radians).
+
+    ``controller`` is ``lqr`` (5.2.1) or ``mpc`` (5.2.2). The LQR input weights follow the
+    thesis's rule of 5.3.2 (no saturation below 10 mm or 5 degrees of error): the printed
+    (5.37) values, converted, saturate at 10 mm and 20 times over at 5 degrees.
+    ``w_tau`` weighs torque against force in the table selection (5.15), 1/m^2 (not given
+    in the thesis; 1e5 held a triangle best among 1e4-1e8 in the simulated rig).
+    """
+
+    controller: str = "mpc"
+    w_tau: float = 1.0e5
+    delay: int = 2
+    particles: int = 5
+    iterations: int = 7
+    agp_iterations: int = 35
+    lost_after: int = 10
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("lqr", "mpc"):
+            raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
+        if self.w_tau <= 0:
+            raise ConfigError("w_tau must be positive")
+
+
+class TriangleController:
+    """Estimator (three delayed Kalman predictors) and LQR or MPC for ``n`` triangles."""
+
+    def __init__(self, n: int, table: LookupTable | None = None, config: TriangleControllerConfig | None = None,
+                 trajectory: Trajectory | None = None) -> None:
+        from .kalman import DelayedKalmanPredictor
+        from .lqr import dlqr_gain, r_for_no_saturation
+
+        self.config = cfg = config or TriangleControllerConfig()
+        self.n = n
+        self.table = table or LookupTable()
+        self.trajectory = trajectory
+        self.trans = DelayedKalmanPredictor(TRIANGLE_TRANSLATION, TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n,
+                                            cfg.delay)
+        self.rot = DelayedKalmanPredictor(TRIANGLE_ROTATION, TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay,
+                                          axes=1)
+        u_t = float(np.abs(self.table.values[:, :2]).max() * DP_MAX)
+        u_r = float(np.abs(self.table.values[:, 2]).max() * DP_MAX)
+        self.Rt = r_for_no_saturation(TRIANGLE_TRANSLATION, u_t, 0.010, LQR_WEIGHTS["Qt"])
+        self.Rr = r_for_no_saturation(TRIANGLE_ROTATION, u_r, np.radians(5.0), LQR_WEIGHTS["Qr"])
+        self.Kt = dlqr_gain(TRIANGLE_TRANSLATION, LQR_WEIGHTS["Qt"], self.Rt)[0]
+        self.Kr = dlqr_gain(TRIANGLE_ROTATION, LQR_WEIGHTS["Qr"], self.Rr)[0]
+        self.planners = [MPCPlanner(self.table, MPC_WEIGHTS, cfg.particles, cfg.iterations, cfg.agp_iterations,
+                                    seed=cfg.seed + i) for i in range(n)]
+        self.estimate = np.full((n, 3), np.nan)
+
+    def describe(self) -> dict:
+        c = self.config
+        return {"controller": c.controller, "w_tau": c.w_tau, "Rt": self.Rt, "Rr": self.Rr, "Kt": self.Kt.tolist(),
+                "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
+                                                  "model": self.table.model},
+                "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles,
+                        "iterations": c.iterations, "agp_iterations": c.agp_iterations}}
+
+    def step(self, measured: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Measured poses (n, 3; NaN rows missed) -> (object indices, points (k, 2), amplitudes (k,),
+        inputs (n, 3) for the predictors)."""
+        y = np.asarray(measured, float).reshape(self.n, 3).copy()
+        prev_th = self.rot.xd[:, 0, 1]
+        ok = np.isfinite(y[:, 2]) & np.isfinite(prev_th)
+        y[ok, 2] = prev_th[ok] + (y[ok, 2] - prev_th[ok] + np.pi) % (2 * np.pi) - np.pi  # unwrap
+        et = self.trans.update(y[:, :2])  # (n, 2, [v, x])
+        er = self.rot.update(y[:, 2:3])  # (n, 1, [w, th])
+        est = np.column_stack([et[:, 0, 1], et[:, 1, 1], er[:, 0, 1]])
+        self.estimate = est
+        active = np.isfinite(est).all(axis=1) & (self.trans.missed < self.config.lost_after)
+        ref = self.trajectory(t)
+        vref = self.trajectory.velocity(t)
+        u = np.zeros((self.n, 3))
+        objs, pts, amps = [], [], []
+        for i in np.flatnonzero(active):
+            x0 = np.array([et[i, 0, 0], et[i, 0, 1], et[i, 1, 0], et[i, 1, 1], er[i, 0, 0], er[i, 0, 1]])
+            th = x0[5]
+            th_ref = th + (ref[i, 2] - th + np.pi) % (2 * np.pi) - np.pi
+            if self.config.controller == "lqr":
+                ex = np.array([x0[0] - vref[i, 0], x0[1] - ref[i, 0]])
+                ey = np.array([x0[2] - vref[i, 1], x0[3] - ref[i, 1]])
+                eth = np.array([x0[4] - vref[i, 2], th - th_ref])
+                uw = np.array([-self.Kt @ ex, -self.Kt @ ey])
+                uth = float(-self.Kr @ eth)
+                ub = rotation(th).T @ uw  # (5.14)
+                k, dp, _ = select_lqr(self.table.values, ub, uth, self.config.w_tau)
+                point = np.array([x0[1], x0[3]]) + rotation(th) @ self.table.points[k]  # (5.17)
+            else:
+                Xr = []
+                for h in range(1, MPC_WEIGHTS.hp + 1):
+                    th_h = t + CONTROL_PERIOD * h
+                    r, v = self.trajectory(th_h)[i], self.trajectory.velocity(th_h)[i]
+                    Xr.append([v[0], r[0], v[1], r[1], v[2], th + (r[2] - th + np.pi) % (2 * np.pi) - np.pi])
+                point, P, k = self.planners[i].plan(x0, np.array(Xr))
+                dp = P - DEAD_ZONE
+            f = self.table.values[k]
+            fw = rotation(th) @ f[:2]
+            u[i] = [fw[0] * dp, fw[1] * dp, f[2] * dp]
+            objs.append(i)
+            pts.append(point)
+            amps.append(min(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE))
+        self.trans.push_input(u[:, :2])
+        self.rot.push_input(u[:, 2:3])
+        return np.array(objs, int), np.array(pts).reshape(-1, 2), np.array(amps), u

@@ -399,7 +399,7 @@ def _triangle_gains(array_key: tuple, base: float, height: float, z: float, edge
         i = int(rng.integers(0, table.m))
         P = rng.uniform(1200, 2500)
         pts, vals = table.world(x, y, th)
-        sol = solve_lm(FieldProblem("local_max", array, [[*pts[i], z]], [P]), backend="numpy")
+        sol = solve_lm(FieldProblem("local_max", array, [[*pts[i], z]], [P], start="detune"), backend="numpy")
         grad, curl = triangle_wrench(array, sol.phases, [[x, y, th]], tri, z, edge_points)
         want_t = TRIANGLE_TRANSLATION.g * vals[i, :2] * (P - 800.0)
         want_r = TRIANGLE_ROTATION.g * vals[i, 2] * (P - 800.0)
@@ -418,3 +418,24 @@ def calibrate_triangle_gains(array: TransducerArray, tri, z: float = DEFAULT_OBJ
            int(array.enabled.sum()))
     _ARRAYS[key] = array
     return _triangle_gains(key, float(tri.base), float(tri.height), float(z), int(edge_points))
+
+
+class TriangleCamera:
+    """Delayed, noisy poses of triangles: position variance ``Vt`` (m^2), angle variance
+    ``Vr`` (rad^2), misses with ``miss_probability``; angles reported in [0, 2 pi)."""
+
+    def __init__(self, n: int, delay: int = 2, Vt: float = 0.873e-6, Vr: float = 0.001,
+                 miss_probability: float = 0.02, rng: np.random.Generator | None = None) -> None:
+        self.n, self.delay, self.Vt, self.Vr, self.miss = n, delay, Vt, Vr, miss_probability
+        self.rng = rng or np.random.default_rng()
+        self._buffer: list[np.ndarray] = []
+
+    def observe(self, poses: np.ndarray) -> np.ndarray:
+        self._buffer.append(np.array(poses, float).reshape(self.n, 3))
+        if len(self._buffer) <= self.delay:
+            return np.full((self.n, 3), np.nan)
+        q = self._buffer.pop(0).copy()
+        q[:, :2] += self.rng.normal(0, math.sqrt(self.Vt), (self.n, 2))
+        q[:, 2] = np.mod(q[:, 2] + self.rng.normal(0, math.sqrt(self.Vr), self.n), 2 * np.pi)
+        q[self.rng.random(self.n) < self.miss] = np.nan
+        return q

@@ -236,8 +236,8 @@ def summarise(log_path: str | Path, array: TransducerArray | None = None, settle
     res: dict[str, Any] = {
         "mode": config["run"]["mode"], "trajectory": config["trajectory"], "objects": K,
         "periods": int(arrays["periods"]), "complete": bool(arrays["complete"]),
-        "rms_error_mm": [float(np.sqrt(np.mean(err[late, i] ** 2))) if late.any() else float("nan") for i in range(K)],
-        "max_error_mm": [float(np.max(err[late, i])) if late.any() else float("nan") for i in range(K)],
+        "rms_error_mm": [float(np.sqrt(np.mean(err[late, i] ** 2))) if late.any() else None for i in range(K)],
+        "max_error_mm": [float(np.max(err[late, i])) if late.any() else None for i in range(K)],
         "min_distance_mm": float(dmin * 1e3) if np.isfinite(dmin) else None,
         "solve_failures": int(np.sum(~arrays["solve_ok"])),
         "missed_detections": int(np.sum(~np.isfinite(arrays["measured"][:, :, 0]))),
@@ -265,3 +265,126 @@ def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
         p = Path(f"{base}-{i}")
         i += 1
     return p
+
+
+@dataclass
+class TriangleRunConfig:
+    """A simulated triangle run."""
+
+    controller: str = "mpc"
+    objects: int = 1
+    trajectory: str = "orbit"
+    radius: float = 0.025
+    orbit_period: float = 30.0
+    rotation_period: float = 30.0
+    duration: float = 60.0
+    seed: int = 0
+    backend: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("lqr", "mpc"):
+            raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
+        if not 1 <= self.objects <= 4:
+            raise ConfigError("objects must be between 1 and 4")
+        if self.trajectory not in ("orbit", "hold"):
+            raise ConfigError(f"unknown trajectory {self.trajectory!r}; use orbit or hold")
+        if not self.duration > 0:
+            raise ConfigError("duration must be positive")
+
+
+def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: TransducerArray | None = None,
+                       progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run the triangle loop on the simulated rig; write ``log.npz``; return the summary."""
+    from threadpoolctl import threadpool_limits
+
+    from ..control.planar import TriangleController, TriangleControllerConfig, orbit
+    from ..control.trajectories import Trajectory
+    from ..phases import degrees_to_phases, duties as duty_values, quantise_phases
+    from .sim import TriangleCamera, TrianglePlant
+
+    array = array or TransducerArray.acouman16()
+    rng = np.random.default_rng(cfg.seed)
+    n = cfg.objects
+    centres = np.zeros((n, 2)) if n == 1 else np.column_stack([np.linspace(-0.03, 0.03, n), np.zeros(n)])
+    if cfg.trajectory == "orbit":
+        traj = orbit(n, cfg.radius if n == 1 else min(cfg.radius, 0.012), cfg.orbit_period, cfg.rotation_period,
+                     centres)
+    else:
+        poses = np.column_stack([centres, np.zeros(n)])
+        traj = Trajectory("hold", n, lambda t: poses.copy(), {"poses": poses.tolist()})
+    q0 = traj(0.0) + np.column_stack([rng.uniform(-0.002, 0.002, (n, 2)), rng.uniform(-0.05, 0.05, n)])
+    plant = TrianglePlant(array, q0)
+    camera = TriangleCamera(n, rng=rng)
+    ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed),
+                              trajectory=traj)
+    shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config = {"run": asdict(cfg), "plant": plant.describe(), "controller": ctrl.describe(),
+              "trajectory": {"name": traj.name, **traj.params}, "array": array.describe(), "period": CONTROL_PERIOD}
+    log = RunLog(out / "log.npz", {"transducers": array.positions}, config)
+    duties = duty_values(array.enabled)
+    periods = int(round(cfg.duration / CONTROL_PERIOD))
+    compute = []
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    signal.signal(signal.SIGTERM, on_term)
+    t_wall = time.perf_counter()
+    k = 0
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            for k in range(periods):
+                t = k * CONTROL_PERIOD
+                t0 = time.perf_counter()
+                meas = camera.observe(plant.q)
+                objs, pts, amps, u = ctrl.step(meas, t)
+                z = np.full(len(objs), plant.config.z)
+                res = shaper.solve("amplitude", np.column_stack([pts, z]) if len(objs) else np.zeros((0, 3)), amps)
+                deg = quantise_phases(res["phases"])
+                compute.append(time.perf_counter() - t0)
+                points = np.full((n, 3), np.nan)
+                amp_log = np.full(n, np.nan)
+                if len(objs):
+                    points[objs] = np.column_stack([pts, z])
+                    amp_log[objs] = amps
+                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log,
+                           reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
+                           u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"])
+                plant.step(degrees_to_phases(deg) if res["ok"] or shaper.has_solution else None)
+                if progress is not None:
+                    progress(1)
+        done = True
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        log.static["outputs_off_at_exit"] = np.array(True)
+        log.flush(complete=k + 1 >= periods)
+    wall = time.perf_counter() - t_wall
+    del duties
+    summary = summarise_triangles(out / "log.npz")
+    c = np.array(compute) * 1e3
+    summary.update({"compute_ms_p50": float(np.percentile(c, 50)), "compute_ms_p99": float(np.percentile(c, 99)),
+                    "overruns": int(np.sum(c > CONTROL_PERIOD * 1e3)), "realtime_factor": cfg.duration / wall,
+                    "plant": plant.describe(), "log": str(out / "log.npz")})
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    return summary
+
+
+def summarise_triangles(log_path: str | Path, settle: float = 5.0) -> dict[str, Any]:
+    """Position and orientation tracking of a triangle run from its log."""
+    a, config = load_log(log_path)
+    t = a["t"]
+    late = t >= settle
+    pe = np.linalg.norm(a["true"][:, :, :2] - a["reference"][:, :, :2], axis=2) * 1e3
+    oe = np.degrees(np.abs((a["true"][:, :, 2] - a["reference"][:, :, 2] + np.pi) % (2 * np.pi) - np.pi))
+    K = pe.shape[1]
+    return {
+        "controller": config["run"]["controller"], "objects": K, "periods": int(a["periods"]),
+        "complete": bool(a["complete"]), "trajectory": config["trajectory"],
+        "rms_position_mm": [float(np.sqrt(np.mean(pe[late, i] ** 2))) if late.any() else None for i in range(K)],
+        "rms_orientation_deg": [float(np.sqrt(np.mean(oe[late, i] ** 2))) if late.any() else None
+                                for i in range(K)],
+        "max_commanded_amplitude_pa": float(np.nanmax(a["amplitudes"])) if np.isfinite(a["amplitudes"]).any() else None,
+    }

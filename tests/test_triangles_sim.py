@@ -1,0 +1,59 @@
+"""Simulated triangles: the boundary-integral wrench, the closed loop holding a pose, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from acouman import TransducerArray
+from acouman.control.triangles import Triangle
+from acouman.runtime.log import load_log
+from acouman.runtime.sim import TriangleCamera, triangle_wrench
+from acouman.runtime.simulate import TriangleRunConfig, simulate_triangles
+
+
+def test_boundary_wrench_equals_the_area_integral(array16, rng):
+    from acouman.field import field_values
+
+    tri = Triangle()
+    phases = rng.uniform(0, 2 * np.pi, 256)
+    pose = (0.01, -0.004, 0.8)
+    grad, curl = triangle_wrench(array16, phases, [pose], tri, 0.075, 16)
+    V = tri.world_vertices(*pose)
+    n = 200
+    u = (np.arange(n) + 0.5) / n
+    U, W = np.meshgrid(u, u)
+    m = U + W < 1
+    P = V[0] + U[m][:, None] * (V[1] - V[0]) + W[m][:, None] * (V[2] - V[0])
+    g = field_values(array16, np.column_stack([P, np.full(len(P), 0.075)]), phases, order=1).grad_abs2[:, :2]
+    r = P - np.array(pose[:2])
+    area = tri.area
+    assert np.allclose(grad[0], g.mean(axis=0) * area, rtol=0.03, atol=0.03 * np.abs(g.mean(0) * area).max())
+    assert curl[0] == pytest.approx((r[:, 0] * g[:, 1] - r[:, 1] * g[:, 0]).mean() * area, rel=0.05)
+
+
+def test_triangle_camera_wraps_angles_and_delays():
+    cam = TriangleCamera(1, delay=2, Vt=0.0, Vr=0.0, miss_probability=0.0, rng=np.random.default_rng(0))
+    out = [cam.observe([[0.0, 0.0, 7.0 + k]]) for k in range(4)]
+    assert np.isnan(out[1]).all() and out[2][0, 2] == pytest.approx(7.0 % (2 * np.pi))
+
+
+@pytest.mark.parametrize("controller", ["lqr", "mpc"])
+def test_closed_loop_holds_a_triangle(tmp_path, controller):
+    s = simulate_triangles(TriangleRunConfig(controller=controller, trajectory="hold", duration=12.0, seed=1),
+                           tmp_path)
+    assert s["rms_position_mm"][0] < 4.0 and s["rms_orientation_deg"][0] < 6.0
+    assert s["max_commanded_amplitude_pa"] <= 2500.0
+    a, _ = load_log(tmp_path / "log.npz")
+    assert a["true"].shape == (300, 1, 3) and a["reference"].shape == (300, 1, 3) and bool(a["complete"])
+
+
+def test_cli_simulate_triangles_json(tmp_path, capsys):
+    from acouman.cli import main
+
+    code = main(["simulate", "triangles", "--controller", "lqr", "--trajectory", "hold", "--duration", "3",
+                 "--out", str(tmp_path), "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert code == 0
+    for key in ("rms_position_mm", "rms_orientation_deg", "compute_ms_p50", "compute_ms_p99", "overruns", "log"):
+        assert key in d
