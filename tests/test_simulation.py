@@ -195,11 +195,11 @@ def test_cli_simulate_json_and_bad_config(tmp_path, capsys):
 def test_cli_demo_writes_its_files(tmp_path, capsys):
     from acouman.cli import main
 
-    code = main(["demo", "--duration", "4", "--out", str(tmp_path / "demo")])
+    code = main(["demo", "--duration", "6", "--out", str(tmp_path / "demo")])
     out = capsys.readouterr().out
     assert code == 0 and "RMS error" in out
     for f in ("log.npz", "tracking.png", "animation.gif", "summary.json"):
         assert (tmp_path / "demo" / f).stat().st_size > 1000
     assert (tmp_path / "demo" / "animation.gif").read_bytes()[:6] == b"GIF89a"
     s = json.loads((tmp_path / "demo" / "summary.json").read_text())
-    assert s["objects"] == 3 and s["figures"]["animation_frames"] == 10
+    assert s["objects"] == 3 and s["figures"]["animation_frames"] == 15
