@@ -300,3 +300,68 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
             "settings": {"objects": objects, "trajectory": trajectory, "period": period, "duration": duration,
                          "seeds": list(seeds), "controller": controller or "thesis defaults"},
             "runs": runs}
+
+
+def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[str, Any]:
+    """One full MPC step (PSO: 35 condensed QPs solved by AGP, with the table look-ups) on the
+    numpy path, the same 35 QPs solved by OSQP from Python, and AGP's suboptimality against
+    an exact active-set solver (DAQP) on ``instances`` seeded QPs."""
+    import osqp
+    from qpsolvers import solve_qp
+    from scipy import sparse
+
+    from .control.mpc import DP_MAX, agp
+    from .control.planar import MPC_WEIGHTS, MPCPlanner, orbit, qp_instances
+
+    rng = np.random.default_rng(seed)
+    traj = orbit(1)
+    planner = MPCPlanner(seed=seed)
+    step_times, qps_per_step = [], []
+    for _ in range(steps):
+        t = rng.uniform(0, 30)
+        ref = traj(t)[0]
+        x0 = np.array([0.0, ref[0] + rng.normal(0, 0.003), 0.0, ref[1] + rng.normal(0, 0.003), 0.0,
+                       ref[2] + rng.normal(0, 0.1)])
+        Xr = np.array([[0.0, *traj(t + 0.04 * (k + 1))[0][:1], 0.0, traj(t + 0.04 * (k + 1))[0][1], 0.0,
+                        traj(t + 0.04 * (k + 1))[0][2]] for k in range(MPC_WEIGHTS.hp)])
+        before = planner.qps
+        t0 = time.perf_counter()
+        planner.plan(x0, Xr)
+        step_times.append(time.perf_counter() - t0)
+        qps_per_step.append(planner.qps - before)
+    # the same kind of 35 QPs through OSQP from Python
+    qps = qp_instances(35 * 10, seed=seed + 1)
+    osqp_times = []
+    for b in range(10):
+        t0 = time.perf_counter()
+        for H, F in qps[35 * b:35 * (b + 1)]:
+            o = osqp.OSQP()
+            o.setup(sparse.csc_matrix(H), F, sparse.eye(H.shape[0], format="csc"), np.zeros(H.shape[0]),
+                    np.full(H.shape[0], DP_MAX), verbose=False, polishing=True)
+            o.solve()
+        osqp_times.append(time.perf_counter() - t0)
+    agp_times = []
+    for b in range(10):
+        t0 = time.perf_counter()
+        for H, F in qps[35 * b:35 * (b + 1)]:
+            agp(H, F, iterations=35)
+        agp_times.append(time.perf_counter() - t0)
+    subopt, conds = [], []
+    for H, F in qp_instances(instances, seed=seed + 2):
+        x_ref = np.clip(solve_qp(H, F, lb=np.zeros(H.shape[0]), ub=np.full(H.shape[0], DP_MAX), solver="daqp"),
+                        0, DP_MAX)
+        J = 0.5 * x_ref @ H @ x_ref + F @ x_ref
+        x = agp(H, F, iterations=35).x
+        scale = np.abs(F).sum() * DP_MAX + 0.5 * np.linalg.eigvalsh(H)[-1] * H.shape[0] * DP_MAX**2
+        subopt.append(float((0.5 * x @ H @ x + F @ x - J) / max(abs(J), 1e-6 * scale)))
+        conds.append(float(np.linalg.cond(H)))
+    return {
+        "benchmark": "mpc", "machine": machine_info(), "instances": instances,
+        "step_time_s": {"numpy": float(np.median(step_times)), "c": None},
+        "step_time_max_s": {"numpy": float(np.max(step_times))},
+        "qps_per_step": int(np.median(qps_per_step)),
+        "reference_35_qps_s": {"osqp_python": float(np.median(osqp_times)), "agp_numpy": float(np.median(agp_times))},
+        "agp_rel_suboptimality_max": float(max(subopt)), "agp_rel_suboptimality_median": float(np.median(subopt)),
+        "hessian_condition": {"min": min(conds), "median": float(np.median(conds)), "max": max(conds)},
+        "notes": ["the compiled MPC step (CasADi codegen of the QP and AGP) is not built yet: c is null"],
+    }

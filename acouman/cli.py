@@ -331,6 +331,16 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
+    from .control.triangles import LookupTable, Triangle
+    from .plotting import plot_pseudo_forces
+
+    table = LookupTable(Triangle(args.base, args.height), m=args.points, offset=args.offset)
+    plot_pseudo_forces(args.out, table)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .runtime.figures import animate_run, plot_tracking
     from .runtime.simulate import default_run_dir
@@ -418,6 +428,24 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from .bench import bench_mpc
+
+    res = bench_mpc(instances=args.instances, steps=args.steps)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    st = res["step_time_s"]
+    print(f"one MPC step ({res['qps_per_step']} QPs + table look-ups): numpy {st['numpy'] * 1e3:.2f} ms median; "
+          "compiled: not built yet")
+    ref = res["reference_35_qps_s"]
+    print(f"35 QPs: AGP (numpy) {ref['agp_numpy'] * 1e3:.2f} ms, OSQP from Python {ref['osqp_python'] * 1e3:.2f} ms")
+    hc = res["hessian_condition"]
+    print(f"AGP, 35 iterations, on {res['instances']} QPs: relative suboptimality max "
+          f"{res['agp_rel_suboptimality_max']:.2e}, median {res['agp_rel_suboptimality_median']:.2e}; "
+          f"cond(H) {hc['min']:.2f}-{hc['max']:.2f}")
+    return 0
+
+
 def _add_problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--criterion", default="local_max", help="registered criterion (default local_max)")
     p.add_argument("--point", action="append", metavar="X,Y,Z:TARGET",
@@ -492,6 +520,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_simulate_triangles)
 
+    fig = sub.add_parser("figure", help="figures of the models")
+    fsub2 = fig.add_subparsers(dest="figure_command", parser_class=_Parser)
+    p = fsub2.add_parser("pseudo-forces", help="figure 5.2: pseudo-forces and torques around a triangle")
+    p.add_argument("--out", default="pseudo-forces.png")
+    p.add_argument("--base", type=float, default=0.020, help="triangle base, m")
+    p.add_argument("--height", type=float, default=0.025, help="triangle height, m")
+    p.add_argument("--points", type=int, default=300, help="table size m")
+    p.add_argument("--offset", type=float, default=0.004, help="distance of the table's points from the edges, m")
+    p.set_defaults(func=cmd_figure_pseudo_forces)
+
     p = sub.add_parser("demo", help="three balls on the Infinity trajectory on the simulated rig")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=0)
@@ -531,6 +569,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench_field)
+    p = bsub.add_parser("mpc", help="one MPC step, AGP against OSQP and an exact solver")
+    p.add_argument("--instances", type=int, default=200)
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_bench_mpc)
     p = bsub.add_parser("spheres", help="issue targets for spheres: 3 balls on Infinity, both modes")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--duration", type=float, default=60.0)

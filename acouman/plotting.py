@@ -147,3 +147,35 @@ def plot_benchmark(cases: Sequence[dict[str, Any]], out: str | Path) -> None:
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def plot_pseudo_forces(out: str | Path, table=None, stride: int = 6) -> None:
+    """Figure 5.2: the three pseudo-force models around the triangle; markers show the
+    pseudo-torque (circle positive, cross negative, size growing with magnitude)."""
+    from .control.triangles import LookupTable, Triangle, pseudo_force
+
+    plt = _pyplot()
+    tri = (table.triangle if table is not None else Triangle())
+    pts = (table.points if table is not None else LookupTable(tri).points)[::stride]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), dpi=110)
+    V = np.vstack([tri.vertices, tri.vertices[:1]]) * 1e3
+    for ax, model, title in zip(axes, ("volume", "edges", "closest"),
+                                ("full volume (5.5)", "exposed edges (5.6)", "closest point (5.7)")):
+        vals = pseudo_force(tri, pts, model)
+        f = vals[:, :2] / np.abs(vals[:, :2]).max()
+        tau = vals[:, 2] / max(np.abs(vals[:, 2]).max(), 1e-300)
+        ax.fill(V[:, 0], V[:, 1], color="#dddddd", ec="k")
+        ax.quiver(pts[:, 0] * 1e3, pts[:, 1] * 1e3, f[:, 0], f[:, 1], color="#1f77b4", scale=8)
+        pos, neg = tau > 0, tau < 0
+        ax.scatter(pts[pos, 0] * 1e3, pts[pos, 1] * 1e3, s=200 * np.abs(tau[pos]) + 4, facecolors="none",
+                   edgecolors="#d62728", label="torque > 0")
+        ax.scatter(pts[neg, 0] * 1e3, pts[neg, 1] * 1e3, s=200 * np.abs(tau[neg]) + 4, marker="x", c="#d62728",
+                   label="torque < 0")
+        ax.set_aspect("equal")
+        ax.set_title(title)
+        ax.set_xlabel("x (mm)")
+    axes[0].set_ylabel("y (mm)")
+    axes[0].legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)

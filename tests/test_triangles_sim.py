@@ -57,3 +57,16 @@ def test_cli_simulate_triangles_json(tmp_path, capsys):
     assert code == 0
     for key in ("rms_position_mm", "rms_orientation_deg", "compute_ms_p50", "compute_ms_p99", "overruns", "log"):
         assert key in d
+
+
+def test_figure_5_2_and_bench_mpc(tmp_path, capsys):
+    from acouman.cli import main
+
+    out = tmp_path / "pf.png"
+    assert main(["figure", "pseudo-forces", "--out", str(out)]) == 0
+    assert out.read_bytes()[:4] == b"\x89PNG" and out.stat().st_size > 30000
+    js = tmp_path / "mpc.json"
+    assert main(["bench", "mpc", "--instances", "5", "--steps", "2", "--json", str(js)]) == 0
+    d = json.loads(js.read_text())
+    assert d["instances"] == 5 and d["step_time_s"]["numpy"] > 0 and d["qps_per_step"] == 35
+    assert d["agp_rel_suboptimality_max"] <= 1e-3
