@@ -338,7 +338,7 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
             o = osqp.OSQP()
             o.setup(sparse.csc_matrix(H), F, sparse.eye(H.shape[0], format="csc"), np.zeros(H.shape[0]),
                     np.full(H.shape[0], DP_MAX), verbose=False, polishing=True)
-            o.solve()
+            o.solve(raise_error=False)  # OSQP reports max-iteration stops in the result, not by raising
         osqp_times.append(time.perf_counter() - t0)
     agp_times = []
     for b in range(10):
