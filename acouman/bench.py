@@ -273,7 +273,8 @@ def _compiled_efficiency(array: TransducerArray, criterion: str = "local_max", n
 
 def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, objects: int = 3,
                   trajectory: str = "infinity", period: float = 20.0, modes: Sequence[str] = ("amplitude", "gradient"),
-                  out_root: str | None = None, controller: dict | None = None) -> dict[str, Any]:
+                  out_root: str | None = None, controller: dict | None = None,
+                  criterion: str | None = None) -> dict[str, Any]:
     """Issue targets for spheres: tracking, spacing, speed and amplitude safety per mode and seed."""
     import tempfile
     from pathlib import Path
@@ -285,7 +286,8 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
     for mode in modes:
         for seed in seeds:
             cfg = load_run_config(None, objects=objects, trajectory=trajectory, period=period, mode=mode,
-                                  duration=duration, seed=seed)
+                                  duration=duration, seed=seed,
+                                  criterion=criterion if mode == "amplitude" else None)
             if controller:
                 cfg.controller = dict(controller)
             s = simulate_spheres(cfg, root / f"{mode}-{seed}")
@@ -298,7 +300,8 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
                          "backend": "see log", "log": s["log"]})
     return {"benchmark": "spheres", "machine": machine_info(),
             "settings": {"objects": objects, "trajectory": trajectory, "period": period, "duration": duration,
-                         "seeds": list(seeds), "controller": controller or "thesis defaults"},
+                         "seeds": list(seeds), "controller": controller or "thesis defaults",
+                         "amplitude_criterion": criterion or "true_max"},
             "runs": runs}
 
 

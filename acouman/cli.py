@@ -371,7 +371,7 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
         k, v = item.split("=", 1)
         ctrl[k] = _float(v, f"--controller {item!r}")
     res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None,
-                        modes=args.mode or ("amplitude", "gradient"))
+                        modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion)
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1, default=float))
     print(f"{'mode':10s} {'seed':>4s} {'RMS error per ball (mm)':>26s} {'min dist':>9s} {'x real time':>11s} "
@@ -580,6 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", action="append", metavar="NAME=VALUE",
                    help="controller setting, e.g. g=9.4e-5 for an identified gain (applies to every mode run)")
     p.add_argument("--mode", action="append", choices=["amplitude", "gradient"], help="limit to these modes")
+    p.add_argument("--criterion", help="field criterion of amplitude mode (default true_max)")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_spheres)
     return parser

@@ -69,7 +69,7 @@ class PlantConfig:
     density_ratio: float = 0.9
     drag: float = SPHERE_GRADIENT.d
     force_gain: float | None = None
-    rim_points: int = 16
+    rim_points: int = 12
     pool_half_width: float = 0.060
     substeps: int = 8
     z: float = DEFAULT_OBJECT_PLANE_Z
@@ -99,7 +99,7 @@ def _rim(n: int) -> np.ndarray:
 
 
 def footprint_gradient(array: TransducerArray, phases: np.ndarray, positions: np.ndarray, radius: float,
-                       z: float, rim_points: int = 16) -> np.ndarray:
+                       z: float, rim_points: int = 12) -> np.ndarray:
     """Mean of grad |P|^2 over discs of ``radius`` centred at ``positions`` (n, 2), Pa^2/m."""
     pos = np.asarray(positions, float).reshape(-1, 2)
     nrm = _rim(rim_points)
@@ -134,7 +134,7 @@ _ARRAYS: dict[tuple, TransducerArray] = {}
 
 
 def calibrate_force_gain(array: TransducerArray, radius: float, z: float = DEFAULT_OBJECT_PLANE_Z,
-                         rim_points: int = 16, samples: int = 40) -> float:
+                         rim_points: int = 12, samples: int = 40) -> float:
     """The plant's force gain that makes commanded gradients act as the gradient model says.
 
     Solves ``samples`` seeded random gradient-fitting problems, measures the footprint-mean

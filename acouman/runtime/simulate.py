@@ -172,7 +172,9 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
         ctrl["model"] = base.with_params(ctrl.pop("d", None), ctrl.pop("g", None))
     ctrl_cfg = SphereControllerConfig(mode=cfg.mode, **ctrl)
     controller = SphereController(cfg.objects, ctrl_cfg)
-    criteria = {"amplitude": "local_max", "gradient": "gradient"}
+    # amplitude mode: a true local maximum (zero gradient, negative-definite Hessian) pushes
+    # more consistently than (3.7): 1.93 against 2.19 mm mean RMS on Infinity (docs/benchmarks.md)
+    criteria = {"amplitude": "true_max", "gradient": "gradient"}
     if cfg.criterion:
         criteria[cfg.mode] = cfg.criterion
     shaper = FieldShaper(array, criteria, backend=cfg.backend)
