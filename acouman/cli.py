@@ -341,6 +341,23 @@ def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    import cv2
+
+    from .runtime.vision import Calibration, calibrate_from_plate
+
+    img = cv2.imread(args.image)
+    if img is None:
+        raise InputError(f"cannot read an image from {args.image!r}")
+    corr = Calibration.parallax(args.gap_mm) if args.gap_mm else 1.0
+    cal = calibrate_from_plate(img, correction=corr)
+    cal.save(args.out)
+    c = cal.to_world(img.shape[1] / 2, img.shape[0] / 2)
+    print(f"calibration from {args.image}: image centre at world ({c[0] * 1e3:.2f}, {c[1] * 1e3:.2f}) mm, "
+          f"parallax correction {corr:.4f}; wrote {args.out}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .runtime.figures import animate_run, plot_tracking
     from .runtime.simulate import default_run_dir
@@ -529,6 +546,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--points", type=int, default=300, help="table size m")
     p.add_argument("--offset", type=float, default=0.004, help="distance of the table's points from the edges, m")
     p.set_defaults(func=cmd_figure_pseudo_forces)
+
+    p = sub.add_parser("calibrate", help="camera calibration from an image of the 8 x 8 dot plate")
+    p.add_argument("image", help="image of the plate laid on the transducers")
+    p.add_argument("--out", default="calibration.json")
+    p.add_argument("--gap-mm", dest="gap_mm", type=float, default=None,
+                   help="panel gap h in mm for the parallax correction (h - 2.44)/(h - 2.44 + 64); default none")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("demo", help="three balls on the Infinity trajectory on the simulated rig")
     p.add_argument("--duration", type=float, default=60.0)

@@ -1,0 +1,198 @@
+"""Position sensing with OpenCV: the detector of raspi-ballpos (colour projection, threshold,
+coarse then fine centroid, orientation from image moments), the 8 x 8 dot-plate calibration
+(homography and parallax correction), pixel-to-world conversion, and a renderer of frames for
+tests and the simulated rig.
+
+Pixels: x = column, y = row, origin top-left. World: metres, origin at the array centre; with
+the stock set-up the world is the image rotated by 180 degrees (x decreases along columns,
+y along rows).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import AcoumanError, ConfigError
+
+__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "render_plate",
+           "render_frame", "detect", "Detection"]
+
+
+class VisionError(AcoumanError):
+    """An image cannot be calibrated from or an object cannot be found in it."""
+
+
+def plate_world_points(dots: int = 8, pitch: float = 0.010) -> np.ndarray:
+    """World coordinates of the plate's dots in image order (rows of the image top to bottom,
+    each left to right): x = +35 mm - 10 mm * column, y = +35 mm - 10 mm * row."""
+    half = (dots - 1) / 2 * pitch
+    r, c = np.mgrid[0:dots, 0:dots]
+    return np.column_stack([half - pitch * c.ravel(), half - pitch * r.ravel()])
+
+
+@dataclass
+class Calibration:
+    """Image-to-world homography (in the transducer plane) and the parallax correction.
+
+    ``world = normalise(H [u, v, 1]) * correction`` with
+    ``correction = (h - 2.44) / (h - 2.44 + 64)`` for a panel gap of h mm (``rig-protocols.md``
+    section 3), or 1 when the homography was made in the object plane itself.
+    """
+
+    H: np.ndarray
+    correction: float = 1.0
+
+    def to_world(self, u: float, v: float) -> np.ndarray:
+        p = self.H @ np.array([u, v, 1.0])
+        return p[:2] / p[2] * self.correction
+
+    def angle_to_world(self, u: float, v: float, theta: float, eps: float = 1.0) -> float:
+        """An image angle at pixel (u, v) mapped to the world by the homography."""
+        a = self.to_world(u, v)
+        b = self.to_world(u + eps * math.cos(theta), v + eps * math.sin(theta))
+        return float(math.atan2(b[1] - a[1], b[0] - a[0]) % (2 * math.pi))
+
+    def to_image(self, x: float, y: float) -> np.ndarray:
+        p = np.linalg.solve(self.H, np.array([x / self.correction, y / self.correction, 1.0]))
+        return p[:2] / p[2]
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps({"H": self.H.tolist(), "correction": self.correction}, indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Calibration":
+        try:
+            d = json.loads(Path(path).read_text())
+            H = np.array(d["H"], float)
+            if H.shape != (3, 3) or not np.all(np.isfinite(H)):
+                raise ValueError("H must be a finite 3x3 matrix")
+            return cls(H, float(d.get("correction", 1.0)))
+        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"calibration file {path}: {exc}") from None
+
+    @staticmethod
+    def parallax(gap_mm: float) -> float:
+        return (gap_mm - 2.44) / (gap_mm - 2.44 + 64.0)
+
+
+def calibrate_from_plate(image: np.ndarray, dots: int = 8, pitch: float = 0.010,
+                         correction: float = 1.0) -> Calibration:
+    """Find the plate's dark dots, order them as the image shows them and fit the homography."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    _, mask = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    if n - 1 < dots * dots:
+        raise VisionError(f"found {n - 1} dark blobs, the plate has {dots * dots} dots")
+    keep = np.argsort(areas)[::-1][: dots * dots] + 1  # the largest blobs are the dots
+    pts = cents[keep]
+    med = np.median(stats[keep, cv2.CC_STAT_AREA])
+    if np.any(stats[keep, cv2.CC_STAT_AREA] < 0.3 * med):
+        raise VisionError("the plate's dots differ too much in size: is the whole plate in view?")
+    order = np.argsort(pts[:, 1])
+    rows = [pts[order[r * dots:(r + 1) * dots]] for r in range(dots)]
+    img = np.vstack([row[np.argsort(row[:, 0])] for row in rows])
+    H, inliers = cv2.findHomography(img, plate_world_points(dots, pitch), 0)
+    if H is None:
+        raise VisionError("no homography fits the dots")
+    return Calibration(H, correction)
+
+
+def _canvas_homography(world_to_image: np.ndarray, scale: float, half: float) -> np.ndarray:
+    # canonical canvas pixel (i, j) -> world (x, y) = (i / scale - half, half - j / scale)
+    C = np.array([[1 / scale, 0, -half], [0, -1 / scale, half], [0, 0, 1]])
+    return world_to_image @ C
+
+
+def render_plate(calibration: Calibration, size: int = 480, dots: int = 8, pitch: float = 0.010,
+                 dot_radius: float = 0.002) -> np.ndarray:
+    """A camera image of the dot plate (BGR) as ``calibration`` sees it."""
+    half, scale = 0.06, 20000.0  # canvas: 120 mm at 50 um per pixel
+    n = int(2 * half * scale)
+    canvas = np.full((n, n), 230, np.uint8)
+    for x, y in plate_world_points(dots, pitch):
+        cv2.circle(canvas, (int(round((x + half) * scale * 16)), int(round((half - y) * scale * 16))),
+                   int(dot_radius * scale * 16), 20, -1, cv2.LINE_AA, shift=4)
+    W2I = np.linalg.inv(calibration.H)
+    img = cv2.warpPerspective(canvas, _canvas_homography(W2I, scale, half), (size, size),
+                              flags=cv2.INTER_AREA, borderValue=230)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+
+
+def render_frame(calibration: Calibration, balls: np.ndarray | None = None, triangles: np.ndarray | None = None,
+                 triangle=None, ball_radius: float = 0.005, size: int = 480) -> np.ndarray:
+    """A camera frame (BGR) of red objects on a dark background: balls at (n, 2) world
+    positions, triangles at (n, 3) poses, in the object plane of ``calibration``."""
+    from ..control.triangles import Triangle
+
+    half, scale = 0.07, 16000.0
+    n = int(2 * half * scale)
+    canvas = np.zeros((n, n, 3), np.uint8)
+    canvas[:] = (25, 20, 20)
+    red = (30, 30, 220)
+
+    def px(p):
+        return [int(round((p[0] / calibration.correction + half) * scale * 16)),
+                int(round((half - p[1] / calibration.correction) * scale * 16))]
+
+    for b in (balls if balls is not None else []):
+        cv2.circle(canvas, tuple(px(b)), int(ball_radius / calibration.correction * scale * 16), red, -1,
+                   cv2.LINE_AA, shift=4)
+    tri = triangle or Triangle()
+    for q in (triangles if triangles is not None else []):
+        V = tri.world_vertices(*q)
+        cv2.fillPoly(canvas, [np.array([px(v) for v in V], np.int32)], red, cv2.LINE_AA, shift=4)
+    W2I = np.linalg.inv(calibration.H)
+    return cv2.warpPerspective(canvas, _canvas_homography(W2I, scale, half), (size, size), flags=cv2.INTER_AREA)
+
+
+@dataclass
+class Detection:
+    x: float
+    y: float
+    theta: float
+    pixels: int
+
+
+def detect(image: np.ndarray, coef: tuple[float, float, float] = (1.0, -0.5, -0.5), threshold: float = 60.0,
+           window: int = 112, orientation: bool = True) -> Detection | None:
+    """The object in ``image`` (BGR), as raspi-ballpos finds it, or None.
+
+    ``f = coef . (r, g, b)`` per pixel; a coarse centroid from every 8th pixel above
+    ``threshold``, then the centroid of all pixels above it in a ``window``-pixel square around
+    the coarse one; the orientation from the second-order central moments,
+    ``0.5 atan2(2 mu11, mu20 - mu02)``, turned by pi where the third-order moment along that
+    axis says the long tail (the apex) lies the other way. Angles in image coordinates, in
+    [0, 2 pi).
+    """
+    img = image.astype(np.float32)
+    f = coef[0] * img[:, :, 2] + coef[1] * img[:, :, 1] + coef[2] * img[:, :, 0]
+    coarse = f[::8, ::8] > threshold
+    if not coarse.any():
+        return None
+    rr, cc = np.nonzero(coarse)
+    cy, cx = rr.mean() * 8, cc.mean() * 8
+    h = window // 2
+    y0, y1 = max(int(cy) - h, 0), min(int(cy) + h, f.shape[0])
+    x0, x1 = max(int(cx) - h, 0), min(int(cx) + h, f.shape[1])
+    sub = f[y0:y1, x0:x1] > threshold
+    if not sub.any():
+        return None
+    m = cv2.moments(sub.astype(np.uint8), binaryImage=True)
+    x, y = x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
+    theta = float("nan")
+    if orientation:
+        th = 0.5 * math.atan2(2 * m["mu11"], m["mu20"] - m["mu02"])
+        c, s = math.cos(th), math.sin(th)
+        # third moment of the projection on the axis (c, s): positive when the tail is along +axis
+        m3 = c**3 * m["mu30"] + 3 * c * c * s * m["mu21"] + 3 * c * s * s * m["mu12"] + s**3 * m["mu03"]
+        if m3 < 0:
+            th += math.pi
+        theta = th % (2 * math.pi)
+    return Detection(float(x), float(y), theta, int(m["m00"]))
