@@ -358,6 +358,25 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from .runtime.rig import run
+    from .runtime.simulate import default_run_dir
+
+    if args.config and args.unpaced:
+        raise InputError("--unpaced is for the simulated rig only: the real rig runs at 25 Hz")
+    if not args.duration > 0:
+        raise InputError("--duration must be positive")
+    out = Path(args.out) if args.out else default_run_dir("run")
+    s = run(args.config, args.duration, out, seed=args.seed, paced=not args.unpaced)
+    if args.json:
+        print(json.dumps(s, default=float))
+    else:
+        print(f"{s['where']}: {s.get('periods')} periods, compute median {s['compute_ms_p50']:.2f} ms, "
+              f"p99 {s['compute_ms_p99']:.2f} ms, {s['overruns']} overrun(s), {s['failed_periods']} failed period(s); "
+              f"outputs off at exit: {s['outputs_off_at_exit']}; log {s['log']}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .runtime.figures import animate_run, plot_tracking
     from .runtime.simulate import default_run_dir
@@ -546,6 +565,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--points", type=int, default=300, help="table size m")
     p.add_argument("--offset", type=float, default=0.004, help="distance of the table's points from the edges, m")
     p.set_defaults(func=cmd_figure_pseudo_forces)
+
+    p = sub.add_parser("run", help="the 25 Hz loop: on the rig with --config, else the simulated rig "
+                                   "behind emulated generators")
+    p.add_argument("--config", metavar="rig.toml", help="[generators], [positions], [run]")
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="run folder (default runs/<timestamp>-run/)")
+    p.add_argument("--unpaced", action="store_true", help="do not wait for the 40 ms ticks (simulated rig only)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("calibrate", help="camera calibration from an image of the 8 x 8 dot plate")
     p.add_argument("image", help="image of the plate laid on the transducers")

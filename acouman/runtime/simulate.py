@@ -69,7 +69,7 @@ class SimulatedRig:
         self.switched_off = True
 
 
-def make_trajectory(name: str, n: int, period: float | None = None) -> Trajectory:
+def make_trajectory(name: str, n: int, period: float | None = None) -> Trajectory:  # noqa: D401
     """A named reference: ``infinity`` (T default 20 s), ``double-link`` (T1 default 60 s),
     ``hold``, or ``switch`` (Infinity, then Double link after half... see figure 4.7d)."""
     if name == "infinity":

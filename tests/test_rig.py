@@ -1,0 +1,110 @@
+"""The rig runtime: pacing, configuration, the simulated rig behind emulated generators, the
+channel-mapping procedure, signals."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from acouman.errors import ConfigError
+from acouman.runtime.log import load_log
+from acouman.runtime.rig import Ticker, channel_map_steps, load_rig_config, make_trigger, run
+
+
+def test_ticker_counts_overruns_and_keeps_the_grid():
+    now = [0.0]
+    slept = []
+
+    def clock():
+        return now[0]
+
+    def sleep(s):
+        slept.append(s)
+        now[0] += s
+
+    t = Ticker(0.04, clock, sleep)
+    now[0] = 0.01
+    t.wait()  # on time: sleeps to 0.04
+    assert now[0] == pytest.approx(0.04) and t.overruns == 0
+    now[0] = 0.13  # the next period ran 90 ms
+    t.wait()
+    assert t.overruns == 1 and now[0] == pytest.approx(0.16)  # next grid point, not 0.13 + 0.04
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[generators]\ntrigger = 'none'\n", "ports is required"),
+    ("[generators]\nports = ['/dev/x']\nbogus = 1\n", "unknown key"),
+    ("[nope]\n", "unknown table"),
+    ("[generators]\nports = ['/dev/x']\n[positions]\nsource = 'camera'\n", "shm"),
+])
+def test_rig_config_validation(tmp_path, text, message):
+    f = tmp_path / "rig.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_rig_config(f)
+
+
+def test_trigger_specs():
+    assert make_trigger("none") is None
+    with pytest.raises(ConfigError):
+        make_trigger("gpio17")
+    # no GPIO chip exists on this machine: a clear error, not a traceback
+    with pytest.raises(ConfigError):
+        make_trigger("gpiod:/dev/gpiochip99:17")
+
+
+def test_simulated_rig_through_the_serial_path(tmp_path):
+    s = run(None, 3.0, tmp_path, paced=False)
+    a, _ = load_log(tmp_path / "log.npz")
+    assert a["generator_ok"].all() and len(a["t"]) == 75
+    assert s["outputs_off_at_exit"] and s["failed_periods"] == 0
+
+
+def test_channel_map_switches_one_channel_at_a_time():
+    from acouman.runtime.emulator import GeneratorEmulator
+    from acouman.runtime.generators import GeneratorBus
+
+    with GeneratorEmulator(4) as emu:
+        bus = GeneratorBus(emu.paths, trigger=emu.trigger)
+        try:
+            bus.discover()
+            for i in channel_map_steps(256, bus):
+                duties = np.concatenate([o[1] for o in emu.outputs()])
+                assert duties.sum() == 180 and duties[i] == 180
+                if i == 70:
+                    break
+            assert np.concatenate([o[1] for o in emu.outputs()]).sum() == 0  # off when stopped
+        finally:
+            bus.close()
+
+
+def test_sigterm_during_acouman_run(tmp_path):
+    p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--duration", "600", "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "log.npz"
+    deadline = time.time() + 60
+    while not log.exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode != 0 and "interrupted" in err and "Traceback" not in err
+    a, _ = load_log(log)
+    assert not bool(a["complete"]) and bool(a["outputs_off_at_exit"]) and len(a["t"]) > 0
+
+
+def test_dead_generator_port_in_a_config_is_one_line(tmp_path, capsys):
+    from acouman.cli import main
+
+    cal = tmp_path / "cal.json"
+    cal.write_text('{"H": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "correction": 1.0}')
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(f"[generators]\nports = ['/dev/nonexistent-ttyUSB0']\n[positions]\nsource = 'http://127.0.0.1:9/centers'\n"
+                   f"calibration = '{cal}'\n")
+    code = main(["run", "--config", str(cfg), "--duration", "1", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "cannot open generator port" in err and len(err.strip().splitlines()) == 1
