@@ -259,8 +259,11 @@ def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Pat
                  progress: bool = False):
     from .runtime.simulate import default_run_dir, load_run_config, simulate_spheres
 
+    ports = args.generator_ports.split(",") if args.generator_ports else None
+    gens = "ports" if ports else args.generators
     cfg = load_run_config(args.config, objects=args.objects, trajectory=args.trajectory, period=args.period,
-                          mode=mode or args.mode, duration=args.duration, seed=args.seed, backend=args.backend)
+                          mode=mode or args.mode, duration=args.duration, seed=args.seed, backend=args.backend,
+                          generators=gens, generator_ports=ports)
     out = out_dir or (Path(args.out) if args.out else default_run_dir(f"spheres-{cfg.mode}"))
     bar = None
     if progress:
@@ -377,12 +380,37 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rig_map(args: argparse.Namespace) -> int:
+    from .runtime.generators import GeneratorBus
+    from .runtime.rig import channel_map_steps, load_rig_config, make_trigger
+
+    cfg = load_rig_config(args.config)
+    bus = GeneratorBus(cfg.ports, trigger=make_trigger(cfg.trigger), attempts=cfg.attempts, timeout=cfg.timeout)
+    try:
+        bus.discover()
+        for i in channel_map_steps(args.transducers, bus):
+            board, channel = divmod(i, 64)
+            msg = f"transducer {i}: board {board}, channel {channel} is on"
+            if args.dwell > 0:
+                print(msg, flush=True)
+                import time as _time
+
+                _time.sleep(args.dwell)
+            else:
+                input(msg + " - note which transducer sounds, then press Enter (Ctrl-C stops) ")
+    finally:
+        bus.close()
+    print("every output is off")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .runtime.figures import animate_run, plot_tracking
     from .runtime.simulate import default_run_dir
 
     ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
-                            duration=args.duration, seed=args.seed, backend=args.backend, out=None)
+                            duration=args.duration, seed=args.seed, backend=args.backend, out=None,
+                            generators=None, generator_ports=None)
     out = Path(args.out) if args.out else default_run_dir("demo")
     print(f"acouman demo: three balls on the Infinity trajectory (40 mm, T = 20 s) for {args.duration:g} s "
           "on the simulated rig", file=sys.stderr)
@@ -541,6 +569,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE.toml", help="[run], [plant], [camera], [controller] settings")
     p.add_argument("--backend", default=None, choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-spheres-<mode>/)")
+    p.add_argument("--generators", default=None, choices=["direct", "emulated"],
+                   help="direct (default: the plant takes the phases as sent) or emulated (through pty boards)")
+    p.add_argument("--generator-ports", dest="generator_ports", metavar="P1,P2,P3,P4",
+                   help="also drive these serial ports (boards in standalone mode); logs generator_ok")
     p.add_argument("--plot", action="store_true", help="also run the other mode and write figure 4.7a-b")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate_spheres)
@@ -575,6 +607,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unpaced", action="store_true", help="do not wait for the 40 ms ticks (simulated rig only)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_run)
+
+    rig = sub.add_parser("rig", help="rig set-up procedures")
+    rsub = rig.add_subparsers(dest="rig_command", parser_class=_Parser)
+    p = rsub.add_parser("map", help="switch on one channel at a time to find the transducer-to-channel map")
+    p.add_argument("--config", required=True, metavar="rig.toml")
+    p.add_argument("--transducers", type=int, default=256)
+    p.add_argument("--dwell", type=float, default=0.0, help="seconds per channel instead of waiting for Enter")
+    p.set_defaults(func=cmd_rig_map)
 
     p = sub.add_parser("calibrate", help="camera calibration from an image of the 8 x 8 dot plate")
     p.add_argument("image", help="image of the plate laid on the transducers")

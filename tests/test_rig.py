@@ -108,3 +108,44 @@ def test_dead_generator_port_in_a_config_is_one_line(tmp_path, capsys):
     code = main(["run", "--config", str(cfg), "--duration", "1", "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err
     assert code == 2 and "cannot open generator port" in err and len(err.strip().splitlines()) == 1
+
+
+def test_simulate_through_emulated_and_external_ports(tmp_path, capsys):
+    from acouman.cli import main
+    from acouman.runtime.simulate import load_run_config, simulate_spheres
+
+    s = simulate_spheres(load_run_config(None, objects=2, trajectory="hold", duration=2.0, generators="emulated"),
+                         tmp_path / "emu")
+    a, _ = load_log(tmp_path / "emu" / "log.npz")
+    assert a["generator_ok"].all() and bool(a["outputs_off_at_exit"])
+    p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "emulate-generators", "--standalone", "--duration", "60"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        p.stdout.readline()
+        ports = ",".join(p.stdout.readline().strip() for _ in range(4))
+        code = main(["simulate", "spheres", "--objects", "2", "--trajectory", "hold", "--duration", "2",
+                     "--generator-ports", ports, "--out", str(tmp_path / "ext"), "--json"])
+        assert code == 0
+        a, _ = load_log(tmp_path / "ext" / "log.npz")
+        assert a["generator_ok"].all() and len(a["t"]) == 50
+    finally:
+        p.terminate()
+        p.communicate(timeout=20)
+
+
+def test_cli_rig_map_against_the_emulator(tmp_path, capsys):
+    from acouman.cli import main
+
+    p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "emulate-generators", "--duration", "60"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        p.stdout.readline()
+        ports = [p.stdout.readline().strip() for _ in range(4)]
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text("[generators]\nports = [" + ", ".join(repr(q) for q in ports) + "]\n")
+        code = main(["rig", "map", "--config", str(cfg), "--transducers", "3", "--dwell", "0.01"])
+        out = capsys.readouterr().out
+        assert code == 0 and "transducer 2: board 0, channel 2 is on" in out and "every output is off" in out
+    finally:
+        p.terminate()
+        p.communicate(timeout=20)

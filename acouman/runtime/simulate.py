@@ -69,6 +69,34 @@ class SimulatedRig:
         self.switched_off = True
 
 
+class PortsRig(SimulatedRig):
+    """The simulated plant and camera with the phases also sent to external generator ports
+    (real boards on a bench, or another emulator) in standalone mode; the plant feels the
+    phases as sent and the log records whether the boards acknowledged."""
+
+    def __init__(self, plant: SpherePlant, camera: SimulatedCamera, ports: list[str]) -> None:
+        from .generators import GeneratorBus
+
+        super().__init__(plant, camera)
+        self.bus = GeneratorBus(ports, trigger=None, n_transducers=plant.array.n)
+        try:
+            self.bus.off()
+        except Exception:
+            self.bus.close()
+            raise
+
+    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
+        super().apply(phases_deg, duties)
+        return self.bus.send(phases_deg, duties).ok
+
+    def off(self) -> None:
+        super().off()
+        try:
+            self.bus.off()
+        finally:
+            self.bus.close()
+
+
 def make_trajectory(name: str, n: int, period: float | None = None) -> Trajectory:  # noqa: D401
     """A named reference: ``infinity`` (T default 20 s), ``double-link`` (T1 default 60 s),
     ``hold``, or ``switch`` (Infinity, then Double link after half... see figure 4.7d)."""
@@ -96,6 +124,8 @@ class SphereRunConfig:
     seed: int = 0
     backend: str = "auto"
     criterion: str | None = None
+    generators: str = "direct"
+    generator_ports: list[str] | None = None
     plant: PlantConfig = field(default_factory=PlantConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     controller: dict[str, Any] = field(default_factory=dict)
@@ -109,6 +139,10 @@ class SphereRunConfig:
             raise ConfigError(f"mode must be amplitude or gradient, got {self.mode!r}")
         if self.period is not None and not self.period > 0:
             raise ConfigError("period must be positive")
+        if self.generators not in ("direct", "emulated", "ports"):
+            raise ConfigError("generators must be direct, emulated or ports")
+        if self.generators == "ports" and not self.generator_ports:
+            raise ConfigError("generators = ports needs generator_ports")
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -184,7 +218,14 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
               "trajectory": {"name": traj.name, **traj.params}, "array": array.describe(),
               "criteria": criteria, "period": CONTROL_PERIOD}
     log = RunLog(out / "log.npz", {"transducers": array.positions}, config)
-    rig = SimulatedRig(plant, camera)
+    if cfg.generators == "direct":
+        rig = SimulatedRig(plant, camera)
+    elif cfg.generators == "emulated":
+        from .rig import EmulatedRig
+
+        rig = EmulatedRig(plant, camera)
+    else:
+        rig = PortsRig(plant, camera, cfg.generator_ports)
     loop = SphereLoop(controller, shaper, traj, rig, log, CONTROL_PERIOD)
     periods = int(round(cfg.duration / CONTROL_PERIOD))
     previous = signal.getsignal(signal.SIGTERM)
