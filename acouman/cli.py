@@ -306,7 +306,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
     from .runtime.simulate import TriangleRunConfig, default_run_dir, simulate_triangles
 
     cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
-                            duration=args.duration, seed=args.seed, backend=args.backend)
+                            duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale)
     out = Path(args.out) if args.out else default_run_dir(f"triangles-{cfg.controller}")
     bar = None
     if not args.json:
@@ -579,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = ssub.add_parser("triangles", help="floating triangles (thesis chapter 5)")
     p.add_argument("--controller", default="mpc", choices=["lqr", "mpc"])
+    p.add_argument("--qr-scale", dest="qr_scale", type=float, default=1.0,
+                   help="factor on the MPC orientation weight Q_r of (5.38)")
     p.add_argument("--objects", type=int, default=1)
     p.add_argument("--trajectory", default="orbit", choices=["orbit", "hold"])
     p.add_argument("--duration", type=float, default=60.0)
@@ -592,8 +594,8 @@ def build_parser() -> argparse.ArgumentParser:
     fsub2 = fig.add_subparsers(dest="figure_command", parser_class=_Parser)
     p = fsub2.add_parser("pseudo-forces", help="figure 5.2: pseudo-forces and torques around a triangle")
     p.add_argument("--out", default="pseudo-forces.png")
-    p.add_argument("--base", type=float, default=0.020, help="triangle base, m")
-    p.add_argument("--height", type=float, default=0.025, help="triangle height, m")
+    p.add_argument("--base", type=float, default=0.030, help="triangle base, m")
+    p.add_argument("--height", type=float, default=0.035, help="triangle height, m")
     p.add_argument("--points", type=int, default=300, help="table size m")
     p.add_argument("--offset", type=float, default=0.004, help="distance of the table's points from the edges, m")
     p.set_defaults(func=cmd_figure_pseudo_forces)

@@ -30,7 +30,7 @@ def test_triangle_geometry():
 
 
 def test_volume_quadrature_converges_and_has_the_right_symmetry():
-    t = Triangle()
+    t = Triangle(0.020, 0.025)
     p = np.array([[0.025, 0.0], [-0.015, 0.004], [0.003, 0.016]])
     a, b = pseudo_force(t, p, "volume", 24), pseudo_force(t, p, "volume", 96)
     assert np.allclose(a, b, rtol=1e-9, atol=1e-12)
@@ -50,7 +50,7 @@ def test_far_field_limit_is_a_point_charge():
 
 
 def test_edge_and_closest_models():
-    t = Triangle()
+    t = Triangle(0.020, 0.025)
     e = pseudo_force(t, [[-0.015, 0.0]], "edges")[0]
     c = pseudo_force(t, [[-0.015, 0.0]], "closest")[0]
     assert e[0] > 0 and c[0] > 0  # behind the base: pushed towards +x

@@ -170,6 +170,7 @@ class TriangleControllerConfig:
     (5.37) values, converted, saturate at 10 mm and 20 times over at 5 degrees.
     ``w_tau`` weighs torque against force in the table selection (5.15), 1/m^2 (not given
     in the thesis; 1e5 held a triangle best among 1e4-1e8 in the simulated rig).
+    ``qr_scale`` multiplies the MPC's orientation weight Q_r of (5.38) (1: the thesis's).
     """
 
     controller: str = "mpc"
@@ -180,8 +181,11 @@ class TriangleControllerConfig:
     agp_iterations: int = 35
     lost_after: int = 10
     seed: int = 0
+    qr_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        if not self.qr_scale > 0:
+            raise ConfigError("qr_scale must be positive")
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if self.w_tau <= 0:
@@ -210,7 +214,9 @@ class TriangleController:
         self.Rr = r_for_no_saturation(TRIANGLE_ROTATION, u_r, np.radians(5.0), LQR_WEIGHTS["Qr"])
         self.Kt = dlqr_gain(TRIANGLE_TRANSLATION, LQR_WEIGHTS["Qt"], self.Rt)[0]
         self.Kr = dlqr_gain(TRIANGLE_ROTATION, LQR_WEIGHTS["Qr"], self.Rr)[0]
-        self.planners = [MPCPlanner(self.table, MPC_WEIGHTS, cfg.particles, cfg.iterations, cfg.agp_iterations,
+        w = MPC_WEIGHTS
+        weights = MPCWeights(w.Qt, w.Qr * cfg.qr_scale, w.R, w.hp, w.hc)
+        self.planners = [MPCPlanner(self.table, weights, cfg.particles, cfg.iterations, cfg.agp_iterations,
                                     seed=cfg.seed + i) for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
 
@@ -219,7 +225,7 @@ class TriangleController:
         return {"controller": c.controller, "w_tau": c.w_tau, "Rt": self.Rt, "Rr": self.Rr, "Kt": self.Kt.tolist(),
                 "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
                                                   "model": self.table.model},
-                "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles,
+                "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles, "qr_scale": c.qr_scale,
                         "iterations": c.iterations, "agp_iterations": c.agp_iterations}}
 
     def step(self, measured: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -37,14 +37,16 @@ class Triangle:
     In its own frame the centroid H is the origin and the apex G lies on +x, so the
     orientation is the angle of the vector H -> G (the thesis's convention).
 
-    The defaults, 20 mm base and 25 mm height, are large against the focal spot of the
+    The defaults, 30 mm base and 35 mm height, are large against the focal spot of the
     16 x 16 array (about one wavelength, 8.6 mm across): a focus beside one edge then pushes
     that edge rather than the whole object, which is what gives a high-pressure point a
-    lever arm for torque. (The 2019 rig's 5 x 7.5 mm triangle is smaller than the focus.)
+    lever arm for torque. (The 2019 rig's 5 x 7.5 mm triangle is smaller than the focus; a
+    20 x 25 mm one, tried first, could not turn fast enough for the orbit of figure 5.6 in
+    the simulated rig: docs/triangles.md.)
     """
 
-    base: float = 0.020
-    height: float = 0.025
+    base: float = 0.030
+    height: float = 0.035
 
     def __post_init__(self) -> None:
         if not (0 < self.base < 0.1 and 0 < self.height < 0.1):

@@ -280,8 +280,8 @@ class TrianglePlantConfig:
     lookup table act as the thesis's identified models (5.36) say on average.
     """
 
-    base: float = 0.020
-    height: float = 0.025
+    base: float = 0.030
+    height: float = 0.035
     drag: float = 0.814
     rotational_drag: float = 1.16
     force_gain: float | None = None

@@ -323,6 +323,7 @@ class TriangleRunConfig:
     duration: float = 60.0
     seed: int = 0
     backend: str = "auto"
+    qr_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.controller not in ("lqr", "mpc"):
@@ -358,8 +359,8 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     q0 = traj(0.0) + np.column_stack([rng.uniform(-0.002, 0.002, (n, 2)), rng.uniform(-0.05, 0.05, n)])
     plant = TrianglePlant(array, q0)
     camera = TriangleCamera(n, rng=rng)
-    ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed),
-                              trajectory=traj)
+    ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
+                                                                 qr_scale=cfg.qr_scale), trajectory=traj)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
