@@ -42,10 +42,15 @@ def test_plate_order_matches_the_world_convention():
 
 @pytest.mark.parametrize("pose", [(0.0, 0.0, 0.0), (0.02, -0.015, 1.0), (-0.03, 0.01, 2.5), (0.01, 0.025, 4.4),
                                   (-0.012, -0.03, 5.9)])
-def test_detector_on_rendered_triangles(pose):
+@pytest.mark.parametrize("size, window", [((0.020, 0.025), 112), ((0.030, 0.035), 200)])
+def test_detector_on_rendered_triangles(pose, size, window):
+    """A 20 x 25 mm triangle fits the service's 112-pixel window; the 30 x 35 mm default
+    (140 pixels across here) needs a wider one."""
+    from acouman.control.triangles import Triangle
+
     cal = stock_calibration(0.02)
-    frame = render_frame(cal, triangles=np.array([pose]))
-    d = detect(frame)
+    frame = render_frame(cal, triangles=np.array([pose]), triangle=Triangle(*size))
+    d = detect(frame, window=window)
     assert d is not None
     xy = cal.to_world(d.x, d.y)
     theta = cal.angle_to_world(d.x, d.y, d.theta)
