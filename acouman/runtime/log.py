@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["RunLog", "load_log"]
+__all__ = ["RunLog", "load_log", "sigterm_as_interrupt"]
 
 
 class RunLog:
@@ -88,3 +90,19 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = {k: data[k] for k in data.files}
     config = json.loads(str(arrays.pop("config")))
     return arrays, config
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """Within the block SIGTERM raises KeyboardInterrupt("SIGTERM"), so that every ``finally``
+    (outputs off, log written) runs as on Ctrl-C; the previous handler is restored after."""
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -8,7 +8,6 @@ crosses the real serial path.
 
 from __future__ import annotations
 
-import signal
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -265,7 +264,7 @@ def run(config: str | Path | None, duration: float, out_dir: str | Path, seed: i
     from ..control.spheres import SphereController, SphereControllerConfig
     from ..control.models import CONTROL_PERIOD
     from ..shaping import FieldShaper
-    from .log import RunLog
+    from .log import RunLog, sigterm_as_interrupt
     from .loop import SphereLoop
     from .sim import SimulatedCamera, SpherePlant
     from .simulate import make_trajectory, start_positions, summarise
@@ -318,16 +317,8 @@ def run(config: str | Path | None, duration: float, out_dir: str | Path, seed: i
         if progress is not None:
             progress(k)
 
-    previous = signal.getsignal(signal.SIGTERM)
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
-
-    signal.signal(signal.SIGTERM, on_term)
-    try:
+    with sigterm_as_interrupt():
         loop.run(int(round(duration / CONTROL_PERIOD)), tick)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     summary = summarise(out / "log.npz", array) if config is None else {"periods": loop.k}
     summary.update(loop.stats.percentiles())
     summary.update({"where": where, "overruns": loop.stats.overruns + (ticker.overruns if ticker else 0),

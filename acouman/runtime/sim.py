@@ -133,6 +133,14 @@ def _calibrated_gain(array_key: tuple, radius: float, z: float, rim_points: int,
 _ARRAYS: dict[tuple, TransducerArray] = {}
 
 
+def _array_key(array: TransducerArray) -> tuple:
+    """A hashable identity of an array for the calibration caches (and a registry entry)."""
+    key = (array.name, array.n, float(np.abs(array.positions).sum()), tuple(array.constants.as_dict().values()),
+           int(array.enabled.sum()))
+    _ARRAYS[key] = array
+    return key
+
+
 def calibrate_force_gain(array: TransducerArray, radius: float, z: float = DEFAULT_OBJECT_PLANE_Z,
                          rim_points: int = 12, samples: int = 40) -> float:
     """The plant's force gain that makes commanded gradients act as the gradient model says.
@@ -140,9 +148,7 @@ def calibrate_force_gain(array: TransducerArray, radius: float, z: float = DEFAU
     Solves ``samples`` seeded random gradient-fitting problems, measures the footprint-mean
     gradient each produces, and fits the gain by least squares (cached per array and radius).
     """
-    key = (array.name, array.n, float(np.abs(array.positions).sum()), tuple(array.constants.as_dict().values()),
-           int(array.enabled.sum()))
-    _ARRAYS[key] = array
+    key = _array_key(array)
     return _calibrated_gain(key, float(radius), float(z), int(rim_points), int(samples))
 
 
@@ -414,9 +420,7 @@ def calibrate_triangle_gains(array: TransducerArray, tri, z: float = DEFAULT_OBJ
                              edge_points: int = 12) -> tuple[float, float]:
     """Force and torque gains that make table points act as the identified models (5.36) on
     average (least squares over 30 seeded table points and amplitudes; cached)."""
-    key = (array.name, array.n, float(np.abs(array.positions).sum()), tuple(array.constants.as_dict().values()),
-           int(array.enabled.sum()))
-    _ARRAYS[key] = array
+    key = _array_key(array)
     return _triangle_gains(key, float(tri.base), float(tri.height), float(z), int(edge_points))
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import time
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
@@ -20,7 +19,7 @@ from ..control.trajectories import Trajectory, double_link, hold, infinity, swit
 from ..errors import ConfigError
 from ..field import propagators
 from ..shaping import FieldShaper
-from .log import RunLog, load_log
+from .log import RunLog, load_log, sigterm_as_interrupt
 from .loop import SphereLoop
 from .sim import CameraConfig, PlantConfig, SimulatedCamera, SpherePlant
 
@@ -228,17 +227,9 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
         rig = PortsRig(plant, camera, cfg.generator_ports)
     loop = SphereLoop(controller, shaper, traj, rig, log, CONTROL_PERIOD)
     periods = int(round(cfg.duration / CONTROL_PERIOD))
-    previous = signal.getsignal(signal.SIGTERM)
-
-    def on_term(signum, frame):  # turn SIGTERM into an exception so that the finally clauses run
-        raise KeyboardInterrupt("SIGTERM")
-
-    signal.signal(signal.SIGTERM, on_term)
     t0 = time.perf_counter()
-    try:
+    with sigterm_as_interrupt():
         loop.run(periods, progress)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
     summary = summarise(out / "log.npz", array)
     summary.update(loop.stats.percentiles())
@@ -370,16 +361,10 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     duties = duty_values(array.enabled)
     periods = int(round(cfg.duration / CONTROL_PERIOD))
     compute = []
-    previous = signal.getsignal(signal.SIGTERM)
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
-
-    signal.signal(signal.SIGTERM, on_term)
     t_wall = time.perf_counter()
     k = 0
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
+        with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
             for k in range(periods):
                 t = k * CONTROL_PERIOD
                 t0 = time.perf_counter()
@@ -400,9 +385,7 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
                 plant.step(degrees_to_phases(deg) if res["ok"] or shaper.has_solution else None)
                 if progress is not None:
                     progress(1)
-        done = True
     finally:
-        signal.signal(signal.SIGTERM, previous)
         log.static["outputs_off_at_exit"] = np.array(True)
         log.flush(complete=k + 1 >= periods)
     wall = time.perf_counter() - t_wall
