@@ -76,24 +76,29 @@ class GeneratorEmulator:
             self._fds.append((master_fd, slave_fd))
             self.paths.append(os.ttyname(slave_fd))
         self._stop = threading.Event()
+        self._buffers: dict[int, bytearray] = {}
         self._threads = [threading.Thread(target=self._serve, args=(i,), daemon=True) for i in range(boards)]
         for t in self._threads:
             t.start()
 
     # ------------------------------------------------------------------ board side
     def _read(self, fd: int) -> int | None:
-        while not self._stop.is_set():
-            import select
+        """The next byte from the host (bytes are taken from the port in chunks and then
+        handed to the parser one at a time, as the firmware's UART FIFO does)."""
+        import select
 
+        buf = self._buffers.setdefault(fd, bytearray())
+        while not buf:
+            if self._stop.is_set():
+                return None
             r, _, _ = select.select([fd], [], [], 0.05)
             if r:
                 try:
-                    b = os.read(fd, 1)
+                    chunk = os.read(fd, 4096)
                 except OSError:
                     return None
-                if b:
-                    return b[0]
-        return None
+                buf.extend(chunk)
+        return buf.pop(0)
 
     def _serve(self, i: int) -> None:
         fd = self._fds[i][0]

@@ -1,7 +1,8 @@
 """The driver of the FPGA generator boards over serial ports (pyserial).
 
 Per period: every board is sent its phase frame (and its duty frame when a channel's on/off
-state changed) and must acknowledge it; only then is the trigger pulsed. A bad or missing
+state changed), the four ports written in parallel, and must acknowledge it; only then is the
+trigger pulsed. A bad or missing
 reply makes the driver resynchronise the board's parser and retry, up to ``attempts`` times;
 a board that still fails marks the period failed and the trigger is *not* pulsed, so no board
 ever applies new registers while another keeps old ones.
@@ -164,20 +165,50 @@ class GeneratorBus:
         return self.master
 
     # ------------------------------------------------------------- per period
+    def _send_all(self, boards: list[int], code: int, payloads: dict[int, bytes], expect: int) -> dict[int, int]:
+        """One frame to each of ``boards`` in parallel (every port written first, then every
+        reply read), then retries board by board for those that failed; attempts used per board
+        (0 = failed)."""
+        frames = {b: P.frame(code, payloads[b]) for b in boards}
+        for b in boards:
+            self.ports[b].write(frames[b])
+        for b in boards:
+            self.ports[b].flush()
+        used: dict[int, int] = {}
+        for b in boards:
+            r = self.ports[b].read(1)
+            if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
+                used[b] = 1
+            else:
+                log.debug("board %d: bad reply %r to 0x%02x (attempt 1)", b, r, code)
+                self.resynchronise(b)
+                if self.attempts > 1:
+                    saved, self.attempts = self.attempts, self.attempts - 1
+                    try:
+                        a = self._send_frame(b, code, payloads[b], expect)
+                    finally:
+                        self.attempts = saved
+                    used[b] = a + 1 if a else 0
+                else:
+                    used[b] = 0
+        return used
+
     def send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
-        """Write every board and pulse the trigger only when all acknowledged."""
+        """Write every board (the ports in parallel) and pulse the trigger only when all acknowledged."""
         t0 = time.perf_counter()
         nb = len(self.ports)
         ph = self.map.split(np.asarray(phases_deg) % 360, nb, 0)
         du = self.map.split(duties, nb, 0)
         rep = PeriodReport(ok=True)
+        a_ph = self._send_all(list(range(nb)), P.SET_PHASES, {b: P.pack9(ph[b]) for b in range(nb)}, P.R_PHASES)
+        need = [b for b in range(nb) if a_ph[b] and du[b] != self._duties_sent[b]]
+        a_du = self._send_all(need, P.SET_DUTIES, {b: P.pack9(du[b]) for b in need}, P.R_DUTIES) if need else {}
         for b in range(nb):
-            a = self._send_frame(b, P.SET_PHASES, P.pack9(ph[b]), P.R_PHASES)
-            if a and du[b] != self._duties_sent[b]:
-                a2 = self._send_frame(b, P.SET_DUTIES, P.pack9(du[b]), P.R_DUTIES)
-                if a2:
+            a = a_ph[b]
+            if b in a_du:
+                if a_du[b]:
                     self._duties_sent[b] = du[b]
-                a = a and a2
+                a = a and a_du[b]
             rep.attempts.append(a)
             if not a:
                 rep.failed_boards.append(b)
