@@ -144,3 +144,19 @@ def test_cli_emulator_prints_ports_and_a_standalone_bus_drives_them():
         p.terminate()
         out, err = p.communicate(timeout=20)
     assert "board 0:" in err and "application(s)" in err
+
+
+def test_board_map_file(tmp_path):
+    from acouman.errors import ConfigError
+
+    f = tmp_path / "map.csv"
+    lines = ["transducer,board,channel"] + [f"{i},{3 - i // 64},{63 - i % 64}" for i in range(256)]
+    f.write_text("\n".join(lines) + "\n")
+    m = BoardMap.load(str(f), 256)
+    assert (m.board[0], m.channel[0]) == (3, 63) and (m.board[255], m.channel[255]) == (0, 0)
+    f.write_text("\n".join(lines[:-1] + ["255,0,1"]) + "\n")  # (0, 1) used twice
+    with pytest.raises(ConfigError, match="used twice"):
+        BoardMap.load(str(f), 256)
+    f.write_text("0,0,0\n")
+    with pytest.raises(ConfigError, match="missing"):
+        BoardMap.load(str(f), 256)

@@ -43,6 +43,37 @@ class BoardMap:
         i = np.arange(n)
         return cls(i // P.CHANNELS, i % P.CHANNELS)
 
+    @classmethod
+    def load(cls, path: str, n: int, boards: int = 4) -> "BoardMap":
+        """A map from a CSV file, one ``transducer,board,channel`` line per transducer (a header
+        line is allowed); every transducer once, every (board, channel) at most once."""
+        import csv
+
+        board = np.full(n, -1)
+        channel = np.full(n, -1)
+        try:
+            with open(path, newline="") as fh:
+                rows = [r for r in csv.reader(fh) if r and not r[0].strip().startswith("#")]
+        except OSError as exc:
+            raise ConfigError(f"board map {path}: {exc}") from None
+        if rows and not rows[0][0].strip().isdigit():
+            rows = rows[1:]
+        for k, r in enumerate(rows):
+            try:
+                i, b, c = (int(v) for v in r[:3])
+            except ValueError:
+                raise ConfigError(f"board map {path}, line {k + 1}: expected transducer,board,channel") from None
+            if not (0 <= i < n and 0 <= b < boards and 0 <= c < P.CHANNELS):
+                raise ConfigError(f"board map {path}, line {k + 1}: ({i}, {b}, {c}) out of range")
+            if board[i] >= 0:
+                raise ConfigError(f"board map {path}: transducer {i} appears twice")
+            board[i], channel[i] = b, c
+        if (board < 0).any():
+            raise ConfigError(f"board map {path}: transducers {np.flatnonzero(board < 0)[:5].tolist()}... missing")
+        if len(set(zip(board.tolist(), channel.tolist()))) != n:
+            raise ConfigError(f"board map {path}: a (board, channel) is used twice")
+        return cls(board, channel)
+
     def split(self, values: np.ndarray, boards: int, fill: int) -> list[list[int]]:
         out = [[fill] * P.CHANNELS for _ in range(boards)]
         for v, b, c in zip(np.asarray(values).tolist(), self.board.tolist(), self.channel.tolist()):

@@ -293,8 +293,11 @@ def run(config: str | Path | None, duration: float, out_dir: str | Path, seed: i
         warnings = [w for w in (latency_warning(p) for p in cfg.ports) if w]
         for w in warnings:
             print(f"warning: {w}")
+        from .generators import BoardMap
+
+        bmap = BoardMap.load(cfg.board_map, array.n, len(cfg.ports)) if cfg.board_map else None
         bus = GeneratorBus(cfg.ports, trigger=make_trigger(cfg.trigger), attempts=cfg.attempts, timeout=cfg.timeout,
-                           n_transducers=array.n)
+                           n_transducers=array.n, board_map=bmap)
         try:
             bus.off()
             bus.discover()
