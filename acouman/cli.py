@@ -263,7 +263,7 @@ def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Pat
     gens = "ports" if ports else args.generators
     cfg = load_run_config(args.config, objects=args.objects, trajectory=args.trajectory, period=args.period,
                           mode=mode or args.mode, duration=args.duration, seed=args.seed, backend=args.backend,
-                          generators=gens, generator_ports=ports)
+                          generators=gens, generator_ports=ports, camera_kind=args.camera)
     out = out_dir or (Path(args.out) if args.out else default_run_dir(f"spheres-{cfg.mode}"))
     bar = None
     if progress:
@@ -410,7 +410,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
                             duration=args.duration, seed=args.seed, backend=args.backend, out=None,
-                            generators=None, generator_ports=None)
+                            generators=None, generator_ports=None, camera=None)
     out = Path(args.out) if args.out else default_run_dir("demo")
     print(f"acouman demo: three balls on the Infinity trajectory (40 mm, T = 20 s) for {args.duration:g} s "
           "on the simulated rig", file=sys.stderr)
@@ -573,6 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="direct (default: the plant takes the phases as sent) or emulated (through pty boards)")
     p.add_argument("--generator-ports", dest="generator_ports", metavar="P1,P2,P3,P4",
                    help="also drive these serial ports (boards in standalone mode); logs generator_ok")
+    p.add_argument("--camera", default=None, choices=["model", "render"],
+                   help="model: delay and noise (default); render: frames through the OpenCV detector")
     p.add_argument("--plot", action="store_true", help="also run the other mode and write figure 4.7a-b")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate_spheres)

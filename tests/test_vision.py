@@ -86,3 +86,17 @@ def test_cli_calibrate(tmp_path, capsys):
     cal = Calibration.load(tmp_path / "cal.json")
     assert cal.correction == pytest.approx((75 - 2.44) / (75 - 2.44 + 64))
     assert main(["calibrate", str(tmp_path / "missing.png")]) == 2
+
+
+def test_simulated_run_through_the_vision_path(tmp_path):
+    from acouman.runtime.log import load_log
+    from acouman.runtime.simulate import load_run_config, simulate_spheres
+
+    s = simulate_spheres(load_run_config(None, objects=2, trajectory="hold", duration=6.0, camera_kind="render"),
+                         tmp_path)
+    a, _ = load_log(tmp_path / "log.npz")
+    seen = np.isfinite(a["measured"][:, :, 0])
+    assert seen[2:].mean() > 0.95  # detected in (almost) every frame after the 2-period delay
+    err = np.linalg.norm(a["measured"][2:] - a["true"][:-2], axis=2)[seen[2:]]
+    assert np.percentile(err, 95) < 0.3e-3  # the detector reads the rendered balls to 0.3 mm
+    assert max(s["rms_error_mm"]) < 3.0

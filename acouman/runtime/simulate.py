@@ -125,6 +125,7 @@ class SphereRunConfig:
     criterion: str | None = None
     generators: str = "direct"
     generator_ports: list[str] | None = None
+    camera_kind: str = "model"
     plant: PlantConfig = field(default_factory=PlantConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     controller: dict[str, Any] = field(default_factory=dict)
@@ -138,6 +139,8 @@ class SphereRunConfig:
             raise ConfigError(f"mode must be amplitude or gradient, got {self.mode!r}")
         if self.period is not None and not self.period > 0:
             raise ConfigError("period must be positive")
+        if self.camera_kind not in ("model", "render"):
+            raise ConfigError("camera must be model (delay and noise) or render (frames through the detector)")
         if self.generators not in ("direct", "emulated", "ports"):
             raise ConfigError("generators must be direct, emulated or ports")
         if self.generators == "ports" and not self.generator_ports:
@@ -198,7 +201,12 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
     rng = np.random.default_rng(cfg.seed)
     traj = make_trajectory(cfg.trajectory, cfg.objects, cfg.period)
     plant = SpherePlant(array, start_positions(traj, rng), cfg.plant)
-    camera = SimulatedCamera(cfg.objects, cfg.camera, rng)
+    if cfg.camera_kind == "render":
+        from .vision import RenderedCamera
+
+        camera = RenderedCamera(cfg.objects, delay=cfg.camera.delay, ball_radius=cfg.plant.radius)
+    else:
+        camera = SimulatedCamera(cfg.objects, cfg.camera, rng)
     ctrl = dict(cfg.controller)
     base = SPHERE_AMPLITUDE if cfg.mode == "amplitude" else SPHERE_GRADIENT
     if "d" in ctrl or "g" in ctrl:  # identified parameters of the rig replace the thesis's

@@ -126,12 +126,12 @@ def render_plate(calibration: Calibration, size: int = 480, dots: int = 8, pitch
 
 
 def render_frame(calibration: Calibration, balls: np.ndarray | None = None, triangles: np.ndarray | None = None,
-                 triangle=None, ball_radius: float = 0.005, size: int = 480) -> np.ndarray:
+                 triangle=None, ball_radius: float = 0.005, size: int = 480, scale: float = 16000.0) -> np.ndarray:
     """A camera frame (BGR) of red objects on a dark background: balls at (n, 2) world
     positions, triangles at (n, 3) poses, in the object plane of ``calibration``."""
     from ..control.triangles import Triangle
 
-    half, scale = 0.07, 16000.0
+    half = 0.07  # the canvas: 140 mm at 1/scale m per pixel, then warped into the camera
     n = int(2 * half * scale)
     canvas = np.zeros((n, n, 3), np.uint8)
     canvas[:] = (25, 20, 20)
@@ -196,3 +196,51 @@ def detect(image: np.ndarray, coef: tuple[float, float, float] = (1.0, -0.5, -0.
             th += math.pi
         theta = th % (2 * math.pi)
     return Detection(float(x), float(y), theta, int(m["m00"]))
+
+
+def detect_all(image: np.ndarray, n: int, coef: tuple[float, float, float] = (1.0, -0.5, -0.5),
+               threshold: float = 60.0, min_pixels: int = 20) -> np.ndarray:
+    """Centroids (k, 2) in pixels of up to ``n`` separate objects above the threshold, the
+    largest first (a ball touching another merges with it and counts once)."""
+    img = image.astype(np.float32)
+    f = coef[0] * img[:, :, 2] + coef[1] * img[:, :, 1] + coef[2] * img[:, :, 0]
+    mask = (f > threshold).astype(np.uint8)
+    k, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
+    order = [i for i in np.argsort(stats[1:, cv2.CC_STAT_AREA])[::-1] + 1
+             if stats[i, cv2.CC_STAT_AREA] >= min_pixels][:n]
+    return cents[order] if order else np.zeros((0, 2))
+
+
+class RenderedCamera:
+    """The simulated camera through the vision path: frames of the balls as they were
+    ``delay`` periods ago are rendered, the objects detected by :func:`detect_all`, converted
+    to world coordinates and matched to the balls by nearest previous position."""
+
+    def __init__(self, n: int, calibration: Calibration | None = None, delay: int = 2,
+                 ball_radius: float = 0.005) -> None:
+        s = 0.12 / 480
+        self.calibration = calibration or Calibration(np.array([[-s, 0.0, 0.06], [0.0, -s, 0.06], [0.0, 0.0, 1.0]]))
+        self.n, self.delay, self.radius = n, delay, ball_radius
+        self._buffer: list[np.ndarray] = []
+        self._last = np.full((n, 2), np.nan)
+
+    def observe(self, true_positions: np.ndarray) -> np.ndarray:
+        from scipy.optimize import linear_sum_assignment
+
+        self._buffer.append(np.array(true_positions, float).reshape(self.n, 2))
+        if len(self._buffer) <= self.delay:
+            return np.full((self.n, 2), np.nan)
+        seen = self._buffer.pop(0)
+        frame = render_frame(self.calibration, balls=seen, ball_radius=self.radius, scale=6000.0)
+        px = detect_all(frame, self.n)
+        world = np.array([self.calibration.to_world(u, v) for u, v in px]).reshape(-1, 2)
+        out = np.full((self.n, 2), np.nan)
+        if len(world):
+            ref = np.where(np.isfinite(self._last), self._last, seen)  # first frame: nearest to the truth
+            cost = np.linalg.norm(ref[:, None, :] - world[None, :, :], axis=2)
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows, cols):
+                if cost[r, c] < 0.02:
+                    out[r] = world[c]
+        self._last = np.where(np.isfinite(out), out, self._last)
+        return out
