@@ -316,22 +316,22 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
     from .control.mpc import DP_MAX, agp
     from .control.planar import MPC_WEIGHTS, MPCPlanner, orbit, qp_instances
 
-    rng = np.random.default_rng(seed)
+    from .codegen import CodegenError
+
     traj = orbit(1)
-    planner = MPCPlanner(seed=seed)
-    step_times, qps_per_step = [], []
-    for _ in range(steps):
-        t = rng.uniform(0, 30)
-        ref = traj(t)[0]
-        x0 = np.array([0.0, ref[0] + rng.normal(0, 0.003), 0.0, ref[1] + rng.normal(0, 0.003), 0.0,
-                       ref[2] + rng.normal(0, 0.1)])
-        Xr = np.array([[0.0, *traj(t + 0.04 * (k + 1))[0][:1], 0.0, traj(t + 0.04 * (k + 1))[0][1], 0.0,
-                        traj(t + 0.04 * (k + 1))[0][2]] for k in range(MPC_WEIGHTS.hp)])
-        before = planner.qps
-        t0 = time.perf_counter()
-        planner.plan(x0, Xr)
-        step_times.append(time.perf_counter() - t0)
-        qps_per_step.append(planner.qps - before)
+    backends = {"numpy": MPCPlanner(seed=seed)}
+    try:
+        backends["c"] = MPCPlanner(seed=seed, backend="c")
+    except CodegenError as exc:
+        skipped = str(exc)
+    else:
+        skipped = None
+    step = {}
+    step_max = {}
+    for name, planner in backends.items():
+        t_med, t_max, q = _mpc_steps(planner, traj, steps, seed)
+        step[name], step_max[name], qps_per_step = t_med, t_max, q
+
     # the same kind of 35 QPs through OSQP from Python
     qps = qp_instances(35 * 10, seed=seed + 1)
     osqp_times = []
@@ -360,11 +360,32 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
         conds.append(float(np.linalg.cond(H)))
     return {
         "benchmark": "mpc", "machine": machine_info(), "instances": instances,
-        "step_time_s": {"numpy": float(np.median(step_times)), "c": None},
-        "step_time_max_s": {"numpy": float(np.max(step_times))},
-        "qps_per_step": int(np.median(qps_per_step)),
+        "step_time_s": {"numpy": step["numpy"], "c": step.get("c")},
+        "step_time_max_s": step_max,
+        "qps_per_step": qps_per_step,
         "reference_35_qps_s": {"osqp_python": float(np.median(osqp_times)), "agp_numpy": float(np.median(agp_times))},
         "agp_rel_suboptimality_max": float(max(subopt)), "agp_rel_suboptimality_median": float(np.median(subopt)),
         "hessian_condition": {"min": min(conds), "median": float(np.median(conds)), "max": max(conds)},
-        "notes": ["the compiled MPC step (CasADi codegen of the QP and AGP) is not built yet: c is null"],
+        "notes": [f"compiled MPC not measured: {skipped}"] if skipped else [],
     }
+
+
+def _mpc_steps(planner, traj, steps: int, seed: int) -> tuple[float, float, int]:
+    from .control.planar import MPC_WEIGHTS
+
+    rng = np.random.default_rng(seed)
+    times, qps = [], []
+    for _ in range(steps + 1):
+        t = rng.uniform(0, 30)
+        ref = traj(t)[0]
+        x0 = np.array([0.0, ref[0] + rng.normal(0, 0.003), 0.0, ref[1] + rng.normal(0, 0.003), 0.0,
+                       ref[2] + rng.normal(0, 0.1)])
+        Xr = np.array([[0.0, traj(t + 0.04 * (k + 1))[0][0], 0.0, traj(t + 0.04 * (k + 1))[0][1], 0.0,
+                        traj(t + 0.04 * (k + 1))[0][2]] for k in range(MPC_WEIGHTS.hp)])
+        before = planner.qps
+        t0 = time.perf_counter()
+        planner.plan(x0, Xr)
+        times.append(time.perf_counter() - t0)
+        qps.append(planner.qps - before)
+    times = times[1:]  # the first step warms the caches
+    return float(np.median(times)), float(np.max(times)), int(np.median(qps))

@@ -219,6 +219,10 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     print(f"sources   {rep.out / precision}  (generated: {', '.join(rep.generated) or 'none'}; "
           f"unchanged: {', '.join(rep.unchanged) or 'none'})")
     print(f"library   {rep.library}  ({'compiled' if rep.built else 'up to date, not recompiled'})")
+    from .codegen.mpc import build_mpc
+
+    mpc_lib = build_mpc(rep.out, precision, args.target)
+    print(f"MPC       {mpc_lib}  (the condensed QP and 35 AGP iterations of one table sequence)")
     if args.target == "native":
         lib = load(rep.out, precision, "native")
         tol = 1e-4 if precision == "float" else 1e-10
@@ -499,8 +503,9 @@ def cmd_bench_mpc(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     st = res["step_time_s"]
+    comp = "not built (run acouman codegen)" if st["c"] is None else f"{st['c'] * 1e3:.3f} ms"
     print(f"one MPC step ({res['qps_per_step']} QPs + table look-ups): numpy {st['numpy'] * 1e3:.2f} ms median; "
-          "compiled: not built yet")
+          f"compiled {comp}")
     ref = res["reference_35_qps_s"]
     print(f"35 QPs: AGP (numpy) {ref['agp_numpy'] * 1e3:.2f} ms, OSQP from Python {ref['osqp_python'] * 1e3:.2f} ms")
     hc = res["hessian_condition"]

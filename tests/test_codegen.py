@@ -27,6 +27,9 @@ def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("generated")
     cg.codegen(list(BUILTIN_CRITERIA), out=out, precision="double", driver=True)
     cg.codegen(list(BUILTIN_CRITERIA), out=out, precision="float")
+    from acouman.codegen.mpc import build_mpc
+
+    build_mpc(out)
     return out
 
 
@@ -227,3 +230,43 @@ def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
     # and the native driver computes what the Python-loaded library computes
     sol = solve_lm(pb, backend="numpy")
     assert np.abs(np.angle(np.exp(1j * (a["lm_phi"] - sol.phases)))).max() < 1e-9
+
+
+def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
+    from acouman.codegen.mpc import load_mpc
+    from acouman.control.mpc import agp, condensed_qp, prediction_matrices
+    from acouman.control.planar import MPC_WEIGHTS, TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
+    from acouman.control.triangles import LookupTable
+
+    c = load_mpc()
+    tab, w = LookupTable(), MPC_WEIGHTS
+    tr, ro = prediction_matrices(TRIANGLE_TRANSLATION, w.hp), prediction_matrices(TRIANGLE_ROTATION, w.hp)
+    for _ in range(20):
+        _, vals = tab.world(0.0, 0.0, rng.uniform(0, 2 * np.pi))
+        nu = vals[rng.integers(0, 300, w.hc)]
+        x0, Xr = rng.normal(0, 0.01, 6), rng.normal(0, 0.01, (w.hp, 6))
+        H, F = condensed_qp(tr, ro, nu, x0, Xr, w)
+        r = agp(H, F, iterations=35)
+        P, J = c.cost(nu, x0, Xr)
+        J_np = 0.5 * r.x @ H @ r.x + F @ r.x
+        # the step size comes from 30 power iterations instead of an exact eigenvalue
+        assert abs(J - J_np) <= 1e-6 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() < 0.05
+        assert np.all(P >= 0) and np.all(P <= 1700)
+
+
+def test_mpc_planner_on_the_compiled_cost(use_build):
+    from acouman.control.planar import MPC_WEIGHTS, MPCPlanner
+
+    x0 = np.zeros(6)
+    Xr = np.tile([0.0, 0.010, 0.0, 0.0, 0.0, 0.0], (MPC_WEIGHTS.hp, 1))
+    a = MPCPlanner(seed=3, backend="c").plan(x0, Xr)
+    b = MPCPlanner(seed=3, backend="numpy").plan(x0, Xr)
+    assert a[2] == b[2] and abs(a[1] - b[1]) < 1.0  # the same table entry and amplitude
+
+
+def test_compiled_mpc_missing_is_a_clear_error(tmp_path, monkeypatch):
+    from acouman.codegen.mpc import load_mpc
+
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    with pytest.raises(cg.CodegenError, match="acouman codegen"):
+        load_mpc()

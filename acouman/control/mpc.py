@@ -144,7 +144,7 @@ def agp(H: np.ndarray, F: np.ndarray, lb: float = 0.0, ub: float = DP_MAX, itera
         x = np.clip(s - lam * (Hs @ s + Fs), lo, hi)
         if tol > 0 and np.max(np.abs(x - prev) * d) <= tol:
             break
-    return AGPResult(x * d, k + 1, lam)
+    return AGPResult(np.clip(x * d, lb, ub), k + 1, lam)  # the scaling round-trip stays in the box
 
 
 def pso_indices(cost, m: int, hc: int, rng: np.random.Generator, particles: int = 5, iterations: int = 7,

@@ -123,8 +123,18 @@ class MPCPlanner:
     iterations: int = 7
     agp_iterations: int = 35
     seed: int = 0
+    backend: str = "numpy"
 
     def __post_init__(self) -> None:
+        self.compiled = None
+        if self.backend == "c":
+            from ..codegen.mpc import load_mpc
+
+            if self.weights is not MPC_WEIGHTS or self.agp_iterations != 35:
+                raise ConfigError("the compiled MPC is generated for the weights (5.38) and 35 AGP iterations")
+            self.compiled = load_mpc()
+        elif self.backend != "numpy":
+            raise ConfigError(f"MPC backend must be numpy or c, got {self.backend!r}")
         self.tr = prediction_matrices(TRIANGLE_TRANSLATION, self.weights.hp)
         self.ro = prediction_matrices(TRIANGLE_ROTATION, self.weights.hp)
         self.rng = np.random.default_rng(self.seed)
@@ -137,12 +147,21 @@ class MPCPlanner:
         pts, vals = self.table.world(x0[1], x0[3], x0[5])
         sols: dict[tuple, np.ndarray] = {}
 
-        def cost(idx: np.ndarray) -> float:
-            H, F = condensed_qp(self.tr, self.ro, vals[idx], x0, Xr, w)
-            r = agp(H, F, iterations=self.agp_iterations)
-            self.qps += 1
-            sols[tuple(idx)] = r.x
-            return float(0.5 * r.x @ H @ r.x + F @ r.x)
+        if self.compiled is not None:
+            self.compiled.prepare(x0, Xr)
+
+            def cost(idx: np.ndarray) -> float:
+                P, J = self.compiled.cost(vals[idx])
+                self.qps += 1
+                sols[tuple(idx)] = P
+                return J
+        else:
+            def cost(idx: np.ndarray) -> float:
+                H, F = condensed_qp(self.tr, self.ro, vals[idx], x0, Xr, w)
+                r = agp(H, F, iterations=self.agp_iterations)
+                self.qps += 1
+                sols[tuple(idx)] = r.x
+                return float(0.5 * r.x @ H @ r.x + F @ r.x)
 
         warm = None if self.previous is None else np.concatenate([self.previous[1:], self.previous[-1:]])
         best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, warm)
@@ -182,8 +201,11 @@ class TriangleControllerConfig:
     lost_after: int = 10
     seed: int = 0
     qr_scale: float = 1.0
+    mpc_backend: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.mpc_backend not in ("auto", "numpy", "c"):
+            raise ConfigError("mpc_backend must be auto, numpy or c")
         if not self.qr_scale > 0:
             raise ConfigError("qr_scale must be positive")
         if self.controller not in ("lqr", "mpc"):
@@ -215,9 +237,23 @@ class TriangleController:
         self.Kt = dlqr_gain(TRIANGLE_TRANSLATION, LQR_WEIGHTS["Qt"], self.Rt)[0]
         self.Kr = dlqr_gain(TRIANGLE_ROTATION, LQR_WEIGHTS["Qr"], self.Rr)[0]
         w = MPC_WEIGHTS
-        weights = MPCWeights(w.Qt, w.Qr * cfg.qr_scale, w.R, w.hp, w.hc)
+        weights = w if cfg.qr_scale == 1.0 else MPCWeights(w.Qt, w.Qr * cfg.qr_scale, w.R, w.hp, w.hc)
+        backend = cfg.mpc_backend
+        if backend == "auto":  # the compiled cost when it is built for these weights and this table
+            from ..codegen import CodegenError
+
+            backend = "numpy"
+            if weights is MPC_WEIGHTS and cfg.agp_iterations == 35 and self.table.m == 300:
+                try:
+                    from ..codegen.mpc import load_mpc
+
+                    load_mpc()
+                    backend = "c"
+                except CodegenError:
+                    pass
+        self.mpc_backend = backend
         self.planners = [MPCPlanner(self.table, weights, cfg.particles, cfg.iterations, cfg.agp_iterations,
-                                    seed=cfg.seed + i) for i in range(n)]
+                                    seed=cfg.seed + i, backend=backend) for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
 
     def describe(self) -> dict:
@@ -226,6 +262,7 @@ class TriangleController:
                 "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
                                                   "model": self.table.model},
                 "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles, "qr_scale": c.qr_scale,
+                        "backend": self.mpc_backend,
                         "iterations": c.iterations, "agp_iterations": c.agp_iterations}}
 
     def step(self, measured: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
