@@ -575,7 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default=None, choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-spheres-<mode>/)")
     p.add_argument("--generators", default=None, choices=["direct", "emulated"],
-                   help="direct (default: the plant takes the phases as sent) or emulated (through pty boards)")
+                   help="direct (default: the plant takes the phases as sent) or emulated (through four "
+                        "emulated boards on pseudo-terminals in their own process)")
     p.add_argument("--generator-ports", dest="generator_ports", metavar="P1,P2,P3,P4",
                    help="also drive these serial ports (boards in standalone mode); logs generator_ok")
     p.add_argument("--camera", default=None, choices=["model", "render"],

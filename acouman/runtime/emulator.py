@@ -100,6 +100,22 @@ class GeneratorEmulator:
                 buf.extend(chunk)
         return buf.pop(0)
 
+    def _take(self, fd: int, count: int) -> list[int] | None:
+        """The next ``count`` bytes, waiting for them as long as it takes (no inter-byte timeout)."""
+        out: list[int] = []
+        buf = self._buffers.setdefault(fd, bytearray())
+        while len(out) < count:
+            if not buf:
+                b = self._read(fd)
+                if b is None:
+                    return None
+                out.append(b)
+                continue
+            k = min(count - len(out), len(buf))
+            out.extend(buf[:k])
+            del buf[:k]
+        return out
+
     def _serve(self, i: int) -> None:
         fd = self._fds[i][0]
         st = self.states[i]
@@ -114,18 +130,12 @@ class GeneratorEmulator:
             with self._lock:
                 fault = self._draw()
             n = P.DATA_LENGTH[code] + 1
-            body = []
             skip_at = self._rng.randrange(n) if fault == "lost" else -1
-            k = 0
-            while len(body) < n:
-                b = self._read(fd)
-                if b is None:
-                    return
-                if k == skip_at:  # this byte is lost on the line
-                    k += 1
-                    continue
-                k += 1
-                body.append(b)
+            body = self._take(fd, n + (1 if skip_at >= 0 else 0))
+            if body is None:
+                return
+            if skip_at >= 0:  # one byte of the frame was lost on the line: the board waits for
+                del body[skip_at]  # one more, which is the next frame's first byte
             if fault == "corrupt":
                 j = self._rng.randrange(n)
                 body[j] ^= 1 << self._rng.randrange(8)

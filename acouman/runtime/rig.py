@@ -206,6 +206,92 @@ class EmulatedRig:
         return all(sum(o[1]) == 0 for o in self.emulator.outputs())
 
 
+def _emulator_process(boards: int, conn, faults: dict | None) -> None:
+    """Body of the emulator process: open the boards, send their port paths, serve until told."""
+    from .emulator import Faults, GeneratorEmulator
+
+    emu = GeneratorEmulator(boards, chained=False, faults=Faults(**faults) if faults else None)
+    conn.send(emu.paths)
+    try:
+        conn.recv()  # any message (or the pipe closing) stops the boards
+    except EOFError:
+        pass
+    finally:
+        conn.send([list(map(list, o)) for o in emu.outputs()]) if not conn.closed else None
+        emu.close()
+
+
+class ProcessEmulatedRig:
+    """The simulated rig behind emulated generators running in their own process (standalone
+    mode, no trigger line): every period crosses real pseudo-terminal serial ports, without the
+    emulator's threads competing with the loop for the interpreter. The plant feels the phases
+    the boards acknowledged; the boards are switched off at the end and their final outputs
+    checked."""
+
+    def __init__(self, plant, camera, boards: int = 4, attempts: int = 3, faults: dict | None = None) -> None:
+        import multiprocessing as mp
+
+        from .generators import GeneratorBus
+
+        self.plant, self.camera = plant, camera
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_emulator_process, args=(boards, child, faults), daemon=True)
+        self._proc.start()
+        if not self._conn.poll(60):
+            self._proc.kill()
+            raise AcoumanError("the generator emulator did not start")
+        paths = self._conn.recv()
+        self.bus = GeneratorBus(paths, trigger=None, attempts=attempts, n_transducers=plant.array.n)
+        self.bus.discover()
+        self.bus.off()
+        self.applied = np.zeros(plant.array.n)
+        self.duties = np.zeros(plant.array.n, dtype=int)
+        self.failed_periods = 0
+        self.final_outputs_off = False
+
+    def measure(self) -> np.ndarray:
+        return self.camera.observe(self.plant.p)
+
+    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
+        rep = self.bus.send(phases_deg, duties)
+        if rep.ok:
+            self.applied = degrees_to_phases(phases_deg)
+            self.duties = np.asarray(duties).copy()
+        else:
+            self.failed_periods += 1
+        return rep.ok
+
+    def advance(self, period: float) -> None:
+        on = self.duties > 0
+        if not on.any():
+            self.plant.step_free(period)
+            return
+        arr = self.plant.array
+        if not on.all():
+            self.plant.array = arr.with_enabled(arr.enabled & on)
+        try:
+            self.plant.step(self.applied, period)
+        finally:
+            self.plant.array = arr
+
+    def truth(self) -> np.ndarray:
+        return self.plant.p.copy()
+
+    def off(self) -> None:
+        try:
+            self.bus.off()
+        finally:
+            self.bus.close()
+            try:
+                self._conn.send("stop")
+                outs = self._conn.recv() if self._conn.poll(10) else None
+                self.final_outputs_off = outs is not None and all(sum(o[1]) == 0 for o in outs)
+            except (OSError, EOFError):
+                self.final_outputs_off = False
+            self._proc.join(10)
+
+
 class RigEdges:
     """The real rig: positions from the service (pixels -> world by the calibration), phases to
     the generator boards, real-time pacing."""

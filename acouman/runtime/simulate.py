@@ -228,9 +228,9 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
     if cfg.generators == "direct":
         rig = SimulatedRig(plant, camera)
     elif cfg.generators == "emulated":
-        from .rig import EmulatedRig
+        from .rig import ProcessEmulatedRig
 
-        rig = EmulatedRig(plant, camera)
+        rig = ProcessEmulatedRig(plant, camera)
     else:
         rig = PortsRig(plant, camera, cfg.generator_ports)
     loop = SphereLoop(controller, shaper, traj, rig, log, CONTROL_PERIOD)
