@@ -323,6 +323,18 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+    if args.plot:
+        from .runtime.figures import plot_triangle_comparison
+
+        other = "lqr" if cfg.controller == "mpc" else "mpc"
+        cfg2 = TriangleRunConfig(controller=other, objects=args.objects, trajectory=args.trajectory,
+                                 duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale)
+        s2 = simulate_triangles(cfg2, out / other)
+        plot_triangle_comparison({"LQR": (out if cfg.controller == "lqr" else out / "lqr") / "log.npz",
+                                  "MPC": (out if cfg.controller == "mpc" else out / "mpc") / "log.npz"},
+                                 out / "comparison.png")
+        s["comparison"] = {"figure": str(out / "comparison.png"), other: s2}
+        (out / "summary.json").write_text(json.dumps(s, indent=1, default=float))
     if args.json:
         print(json.dumps(s, default=float))
         return 0
@@ -595,6 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-triangles-<controller>/)")
+    p.add_argument("--plot", action="store_true", help="also run the other controller and write figure 5.6")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_simulate_triangles)
 

@@ -70,3 +70,13 @@ def test_figure_5_2_and_bench_mpc(tmp_path, capsys):
     d = json.loads(js.read_text())
     assert d["instances"] == 5 and d["step_time_s"]["numpy"] > 0 and d["qps_per_step"] == 35
     assert d["agp_rel_suboptimality_max"] <= 1e-3
+
+
+def test_cli_triangles_plot_writes_figure_5_6(tmp_path, capsys):
+    from acouman.cli import main
+
+    code = main(["simulate", "triangles", "--controller", "mpc", "--duration", "6", "--plot", "--out", str(tmp_path)])
+    assert code == 0
+    assert (tmp_path / "comparison.png").stat().st_size > 30000 and (tmp_path / "lqr" / "log.npz").is_file()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert "lqr" in s["comparison"] and s["controller"] == "mpc"

@@ -139,3 +139,43 @@ def animate_run(log_path: str | Path, out: str | Path, array: TransducerArray | 
     anim.save(str(out), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return len(frames)
+
+
+def plot_triangle_comparison(logs: dict[str, str | Path], out: str | Path, settle: float = 5.0) -> None:
+    """Thesis figure 5.6: x, y and orientation against time for each controller, with the
+    reference, and the paths in the plane."""
+    plt = _plt()
+    fig = plt.figure(figsize=(12, 6.5), dpi=110)
+    axes = [fig.add_subplot(3, 2, 2 * i + 1) for i in range(3)]
+    plane = fig.add_subplot(1, 2, 2)
+    ref_done = False
+    for m, (label, path) in enumerate(logs.items()):
+        a, _ = load_log(path)
+        t, tru, ref = a["t"], a["true"][:, 0], a["reference"][:, 0]
+        late = t >= settle
+        pe = np.sqrt(np.mean(np.linalg.norm(tru[late, :2] - ref[late, :2], axis=1) ** 2)) * 1e3
+        oe = np.degrees(np.sqrt(np.mean(((tru[late, 2] - ref[late, 2] + np.pi) % (2 * np.pi) - np.pi) ** 2)))
+        c = _COLORS[m]
+        lab = f"{label} (RMS {pe:.1f} mm, {oe:.1f} deg)"
+        axes[0].plot(t, tru[:, 0] * 1e3, color=c, lw=1, label=lab)
+        axes[1].plot(t, tru[:, 1] * 1e3, color=c, lw=1)
+        axes[2].plot(t, np.degrees(np.unwrap(tru[:, 2])), color=c, lw=1)
+        plane.plot(tru[:, 0] * 1e3, tru[:, 1] * 1e3, color=c, lw=1, label=label)
+        if not ref_done:
+            axes[0].plot(t, ref[:, 0] * 1e3, "k--", lw=0.8, label="reference")
+            axes[1].plot(t, ref[:, 1] * 1e3, "k--", lw=0.8)
+            axes[2].plot(t, np.degrees(ref[:, 2]), "k--", lw=0.8)
+            plane.plot(ref[:, 0] * 1e3, ref[:, 1] * 1e3, "k--", lw=0.8, label="reference")
+            ref_done = True
+    for ax, lab in zip(axes, ("x (mm)", "y (mm)", "orientation (deg)")):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[2].set_xlabel("t (s)")
+    plane.set_aspect("equal")
+    plane.set_xlabel("x (mm)")
+    plane.set_ylabel("y (mm)")
+    plane.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
