@@ -420,6 +420,35 @@ def cmd_rig_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    from .control.identify import IdentificationError, identify_axis, sphere_data_from_log
+    from .control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
+    from .runtime.log import load_log
+
+    if args.model == "triangle":
+        raise IdentificationError("triangle identification is not available yet; use sphere-amplitude or "
+                                  "sphere-gradient")
+    try:
+        arrays, cfg = load_log(args.log)
+    except (OSError, ValueError, KeyError) as exc:
+        raise IdentificationError(f"cannot read the log {args.log}: {exc}") from None
+    mode = cfg.get("run", {}).get("mode")
+    want = "amplitude" if args.model == "sphere-amplitude" else "gradient"
+    if mode != want:
+        raise IdentificationError(f"the log is of a {mode} run; --model {args.model} needs a {want} run")
+    delay = int(cfg.get("controller", {}).get("delay", 2))
+    y, u = sphere_data_from_log(arrays, delay)
+    base = SPHERE_AMPLITUDE if want == "amplitude" else SPHERE_GRADIENT
+    fit = identify_axis(y, u, d0=base.d, g0=base.g)
+    res = {"model": args.model, **fit.as_dict(), "thesis": {"d": base.d, "g": base.g}}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{args.model}: d = {fit.d:.3f} 1/s, g = {fit.g:.4g} (thesis {base.d}, {base.g:.4g}); fit "
+              f"{fit.fit_percent:.1f} % over {fit.windows} windows, residual {fit.residual_rms * 1e3:.2f} mm RMS")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .runtime.figures import animate_run, plot_tracking
     from .runtime.simulate import default_run_dir
@@ -638,6 +667,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transducers", type=int, default=256)
     p.add_argument("--dwell", type=float, default=0.0, help="seconds per channel instead of waiting for Enter")
     p.set_defaults(func=cmd_rig_map)
+
+    p = sub.add_parser("identify", help="grey-box identification of d and g from a run's log (thesis 4.3.1)")
+    p.add_argument("log", help="log.npz of a closed-loop run")
+    p.add_argument("--model", required=True, choices=["sphere-amplitude", "sphere-gradient", "triangle"])
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("calibrate", help="camera calibration from an image of the 8 x 8 dot plate")
     p.add_argument("image", help="image of the plate laid on the transducers")

@@ -18,7 +18,8 @@ from scipy.optimize import least_squares
 from ..errors import AcoumanError
 from .models import CONTROL_PERIOD, AxisModel
 
-__all__ = ["IdentificationError", "AxisFit", "identify_axis", "sphere_data_from_log"]
+__all__ = ["IdentificationError", "AxisFit", "identify_axis", "sphere_data_from_log", "discrete_process_noise",
+           "innovation_whiteness"]
 
 
 class IdentificationError(AcoumanError):
@@ -137,3 +138,34 @@ def sphere_data_from_log(arrays: dict[str, np.ndarray], delay: int) -> tuple[np.
     y = meas[delay:]  # y[k] = x(k) + noise
     uu = u[: T - delay]
     return y.reshape(y.shape[0], -1), uu.reshape(uu.shape[0], -1)
+
+
+def discrete_process_noise(model: AxisModel, q: float, Gamma: np.ndarray | None = None) -> np.ndarray:
+    """W = integral_0^Ts exp(A t) Gamma q Gamma' exp(A' t) dt (4.20), exactly, by Van Loan's
+    method: the matrix exponential of [[-A, G q G'], [0, A']] Ts."""
+    from scipy.linalg import expm
+
+    A = model.A
+    G = np.array([[1.0], [0.0]]) if Gamma is None else np.asarray(Gamma, float).reshape(2, 1)
+    Qc = G @ G.T * float(q)
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = Qc
+    M[n:, n:] = A.T
+    E = expm(M * model.Ts)
+    Phi = E[n:, n:].T
+    W = Phi @ E[:n, n:]
+    return 0.5 * (W + W.T)
+
+
+def innovation_whiteness(innovations: np.ndarray, lags: int = 20) -> float:
+    """Mean |normalised autocovariance| of an innovation sequence over lags 1..``lags``
+    (0 for white noise); NaNs (missed measurements) are dropped."""
+    e = np.asarray(innovations, float).reshape(-1)
+    e = e[np.isfinite(e)]
+    if e.size < 4 * lags:
+        raise IdentificationError(f"too few innovations ({e.size}) for {lags} lags")
+    e = e - e.mean()
+    c0 = e @ e / e.size
+    return float(np.mean([abs(e[:-k] @ e[k:] / e.size / c0) for k in range(1, lags + 1)]))
