@@ -449,6 +449,40 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune_kalman(args: argparse.Namespace) -> int:
+    from .control.identify import IdentificationError, tune_kalman, variance_at_rest
+    from .control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
+    from .runtime.log import load_log
+
+    try:
+        a, cfg = load_log(args.log)
+    except (OSError, ValueError, KeyError) as exc:
+        raise IdentificationError(f"cannot read the log {args.log}: {exc}") from None
+    for key in ("measured", "u"):
+        if key not in a:
+            raise IdentificationError(f"the log has no {key!r} array; it is not a sphere run log")
+    T = a["measured"].shape[0]
+    y = a["measured"].reshape(T, -1)
+    u = a["u"].reshape(T, -1)
+    if args.rest:
+        try:
+            rest, _ = load_log(args.rest)
+            V = variance_at_rest(rest["measured"].reshape(rest["measured"].shape[0], -1)[10:])
+        except (OSError, ValueError, KeyError) as exc:
+            raise IdentificationError(f"cannot read the log at rest {args.rest}: {exc}") from None
+    else:
+        V = 1.17e-6
+    model = SPHERE_AMPLITUDE if cfg.get("run", {}).get("mode") == "amplitude" else SPHERE_GRADIENT
+    res = tune_kalman(y, u, model, V, delay=int(cfg.get("controller", {}).get("delay", 2)))
+    out = {k: res[k] for k in ("W", "V", "whiteness", "q")}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"V = {out['V']:.3g} m^2, q = {out['q']:.3g}, W = {np.array(out['W']).tolist()}, "
+              f"normalised innovation autocovariance {out['whiteness']:.3f}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .runtime.figures import animate_run, plot_tracking
     from .runtime.simulate import default_run_dir
@@ -673,6 +707,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, choices=["sphere-amplitude", "sphere-gradient", "triangle"])
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_identify)
+
+    tune = sub.add_parser("tune", help="tuning procedures (thesis 4.3.2)")
+    tsub = tune.add_subparsers(dest="tune_command", parser_class=_Parser)
+    p = tsub.add_parser("kalman", help="W by innovation whiteness, V from a run at rest")
+    p.add_argument("log", help="log.npz of a closed-loop sphere run")
+    p.add_argument("--rest", metavar="LOG", help="log.npz of a run at rest, for V (default 1.17 mm^2)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_tune_kalman)
 
     p = sub.add_parser("calibrate", help="camera calibration from an image of the 8 x 8 dot plate")
     p.add_argument("image", help="image of the plate laid on the transducers")

@@ -72,3 +72,40 @@ def test_cli_identify_on_a_sphere_log(tmp_path, capsys):
     assert code == 0 and d["d"] > 0 and d["g"] < 0 and d["windows"] >= 4
     code = main(["identify", str(tmp_path / "log.npz"), "--model", "sphere-amplitude"])
     assert code == 2 and "gradient run" in capsys.readouterr().err
+
+
+def test_kalman_tuning_finds_the_true_process_noise_scale():
+    """Data from the exact model driven by velocity noise of known intensity q: the whitest
+    predictor is found within a factor of 10 of the true q."""
+    from acouman.control.identify import tune_kalman, variance_at_rest
+
+    m = SPHERE_GRADIENT
+    q_true = 1e-4
+    W = discrete_process_noise(m, q_true)
+    Ad, Bd = m.discrete
+    rng = np.random.default_rng(3)
+    T, S, V = 3000, 4, 1.17e-6
+    x = np.zeros((S, 2))
+    hist, u = [], np.zeros((T, S))
+    L = np.linalg.cholesky(W + 1e-30 * np.eye(2))
+    for k in range(T):
+        hist.append(x[:, 1].copy())
+        uk = np.clip(3.6e10 * x[:, 0] + 1e11 * x[:, 1], -1e9, 1e9)  # keep them near the origin
+        u[k] = uk
+        x = (Ad @ x.T).T + np.outer(uk, Bd[:, 0]) + (L @ rng.normal(size=(2, S))).T
+    hist = np.array(hist)
+    y = np.full((T, S), np.nan)
+    y[2:] = hist[:-2] + rng.normal(0, np.sqrt(V), (T - 2, S))  # two periods late
+    res = tune_kalman(y, u, m, V, q_grid=np.logspace(-7, -1, 13))
+    assert 1e-5 <= res["q"] <= 1e-3
+    assert variance_at_rest(rng.normal(0, 1e-3, (500, 2)) + 0.01) == pytest.approx(1e-6, rel=0.1)
+
+
+def test_cli_tune_kalman(tmp_path, capsys):
+    from acouman.cli import main
+    from acouman.runtime.simulate import load_run_config, simulate_spheres
+
+    simulate_spheres(load_run_config(None, objects=1, trajectory="hold", duration=8.0), tmp_path)
+    code = main(["tune", "kalman", str(tmp_path / "log.npz"), "--rest", str(tmp_path / "log.npz"), "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert code == 0 and len(d["W"]) == 2 and d["V"] > 0 and 0 <= d["whiteness"] < 1

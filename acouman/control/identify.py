@@ -19,7 +19,7 @@ from ..errors import AcoumanError
 from .models import CONTROL_PERIOD, AxisModel
 
 __all__ = ["IdentificationError", "AxisFit", "identify_axis", "sphere_data_from_log", "discrete_process_noise",
-           "innovation_whiteness"]
+           "innovation_whiteness", "tune_kalman", "variance_at_rest"]
 
 
 class IdentificationError(AcoumanError):
@@ -169,3 +169,49 @@ def innovation_whiteness(innovations: np.ndarray, lags: int = 20) -> float:
     e = e - e.mean()
     c0 = e @ e / e.size
     return float(np.mean([abs(e[:-k] @ e[k:] / e.size / c0) for k in range(1, lags + 1)]))
+
+
+def tune_kalman(measured: np.ndarray, inputs: np.ndarray, model: AxisModel, V: float, delay: int = 2,
+                q_grid: np.ndarray | None = None, lags: int = 20) -> dict:
+    """Kalman tuning by innovation whiteness (4.3.2): the process noise is ``W(q)`` of (4.20)
+    for a continuous intensity q on the velocity; the q whose predictor, replayed on the logged
+    measurements and inputs, leaves the whitest innovations (smallest mean normalised
+    autocovariance) is chosen. ``measured`` (T, S) as the sensor reported them, ``inputs``
+    (T, S) as applied."""
+    from .kalman import DelayedKalmanPredictor
+
+    y = np.asarray(measured, float)
+    u = np.asarray(inputs, float)
+    if y.ndim != 2 or y.shape != u.shape or y.shape[0] < 100:
+        raise IdentificationError("tuning needs at least 100 periods of measurements and inputs of one shape")
+    if not (np.isfinite(V) and V > 0):
+        raise IdentificationError("V must be positive (the variance of the position measured at rest)")
+    grid = np.logspace(-8, 2, 41) if q_grid is None else np.asarray(q_grid, float)
+    S = y.shape[1]
+    best = None
+    scores = []
+    for q in grid:
+        W = discrete_process_noise(model, q)
+        kf = DelayedKalmanPredictor(model, W + 1e-30 * np.eye(2), V, n_objects=S, delay=delay, axes=1)
+        innov = []
+        for k in range(y.shape[0]):
+            kf.update(y[k][:, None])
+            innov.append(kf.innovation[:, 0].copy())
+            kf.push_input(u[k][:, None])
+        e = np.array(innov)[10:]
+        score = float(np.mean([innovation_whiteness(e[:, s] / np.sqrt(V), lags) for s in range(S)]))
+        scores.append(score)
+        if best is None or score < best[1]:
+            best = (q, score, W)
+    return {"q": float(best[0]), "W": best[2].tolist(), "V": float(V), "whiteness": best[1],
+            "grid": grid.tolist(), "scores": scores}
+
+
+def variance_at_rest(measured: np.ndarray) -> float:
+    """V: the variance of positions measured while the objects rest (each series' own mean removed)."""
+    y = np.asarray(measured, float)
+    y = y - np.nanmean(y, axis=0)
+    v = float(np.nanmean(y**2))
+    if not np.isfinite(v) or v <= 0:
+        raise IdentificationError("no variation in the measurements at rest")
+    return v
