@@ -180,16 +180,7 @@ class EmulatedRig:
 
     def advance(self, period: float) -> None:
         ph, du = self._driven()
-        on = du > 0
-        if not on.any():
-            self.plant.step_free(period)
-            return
-        arr = self.plant.array
-        self.plant.array = arr.with_enabled(arr.enabled & on)
-        try:
-            self.plant.step(degrees_to_phases(ph), period)
-        finally:
-            self.plant.array = arr
+        self.plant.step_driven(degrees_to_phases(ph), du, period)
 
     def truth(self) -> np.ndarray:
         return self.plant.p.copy()
@@ -263,17 +254,7 @@ class ProcessEmulatedRig:
         return rep.ok
 
     def advance(self, period: float) -> None:
-        on = self.duties > 0
-        if not on.any():
-            self.plant.step_free(period)
-            return
-        arr = self.plant.array
-        if not on.all():
-            self.plant.array = arr.with_enabled(arr.enabled & on)
-        try:
-            self.plant.step(self.applied, period)
-        finally:
-            self.plant.array = arr
+        self.plant.step_driven(self.applied, self.duties, period)
 
     def truth(self) -> np.ndarray:
         return self.plant.p.copy()

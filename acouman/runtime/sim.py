@@ -196,6 +196,21 @@ class SpherePlant:
             self.p = self.p + dp
             self._resolve_contacts()
 
+    def step_driven(self, phases: np.ndarray, duties: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
+        """Advance ``Ts`` under what the generators drive: channels with duty 0 do not radiate;
+        with every channel off only drag and contacts act."""
+        on = np.asarray(duties) > 0
+        if not on.any():
+            self.step_free(Ts)
+            return
+        arr = self.array
+        if not on.all():
+            self.array = arr.with_enabled(arr.enabled & on)
+        try:
+            self.step(phases, Ts)
+        finally:
+            self.array = arr
+
     def step_free(self, Ts: float = CONTROL_PERIOD) -> None:
         """Advance ``Ts`` with every output off: drag and contacts only."""
         cfg = self.config

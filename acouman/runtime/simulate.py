@@ -46,19 +46,7 @@ class SimulatedRig:
         return True
 
     def advance(self, period: float) -> None:
-        if np.any(self.duties > 0):
-            on = self.duties > 0
-            if on.all():
-                self.plant.step(self.applied, period)
-            else:  # channels with duty 0 do not radiate
-                arr = self.plant.array
-                self.plant.array = arr.with_enabled(arr.enabled & on)
-                try:
-                    self.plant.step(self.applied, period)
-                finally:
-                    self.plant.array = arr
-        else:
-            self.plant.step_free(period)
+        self.plant.step_driven(self.applied, self.duties, period)
 
     def truth(self) -> np.ndarray:
         return self.plant.p.copy()
