@@ -246,12 +246,48 @@ def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
         nu = vals[rng.integers(0, 300, w.hc)]
         x0, Xr = rng.normal(0, 0.01, 6), rng.normal(0, 0.01, (w.hp, 6))
         H, F = condensed_qp(tr, ro, nu, x0, Xr, w)
-        r = agp(H, F, iterations=35)
+        r = agp(H, F, iterations=35, step="power")
         P, J = c.cost(nu, x0, Xr)
         J_np = 0.5 * r.x @ H @ r.x + F @ r.x
-        # the step size comes from 30 power iterations instead of an exact eigenvalue
-        assert abs(J - J_np) <= 1e-6 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() < 0.05
+        assert abs(J - J_np) <= 1e-10 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() <= 1e-10 * 1700
         assert np.all(P >= 0) and np.all(P <= 1700)
+        # and against its own CasADi source
+        from acouman.codegen.mpc import mpc_function
+
+        ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr))
+        assert np.abs(P - ref_P).max() <= 1e-10 * 1700 and abs(J - ref_J[0]) <= 1e-10 * max(abs(ref_J[0]), 1e-12)
+
+
+_MPC_FN = []
+
+
+def _mpc_symbolic():
+    from acouman.codegen.mpc import mpc_function
+
+    if not _MPC_FN:
+        _MPC_FN.append(mpc_function())
+    return _MPC_FN[0]
+
+
+def test_compiled_mpc_float_build(built, tmp_path, rng):
+    from acouman.codegen.mpc import CompiledMPC, build_mpc
+
+    lib = build_mpc(built, "float")
+    import ctypes
+
+    f = ctypes.CDLL(str(lib)).acouman_mpc_eval
+    p = ctypes.c_void_p
+    f.argtypes = [p, p, p, p, p]
+    from acouman.control.triangles import LookupTable
+
+    _, vals = LookupTable().world(0.0, 0.0, 0.4)
+    nu = vals[rng.integers(0, 300, 5)]
+    x0, Xr = rng.normal(0, 0.01, 6), rng.normal(0, 0.01, (10, 6))
+    args = [np.ascontiguousarray(nu.T, np.float32), x0.astype(np.float32), np.asfortranarray(Xr, np.float32)]
+    P, J = np.zeros(5, np.float32), np.zeros(1, np.float32)
+    f(*(a.ctypes.data for a in args), P.ctypes.data, J.ctypes.data)
+    ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr))
+    assert abs(J[0] - ref_J[0]) <= 1e-4 * abs(ref_J[0]) + 1e-12 and np.abs(P - ref_P).max() <= 1e-4 * 1700
 
 
 def test_mpc_planner_on_the_compiled_cost(use_build):

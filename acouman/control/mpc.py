@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import ConfigError
 from .models import AxisModel
 
-__all__ = ["MPCWeights", "prediction_matrices", "condensed_qp", "condensed_qp_dense", "agp", "AGPResult",
+__all__ = ["power_step", "MPCWeights", "prediction_matrices", "condensed_qp", "condensed_qp_dense", "agp", "AGPResult",
            "DP_MAX", "pso_indices"]
 
 #: Amplitude above the dead zone, at most 2500 - 800 Pa (5.15c, 5.24c).
@@ -117,23 +117,33 @@ class AGPResult:
     step: float
 
 
+def power_step(Hs: np.ndarray, iterations: int = 30) -> float:
+    """``1 / (1.001 lambda_max)`` by power iteration from a uniform start, as the generated C
+    computes it (an upper bound on lambda_max within 1e-3 on these QPs)."""
+    v = np.ones(Hs.shape[0]) / np.sqrt(Hs.shape[0])
+    for _ in range(iterations):
+        v = Hs @ v
+        v = v / np.linalg.norm(v)
+    return 1.0 / (1.001 * float(v @ Hs @ v))
+
+
 def agp(H: np.ndarray, F: np.ndarray, lb: float = 0.0, ub: float = DP_MAX, iterations: int = 35,
-        x0: np.ndarray | None = None, scale: bool = True, tol: float = 0.0) -> AGPResult:
+        x0: np.ndarray | None = None, scale: bool = True, tol: float = 0.0, step: str = "eig") -> AGPResult:
     """Accelerated gradient projection for ``min 0.5 x'Hx + F'x`` on a box (5.32-5.34).
 
     ``s = x_k + beta_k (x_k - x_{k-1})``, ``beta_k = (k - 1)/(k + 2)``,
     ``x_{k+1} = clip(s - lambda (H s + F), lb, ub)`` with ``lambda = 1/lambda_max(H)``.
     With ``scale`` the variables are first scaled by ``diag(H)^-1/2`` (a box stays a box),
     which lowers the condition number the method sees. Stops early when the projected
-    gradient step falls below ``tol`` (0: run all iterations).
+    gradient step falls below ``tol`` (0: run all iterations). ``step="power"`` takes the
+    step size from 30 power iterations, exactly as the generated C does.
     """
     n = H.shape[0]
     d = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300)) if scale else np.ones(n)
     Hs = H * d[:, None] * d[None, :]
     Fs = F * d
     lo, hi = lb / d, ub / d
-    L = float(np.linalg.eigvalsh(Hs)[-1])
-    lam = 1.0 / L
+    lam = 1.0 / float(np.linalg.eigvalsh(Hs)[-1]) if step == "eig" else power_step(Hs)
     x = np.clip((x0 if x0 is not None else np.zeros(n)) / d, lo, hi)
     prev = x.copy()
     k = 0

@@ -158,7 +158,7 @@ class MPCPlanner:
         else:
             def cost(idx: np.ndarray) -> float:
                 H, F = condensed_qp(self.tr, self.ro, vals[idx], x0, Xr, w)
-                r = agp(H, F, iterations=self.agp_iterations)
+                r = agp(H, F, iterations=self.agp_iterations, step="power")  # the compiled cost's step
                 self.qps += 1
                 sols[tuple(idx)] = r.x
                 return float(0.5 * r.x @ H @ r.x + F @ r.x)
