@@ -9,7 +9,6 @@ crosses the real serial path.
 from __future__ import annotations
 
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -18,6 +17,7 @@ import numpy as np
 
 from ..errors import AcoumanError, ConfigError
 from ..phases import degrees_to_phases
+from .tomlfile import read_toml
 
 __all__ = ["Ticker", "RigConfig", "load_rig_config", "GpiodTrigger", "make_trigger", "EmulatedRig", "RigEdges",
            "channel_map_steps"]
@@ -121,12 +121,7 @@ class RigConfig:
 
 def load_rig_config(path: str | Path) -> RigConfig:
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"rig config {str(p)!r} does not exist")
-    try:
-        d = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    d = read_toml(p, "rig config")
     known = {"generators": {"ports", "trigger", "attempts", "timeout", "board_map"},
              "positions": {"source", "calibration"},
              "run": {"objects", "mode", "trajectory", "period", "lost_after"}}

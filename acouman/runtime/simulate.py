@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime
 from pathlib import Path
@@ -20,6 +19,7 @@ from ..errors import ConfigError
 from ..field import propagators
 from ..shaping import FieldShaper
 from .log import RunLog, load_log, sigterm_as_interrupt
+from .tomlfile import read_toml
 from .loop import SphereLoop
 from .sim import CameraConfig, PlantConfig, SimulatedCamera, SpherePlant
 
@@ -154,13 +154,7 @@ def load_run_config(path: str | Path | None, **overrides: Any) -> SphereRunConfi
     """Read a TOML file ([run], [plant], [camera], [controller] tables), apply CLI overrides."""
     data: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"config file {str(p)!r} does not exist")
-        try:
-            data = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+        data = read_toml(path, "config file")
     unknown = sorted(set(data) - {"run", "plant", "camera", "controller"})
     if unknown:
         raise ConfigError(f"config: unknown table(s) {', '.join(unknown)}; use run, plant, camera, controller")
