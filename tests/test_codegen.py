@@ -234,7 +234,7 @@ def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
 
 def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
     from acouman.codegen.mpc import load_mpc
-    from acouman.control.mpc import agp, condensed_qp, prediction_matrices
+    from acouman.control.mpc import MPCWeights, agp, condensed_qp, prediction_matrices
     from acouman.control.planar import MPC_WEIGHTS, TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
     from acouman.control.triangles import LookupTable
 
@@ -254,8 +254,15 @@ def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
         # and against its own CasADi source
         from acouman.codegen.mpc import mpc_function
 
-        ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr))
+        ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
         assert np.abs(P - ref_P).max() <= 1e-10 * 1700 and abs(J - ref_J[0]) <= 1e-10 * max(abs(ref_J[0]), 1e-12)
+        # the orientation weight scaled at run time is the numpy QP with Q_r scaled
+        w33 = MPCWeights(w.Qt, 33.0 * w.Qr, w.R, w.hp, w.hc)
+        H, F = condensed_qp(tr, ro, nu, x0, Xr, w33)
+        r = agp(H, F, iterations=35, step="power")
+        P, J = c.cost(nu, x0, Xr, 33.0)
+        J_np = 0.5 * r.x @ H @ r.x + F @ r.x
+        assert abs(J - J_np) <= 1e-10 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() <= 1e-10 * 1700
 
 
 _MPC_FN = []
@@ -277,7 +284,7 @@ def test_compiled_mpc_float_build(built, tmp_path, rng):
 
     f = ctypes.CDLL(str(lib)).acouman_mpc_eval
     p = ctypes.c_void_p
-    f.argtypes = [p, p, p, p, p]
+    f.argtypes = [p, p, p, p, p, p]
     from acouman.control.triangles import LookupTable
 
     _, vals = LookupTable().world(0.0, 0.0, 0.4)
@@ -285,8 +292,9 @@ def test_compiled_mpc_float_build(built, tmp_path, rng):
     x0, Xr = rng.normal(0, 0.01, 6), rng.normal(0, 0.01, (10, 6))
     args = [np.ascontiguousarray(nu.T, np.float32), x0.astype(np.float32), np.asfortranarray(Xr, np.float32)]
     P, J = np.zeros(5, np.float32), np.zeros(1, np.float32)
-    f(*(a.ctypes.data for a in args), P.ctypes.data, J.ctypes.data)
-    ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr))
+    qr = np.ones(1, np.float32)
+    f(*(a.ctypes.data for a in args), qr.ctypes.data, P.ctypes.data, J.ctypes.data)
+    ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
     assert abs(J[0] - ref_J[0]) <= 1e-4 * abs(ref_J[0]) + 1e-12 and np.abs(P - ref_P).max() <= 1e-4 * 1700
 
 

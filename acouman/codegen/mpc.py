@@ -1,6 +1,7 @@
 """The MPC problem for ``acouman codegen``: the condensed QP of one table-index sequence
 (5.25-5.31) and its accelerated-gradient-projection solve (5.32-5.34), declared in CasADi
-and generated as one C function ``acouman_mpc_cost(nu, x0, Xr) -> (P, J)``.
+and generated as one C function ``acouman_mpc_cost(nu, x0, Xr, qr) -> (P, J)``; ``qr`` scales the
+orientation weight Q_r of (5.38) at run time (1: the thesis's).
 
 The step size is ``1/lambda_max`` of the Jacobi-scaled Hessian, found by 30 unrolled power
 iterations (an upper bound within 1e-3 on these well-conditioned QPs); the 35 AGP iterations
@@ -27,20 +28,20 @@ WRAPPER = r"""
 /* acouman generated code: a flat-array entry point for acouman_mpc_cost. Do not edit. */
 #include "mpc_cost.h"
 int acouman_mpc_eval(const casadi_real* nu, const casadi_real* x0, const casadi_real* xr,
-                     casadi_real* p, casadi_real* j) {
-  const casadi_real* arg[acouman_mpc_cost_SZ_ARG > 3 ? acouman_mpc_cost_SZ_ARG : 3];
+                     const casadi_real* qr, casadi_real* p, casadi_real* j) {
+  const casadi_real* arg[acouman_mpc_cost_SZ_ARG > 4 ? acouman_mpc_cost_SZ_ARG : 4];
   casadi_real* res[acouman_mpc_cost_SZ_RES > 2 ? acouman_mpc_cost_SZ_RES : 2];
   casadi_int iw[acouman_mpc_cost_SZ_IW + 1];
   casadi_real w[acouman_mpc_cost_SZ_W + 1];
-  arg[0] = nu; arg[1] = x0; arg[2] = xr; res[0] = p; res[1] = j;
+  arg[0] = nu; arg[1] = x0; arg[2] = xr; arg[3] = qr; res[0] = p; res[1] = j;
   return acouman_mpc_cost(arg, res, iw, w, 0);
 }
 """
 
 
 def mpc_function(agp_iterations: int = 35, power_iterations: int = 30) -> ca.Function:
-    """``acouman_mpc_cost(nu[hc x 3], x0[6], Xr[hp x 6]) -> (P[hc], J)`` for the thesis's
-    models and weights (5.36, 5.38)."""
+    """``acouman_mpc_cost(nu[hc x 3], x0[6], Xr[hp x 6], qr) -> (P[hc], J)`` for the thesis's
+    models and weights (5.36, 5.38), the orientation weight multiplied by ``qr``."""
     from ..control.mpc import DP_MAX, prediction_matrices
     from ..control.planar import MPC_WEIGHTS, TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
 
@@ -49,17 +50,18 @@ def mpc_function(agp_iterations: int = 35, power_iterations: int = 30) -> ca.Fun
     nu = ca.SX.sym("nu", hc, 3)
     x0 = ca.SX.sym("x0", 6)
     Xr = ca.SX.sym("Xr", hp, 6)
+    qr = ca.SX.sym("qr")
     H = w.R * ca.SX.eye(hc)
     F = ca.SX.zeros(hc)
     subs = [(prediction_matrices(TRIANGLE_TRANSLATION, hp), w.Qt, 0), (prediction_matrices(TRIANGLE_TRANSLATION, hp),
-            w.Qt, 1), (prediction_matrices(TRIANGLE_ROTATION, hp), w.Qr, 2)]
+            w.Qt, 1), (prediction_matrices(TRIANGLE_ROTATION, hp), qr * ca.DM(w.Qr), 2)]
     for (powers, AB), Q, s in subs:
         Cs = [[ca.SX.zeros(2) if i < j else ca.DM(AB[i - j]) * nu[j, s] for j in range(hc)] for i in range(hp)]
         xs = x0[2 * s:2 * s + 2]
         for i in range(hp):
             free = ca.mtimes(ca.DM(powers[i + 1]), xs) - Xr[i, 2 * s:2 * s + 2].T
             for j in range(hc):
-                qc = ca.mtimes(ca.DM(Q), Cs[i][j])
+                qc = ca.mtimes(Q if isinstance(Q, ca.SX) else ca.DM(Q), Cs[i][j])
                 F[j] += ca.dot(free, qc)
                 for k in range(hc):
                     H[k, j] += ca.dot(Cs[i][k], qc)
@@ -81,7 +83,7 @@ def mpc_function(agp_iterations: int = 35, power_iterations: int = 30) -> ca.Fun
         x = ca.fmin(ca.fmax(s_ - lam * (ca.mtimes(Hs, s_) + Fs), lo), hi)
     P = ca.fmin(ca.fmax(x * d, 0.0), DP_MAX)  # the scaling round-trip must not leave the box
     J = 0.5 * ca.dot(P, ca.mtimes(H, P)) + ca.dot(F, P)
-    return ca.Function("acouman_mpc_cost", [nu, x0, Xr], [P, J], ["nu", "x0", "Xr"], ["P", "J"])
+    return ca.Function("acouman_mpc_cost", [nu, x0, Xr, qr], [P, J], ["nu", "x0", "Xr", "qr"], ["P", "J"])
 
 
 def _sha(b: bytes) -> str:
@@ -145,26 +147,29 @@ class CompiledMPC:
         self.lib = ctypes.CDLL(str(lib))
         f = self.lib.acouman_mpc_eval
         p = ctypes.c_void_p
-        f.argtypes = [p, p, p, p, p]
+        f.argtypes = [p, p, p, p, p, p]
         f.restype = ctypes.c_int
         self._f = f
         self._P = np.zeros(5)
         self._J = np.zeros(1)
 
-    def prepare(self, x0: np.ndarray, Xr: np.ndarray) -> None:
-        """Fix the state and references of this period (shared by every particle's QP)."""
+    def prepare(self, x0: np.ndarray, Xr: np.ndarray, qr: float = 1.0) -> None:
+        """Fix the state, references and orientation-weight scale of this period (shared by
+        every particle's QP)."""
+        self._qr = np.array([float(qr)])
+        self._pqr = self._qr.ctypes.data
         self._x0 = np.ascontiguousarray(x0, dtype=float)
         self._Xr = np.asfortranarray(Xr, dtype=float)  # CasADi reads matrices column-major
         self._px0, self._pXr = self._x0.ctypes.data, self._Xr.ctypes.data
         self._pP, self._pJ = self._P.ctypes.data, self._J.ctypes.data
 
-    def cost(self, nu: np.ndarray, x0: np.ndarray | None = None, Xr: np.ndarray | None = None
-             ) -> tuple[np.ndarray, float]:
+    def cost(self, nu: np.ndarray, x0: np.ndarray | None = None, Xr: np.ndarray | None = None,
+             qr: float = 1.0) -> tuple[np.ndarray, float]:
         """Amplitudes P (hc,) and cost J of the table sequence ``nu`` (hc, 3)."""
         if x0 is not None:
-            self.prepare(x0, Xr)
+            self.prepare(x0, Xr, qr)
         nu_c = np.ascontiguousarray(np.asarray(nu, dtype=float).T)  # column-major nu
-        self._f(nu_c.ctypes.data, self._px0, self._pXr, self._pP, self._pJ)
+        self._f(nu_c.ctypes.data, self._px0, self._pXr, self._pqr, self._pP, self._pJ)
         return self._P.copy(), float(self._J[0])
 
 
