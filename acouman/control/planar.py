@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
+from ..geometry import outward_normals
 from .models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
 from .mpc import DP_MAX, MPCWeights, agp, condensed_qp, prediction_matrices, pso_indices
 from .triangles import LookupTable, rotation
@@ -130,8 +131,13 @@ class MPCPlanner:
         if self.backend == "c":
             from ..codegen.mpc import load_mpc
 
-            if self.weights is not MPC_WEIGHTS or self.agp_iterations != 35:
-                raise ConfigError("the compiled MPC is generated for the weights (5.38) and 35 AGP iterations")
+            w, t = self.weights, MPC_WEIGHTS
+            same = (w.hp, w.hc, w.R) == (t.hp, t.hc, t.R) and np.array_equal(w.Qt, t.Qt)
+            scale = float(w.Qr[0, 0] / t.Qr[0, 0])
+            if not same or not np.allclose(w.Qr, scale * t.Qr, rtol=1e-12) or self.agp_iterations != 35:
+                raise ConfigError("the compiled MPC is generated for the weights (5.38) (Q_r scaled) "
+                                  "and 35 AGP iterations")
+            self.qr_scale = scale
             self.compiled = load_mpc()
         elif self.backend != "numpy":
             raise ConfigError(f"MPC backend must be numpy or c, got {self.backend!r}")
@@ -141,14 +147,25 @@ class MPCPlanner:
         self.previous: np.ndarray | None = None
         self.qps = 0
 
-    def plan(self, x0: np.ndarray, Xr: np.ndarray) -> tuple[np.ndarray, float, int]:
-        """Best first high-pressure point (world, (2,)), its amplitude P (Pa), and the table index."""
+    def plan(self, x0: np.ndarray, Xr: np.ndarray, allowed: np.ndarray | None = None
+             ) -> tuple[np.ndarray, float, int]:
+        """Best first high-pressure point (world, (2,)), its amplitude P (Pa), and the table index.
+
+        ``allowed`` (m,) bool restricts the table: every index the swarm visits is replaced by
+        the nearest allowed one along the outline.
+        """
         w = self.weights
         pts, vals = self.table.world(x0[1], x0[3], x0[5])
         sols: dict[tuple, np.ndarray] = {}
+        near = None
+        if allowed is not None and not allowed.all():
+            ok = np.flatnonzero(allowed)
+            m = self.table.m
+            gap = np.abs(np.arange(m)[:, None] - ok[None, :])
+            near = ok[np.argmin(np.minimum(gap, m - gap), axis=1)]
 
         if self.compiled is not None:
-            self.compiled.prepare(x0, Xr)
+            self.compiled.prepare(x0, Xr, self.qr_scale)
 
             def cost(idx: np.ndarray) -> float:
                 P, J = self.compiled.cost(vals[idx])
@@ -163,8 +180,16 @@ class MPCPlanner:
                 sols[tuple(idx)] = r.x
                 return float(0.5 * r.x @ H @ r.x + F @ r.x)
 
+        if near is not None:
+            inner = cost
+
+            def cost(idx: np.ndarray) -> float:
+                return inner(near[idx])
+
         warm = None if self.previous is None else np.concatenate([self.previous[1:], self.previous[-1:]])
         best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, warm)
+        if near is not None:
+            best = near[best]
         self.previous = best
         dp = sols.get(tuple(best))
         if dp is None:
@@ -190,6 +215,9 @@ class TriangleControllerConfig:
     ``w_tau`` weighs torque against force in the table selection (5.15), 1/m^2 (not given
     in the thesis; 1e5 held a triangle best among 1e4-1e8 in the simulated rig).
     ``qr_scale`` multiplies the MPC's orientation weight Q_r of (5.38) (1: the thesis's).
+    ``clearance`` (m): with several objects, table points closer than this to another
+    object (its estimated outline) are not used, since a focus there pushes that object too
+    (0 disables).
     """
 
     controller: str = "mpc"
@@ -202,8 +230,11 @@ class TriangleControllerConfig:
     seed: int = 0
     qr_scale: float = 1.0
     mpc_backend: str = "auto"
+    clearance: float = 0.004
 
     def __post_init__(self) -> None:
+        if not self.clearance >= 0:
+            raise ConfigError("clearance must be non-negative")
         if self.mpc_backend not in ("auto", "numpy", "c"):
             raise ConfigError("mpc_backend must be auto, numpy or c")
         if not self.qr_scale > 0:
@@ -243,7 +274,7 @@ class TriangleController:
             from ..codegen import CodegenError
 
             backend = "numpy"
-            if weights is MPC_WEIGHTS and cfg.agp_iterations == 35 and self.table.m == 300:
+            if cfg.agp_iterations == 35 and self.table.m == 300:
                 try:
                     from ..codegen.mpc import load_mpc
 
@@ -256,9 +287,26 @@ class TriangleController:
                                     seed=cfg.seed + i, backend=backend) for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
 
+    def _allowed(self, i: int, est: np.ndarray) -> np.ndarray:
+        """Table entries of object i that lie at least ``clearance`` from every other object."""
+        pts, _ = self.table.world(est[i, 0], est[i, 1], est[i, 2])
+        ok = np.ones(len(pts), bool)
+        tri = self.table.triangle
+        for j in range(self.n):
+            if j == i or not np.isfinite(est[j]).all():
+                continue
+            if np.linalg.norm(est[j, :2] - est[i, :2]) > 0.1:
+                continue
+            V = tri.world_vertices(*est[j])
+            N = outward_normals(V)
+            d = np.max(np.einsum("mkj,kj->mk", pts[:, None, :] - V[None], N),
+                       axis=1)
+            ok &= d >= self.config.clearance
+        return ok
+
     def describe(self) -> dict:
         c = self.config
-        return {"controller": c.controller, "w_tau": c.w_tau, "Rt": self.Rt, "Rr": self.Rr, "Kt": self.Kt.tolist(),
+        return {"controller": c.controller, "w_tau": c.w_tau, "clearance": c.clearance, "Rt": self.Rt, "Rr": self.Rr, "Kt": self.Kt.tolist(),
                 "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
                                                   "model": self.table.model},
                 "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles, "qr_scale": c.qr_scale,
@@ -267,7 +315,12 @@ class TriangleController:
 
     def step(self, measured: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Measured poses (n, 3; NaN rows missed) -> (object indices, points (k, 2), amplitudes (k,),
-        inputs (n, 3) for the predictors)."""
+        inputs (n, 3) for the predictors): :meth:`update` then :meth:`control`."""
+        self.update(measured)
+        return self.control(t)
+
+    def update(self, measured: np.ndarray) -> np.ndarray:
+        """Feed one period's measured poses to the predictors; the predicted poses (n, 3)."""
         y = np.asarray(measured, float).reshape(self.n, 3).copy()
         prev_th = self.rot.xd[:, 0, 1]
         ok = np.isfinite(y[:, 2]) & np.isfinite(prev_th)
@@ -276,6 +329,12 @@ class TriangleController:
         er = self.rot.update(y[:, 2:3])  # (n, 1, [w, th])
         est = np.column_stack([et[:, 0, 1], et[:, 1, 1], er[:, 0, 1]])
         self.estimate = est
+        self._et, self._er = et, er
+        return est.copy()
+
+    def control(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The high-pressure points and amplitudes for the latest estimate and the references at ``t``."""
+        et, er, est = self._et, self._er, self.estimate
         active = np.isfinite(est).all(axis=1) & (self.trans.missed < self.config.lost_after)
         ref = self.trajectory(t)
         vref = self.trajectory.velocity(t)
@@ -284,6 +343,9 @@ class TriangleController:
         for i in np.flatnonzero(active):
             x0 = np.array([et[i, 0, 0], et[i, 0, 1], et[i, 1, 0], et[i, 1, 1], er[i, 0, 0], er[i, 0, 1]])
             th = x0[5]
+            allowed = self._allowed(i, est) if self.n > 1 and self.config.clearance > 0 else None
+            if allowed is not None and not allowed.any():
+                continue  # every point would push a neighbour: leave this object to the others
             th_ref = th + (ref[i, 2] - th + np.pi) % (2 * np.pi) - np.pi
             if self.config.controller == "lqr":
                 ex = np.array([x0[0] - vref[i, 0], x0[1] - ref[i, 0]])
@@ -292,7 +354,12 @@ class TriangleController:
                 uw = np.array([-self.Kt @ ex, -self.Kt @ ey])
                 uth = float(-self.Kr @ eth)
                 ub = rotation(th).T @ uw  # (5.14)
-                k, dp, _ = select_lqr(self.table.values, ub, uth, self.config.w_tau)
+                if allowed is None:
+                    k, dp, _ = select_lqr(self.table.values, ub, uth, self.config.w_tau)
+                else:
+                    ok = np.flatnonzero(allowed)
+                    k, dp, _ = select_lqr(self.table.values[ok], ub, uth, self.config.w_tau)
+                    k = int(ok[k])
                 point = np.array([x0[1], x0[3]]) + rotation(th) @ self.table.points[k]  # (5.17)
             else:
                 Xr = []
@@ -300,7 +367,7 @@ class TriangleController:
                     th_h = t + CONTROL_PERIOD * h
                     r, v = self.trajectory(th_h)[i], self.trajectory.velocity(th_h)[i]
                     Xr.append([v[0], r[0], v[1], r[1], v[2], th + (r[2] - th + np.pi) % (2 * np.pi) - np.pi])
-                point, P, k = self.planners[i].plan(x0, np.array(Xr))
+                point, P, k = self.planners[i].plan(x0, np.array(Xr), allowed)
                 dp = P - DEAD_ZONE
             f = self.table.values[k]
             fw = rotation(th) @ f[:2]
