@@ -389,3 +389,48 @@ def _mpc_steps(planner, traj, steps: int, seed: int) -> tuple[float, float, int]
         qps.append(planner.qps - before)
     times = times[1:]  # the first step warms the caches
     return float(np.median(times)), float(np.max(times)), int(np.median(qps))
+
+
+def _assembly_run(job: tuple) -> dict[str, Any]:
+    formation_path, seed, duration, root, overrides = job
+    from pathlib import Path
+
+    from .control.assembly import load_formation
+    from .runtime.assembly import AssemblyRunConfig, simulate_assembly
+
+    f = load_formation(formation_path)
+    s = simulate_assembly(f, AssemblyRunConfig(seed=seed, duration=duration, **overrides), Path(root) / f"seed-{seed}")
+    return {k: s[k] for k in ("seed", "assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "order",
+                              "assignment", "switched_at_s", "max_overlap_mm", "bonds_broken", "compute_ms_p50",
+                              "compute_ms_p99", "overruns", "realtime_factor", "log")}
+
+
+def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), duration: float = 35.0,
+                   deadline: float = 30.0, workers: int = 2, out_root: str | None = None,
+                   overrides: dict | None = None) -> dict[str, Any]:
+    """Assemble ``formation`` once per seed on the simulated rig (``workers`` processes).
+
+    A seed succeeds when the formation is assembled (every triangle within the tolerances
+    from ``time_s`` to the end of the run) with ``time_s <= deadline``.
+    """
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+    from pathlib import Path
+
+    root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-assembly-"))
+    jobs = [(str(formation), int(s), float(duration), str(root), dict(overrides or {})) for s in seeds]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            runs = list(ex.map(_assembly_run, jobs))
+    else:
+        runs = [_assembly_run(j) for j in jobs]
+    for r in runs:
+        r["success"] = bool(r["assembled"] and r["time_s"] is not None and r["time_s"] <= deadline)
+    ok = [r for r in runs if r["success"]]
+    times = [r["time_s"] for r in ok]
+    return {"benchmark": "assembly", "machine": machine_info(),
+            "settings": {"formation": str(formation), "seeds": list(seeds), "duration": duration,
+                         "deadline": deadline, "overrides": overrides or {}},
+            "success_rate": len(ok) / len(runs) if runs else 0.0,
+            "time_s": {"min": min(times), "median": float(np.median(times)), "max": max(times)} if times else None,
+            "runs": runs}

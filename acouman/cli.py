@@ -306,6 +306,52 @@ def cmd_simulate_spheres(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate_assembly(args: argparse.Namespace) -> int:
+    from .control.assembly import PlannerConfig, load_formation
+    from .runtime.assembly import AssemblyRunConfig, simulate_assembly
+    from .runtime.simulate import default_run_dir
+
+    formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
+    planner = {k: getattr(args, k) for k in ("cv", "ca", "cr") if getattr(args, k) is not None}
+    cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
+                            backend=args.backend, qr_scale=args.qr_scale, planner=PlannerConfig(**planner),
+                            assign=args.assign)
+    out = Path(args.out) if args.out else default_run_dir(f"assembly-{formation.name}")
+    bar = None
+    if not args.json:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(round(cfg.duration / 0.04)), desc=formation.name, unit="period", file=sys.stderr,
+                   leave=False)
+    try:
+        s = simulate_assembly(formation, cfg, out, progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.plot:
+        from .runtime.figures import animate_assembly, plot_assembly
+
+        plot_assembly(out / "log.npz", out / "assembly.png")
+        animate_assembly(out / "log.npz", out / "assembly.gif")
+        s["figures"] = [str(out / "assembly.png"), str(out / "assembly.gif")]
+        (out / "summary.json").write_text(json.dumps(s, indent=1, default=float))
+    if args.json:
+        print(json.dumps(s, default=float))
+        return 0
+    state = f"assembled at t = {s['time_s']:.1f} s" if s["assembled"] else "NOT assembled at the end"
+    print(f"{s['formation']}: {s['objects']} triangles, {s['controller']}, seed {s['seed']}: {state}")
+    print(f"order: {', '.join(s['order'])}; switched to goal at "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in s["switched_at_s"].items()))
+    for name, pe, oe in zip(s["names"], s["pose_errors_mm"], s["orientation_errors_deg"]):
+        print(f"  {name:>10}: {pe:6.2f} mm, {oe:6.2f} deg from its goal")
+    print(f"worst overlap {s['max_overlap_mm']:.3f} mm; compute per period: median {s['compute_ms_p50']:.1f} ms; "
+          f"{s['realtime_factor']:.1f}x real time")
+    if args.plot:
+        print(f"wrote {out / 'assembly.png'} and {out / 'assembly.gif'}")
+    print(f"log: {s['log']}")
+    return 0
+
+
 def cmd_simulate_triangles(args: argparse.Namespace) -> int:
     from .runtime.simulate import TriangleRunConfig, default_run_dir, simulate_triangles
 
@@ -571,6 +617,26 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_assembly(args: argparse.Namespace) -> int:
+    from .bench import bench_assembly
+    from .control.assembly import load_formation
+
+    load_formation(args.formation)  # a bad file fails here, once
+    res = bench_assembly(args.formation, seeds=range(args.seeds), duration=args.duration, deadline=args.deadline,
+                         workers=args.workers, out_root=args.out)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+    print(f"{'seed':>4} {'assembled':>9} {'time (s)':>8}  worst error (mm, deg)  overlap (mm)")
+    for r in res["runs"]:
+        t = f"{r['time_s']:.1f}" if r["time_s"] is not None else "-"
+        print(f"{r['seed']:>4} {str(r['assembled']):>9} {t:>8}  {max(r['pose_errors_mm']):6.2f} "
+              f"{max(r['orientation_errors_deg']):6.2f}          {r['max_overlap_mm']:.3f}")
+    tm = res["time_s"]
+    print(f"success (assembled within {args.deadline:.0f} s): {res['success_rate'] * 100:.0f} % of {len(res['runs'])} "
+          f"seeds" + (f"; time median {tm['median']:.1f} s, range {tm['min']:.1f}-{tm['max']:.1f} s" if tm else ""))
+    return 0
+
+
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
     from .bench import bench_mpc
 
@@ -674,6 +740,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_simulate_triangles)
 
+    p = ssub.add_parser("assembly", help="assemble triangles into a formation (thesis chapter 6)")
+    p.add_argument("--formation", required=True, help="formation file (TOML), e.g. examples/formations/four-triangles.toml")
+    p.add_argument("--seed", type=int, default=0, help="start poses and noise")
+    p.add_argument("--duration", type=float, default=35.0, help="simulated seconds")
+    p.add_argument("--controller", default="mpc", choices=["lqr", "mpc"])
+    p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
+                   help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
+    p.add_argument("--waiting-distance", dest="waiting_distance", type=float, default=None,
+                   help="m; overrides the formation file's")
+    p.add_argument("--cv", type=float, default=None, help="retained velocity of (6.1)-(6.3) (default 0.8)")
+    p.add_argument("--ca", type=float, default=None, help="attraction of (6.1)-(6.3) (default 0.2)")
+    p.add_argument("--cr", type=float, default=None, help="repulsion of (6.1), m^3 (default 4e-8)")
+    p.add_argument("--assign", default="nearest", choices=["nearest", "file"],
+                   help="which triangle takes which goal (default: the nearest assignment)")
+    p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
+    p.add_argument("--out", help="run folder (default runs/<timestamp>-assembly-<formation>/)")
+    p.add_argument("--plot", action="store_true", help="write figure 6.2 (assembly.png) and an animation")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate_assembly)
+
     fig = sub.add_parser("figure", help="figures of the models")
     fsub2 = fig.add_subparsers(dest="figure_command", parser_class=_Parser)
     p = fsub2.add_parser("pseudo-forces", help="figure 5.2: pseudo-forces and torques around a triangle")
@@ -767,6 +853,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_mpc)
+    p = bsub.add_parser("assembly", help="issue target for assembly: success rate and time over seeds")
+    p.add_argument("--formation", default="examples/formations/four-triangles.toml")
+    p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10)")
+    p.add_argument("--duration", type=float, default=35.0)
+    p.add_argument("--deadline", type=float, default=30.0, help="success: assembled by this time (s)")
+    p.add_argument("--workers", type=int, default=2, help="processes in parallel")
+    p.add_argument("--out", help="folder for the runs (default a temporary one)")
+    p.add_argument("--json", help="write the results to this file")
+    p.set_defaults(func=cmd_bench_assembly)
     p = bsub.add_parser("spheres", help="issue targets for spheres: 3 balls on Infinity, both modes")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--duration", type=float, default=60.0)

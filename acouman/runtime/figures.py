@@ -12,7 +12,7 @@ from ..array import TransducerArray
 from ..field import propagators
 from .log import load_log
 
-__all__ = ["plot_tracking", "plot_comparison", "animate_run"]
+__all__ = ["plot_tracking", "plot_comparison", "animate_run", "plot_triangle_comparison", "plot_assembly", "animate_assembly"]
 
 _COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 
@@ -179,3 +179,126 @@ def plot_triangle_comparison(logs: dict[str, str | Path], out: str | Path, settl
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def _triangle_outline(vertices: np.ndarray, x: float, y: float, th: float) -> np.ndarray:
+    c, s = np.cos(th), np.sin(th)
+    V = vertices @ np.array([[c, s], [-s, c]]) + [x, y]
+    return np.vstack([V, V[:1]])
+
+
+def plot_assembly(log_path: str | Path, out: str | Path, snapshots: int = 5) -> None:
+    """Thesis figure 6.2 and 6.3: x, y and orientation of every triangle against time (true
+    pose solid, goal as a full horizontal line, measured dashed) with the moments the
+    supervisor switched each object to its goal, and snapshots of the pool."""
+    plt = _plt()
+    a, cfg = load_log(log_path)
+    fd = cfg["formation"]
+    names = fd["names"]
+    tri = np.array(_tri_vertices(fd["triangle"]))
+    slot = a["slot"][-1]
+    obj = np.argsort(slot) if np.all(slot >= 0) else np.arange(len(slot))  # the object at each goal
+    t, goals = a["t"], np.asarray(a["goals"])
+    q, meas, points, stage = a["true"][:, obj], a["measured"][:, obj], a["points"][:, obj], a["stage"][:, obj]
+    K = q.shape[1]
+    fig = plt.figure(figsize=(13, 9), dpi=100)
+    axes = [fig.add_subplot(4, 1, i + 1) for i in range(3)]
+    for i in range(K):
+        c = _COLORS[i % len(_COLORS)]
+        th = np.degrees(np.unwrap(q[:, i, 2]))
+        g0 = np.degrees(goals[i, 2])
+        gth = np.full_like(t, g0 + 360 * np.round((th[-1] - g0) / 360))
+        mth = np.degrees(meas[:, i, 2])
+        mth = mth + 360 * np.round((th - mth) / 360)
+        for ax, val, m, g in ((axes[0], q[:, i, 0] * 1e3, meas[:, i, 0] * 1e3, np.full_like(t, goals[i, 0] * 1e3)),
+                              (axes[1], q[:, i, 1] * 1e3, meas[:, i, 1] * 1e3, np.full_like(t, goals[i, 1] * 1e3)),
+                              (axes[2], th, mth, gth)):
+            ax.plot(t, g, "-", color=c, lw=2.2, alpha=0.35)
+            ax.plot(t, m, "--", color=c, lw=0.7)
+            ax.plot(t, val, "-", color=c, lw=1.0, label=names[i] if ax is axes[0] else None)
+        sw = np.flatnonzero(np.diff(stage[:, i]) > 0)
+        for k in sw:
+            for ax in axes:
+                ax.axvline(t[k + 1], color=c, lw=0.8, ls=":")
+    for ax, lab in zip(axes, ("x (mm)", "y (mm)", "orientation (deg)")):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=K)
+    axes[0].set_title("goal (thick), measured (dashed), true (solid); dotted: switched to goal", fontsize=9)
+    axes[2].set_xlabel("t (s)")
+    idx = np.linspace(0, len(t) - 1, snapshots).astype(int)
+    for s, k in enumerate(idx):
+        ax = fig.add_subplot(4, snapshots, 3 * snapshots + s + 1)
+        for i in range(K):
+            c = _COLORS[i % len(_COLORS)]
+            G = _triangle_outline(tri, *goals[i]) * 1e3
+            ax.fill(G[:, 0], G[:, 1], color=c, alpha=0.15)
+            P = _triangle_outline(tri, *q[k, i]) * 1e3
+            ax.plot(P[:, 0], P[:, 1], "-", color=c, lw=1.2)
+            p = points[k, i]
+            if np.isfinite(p[0]):
+                ax.plot(p[0] * 1e3, p[1] * 1e3, ".", color=c, ms=5)
+        ax.set_xlim(-62, 62)
+        ax.set_ylim(-62, 62)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+        ax.set_title(f"t = {t[k]:.1f} s", fontsize=8)
+    fig.suptitle(f"assembly of {fd['name']} ({cfg['run']['controller']}, seed {cfg['run']['seed']}); "
+                 f"order {', '.join(fd['order'])}")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def _tri_vertices(d: dict) -> np.ndarray:
+    from ..control.triangles import Triangle
+
+    return Triangle(float(d["base"]), float(d["height"])).vertices
+
+
+def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArray | None = None,
+                     every: int = 10, fps: int = 10, grid: int = 80, half_width: float = 0.065) -> int:
+    """A GIF of |P| in the object plane with the triangles, their goals (shaded) and foci."""
+    plt = _plt()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    a, cfg = load_log(log_path)
+    array = array or TransducerArray.acouman16()
+    z = float(cfg.get("plant", {}).get("z", 0.075))
+    tri = _tri_vertices(cfg["formation"]["triangle"])
+    xs = np.linspace(-half_width, half_width, grid)
+    X, Y = np.meshgrid(xs, xs)
+    M = propagators(array, np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])).m
+    frames = list(range(0, len(a["t"]), every))
+    fig, ax = plt.subplots(figsize=(5.6, 4.8), dpi=75)
+    mm = 1e3
+    im = ax.imshow(np.zeros((grid, grid)), origin="lower", cmap="magma", vmin=0, vmax=2500,
+                   extent=[-half_width * mm, half_width * mm, -half_width * mm, half_width * mm])
+    fig.colorbar(im, ax=ax, label="|P| (Pa)", fraction=0.046)
+    goals = np.asarray(a["goals"])
+    K = goals.shape[0]
+    for i in range(K):
+        G = _triangle_outline(tri, *goals[i]) * mm
+        ax.fill(G[:, 0], G[:, 1], color=_COLORS[i % len(_COLORS)], alpha=0.25)
+    lines = [ax.plot([], [], "-", color=_COLORS[i % len(_COLORS)], lw=1.6)[0] for i in range(K)]
+    hp, = ax.plot([], [], ".", color="#7fdbff", ms=6)
+    label = ax.text(0.02, 0.96, "", transform=ax.transAxes, color="white", va="top", fontsize=9)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    fig.tight_layout()
+
+    def draw(k: int):
+        im.set_data(np.abs(M @ np.exp(1j * a["phases"][k])).reshape(grid, grid))
+        for i, ln in enumerate(lines):
+            P = _triangle_outline(tri, *a["true"][k, i]) * mm
+            ln.set_data(P[:, 0], P[:, 1])
+        p = a["points"][k]
+        ok = np.isfinite(p[:, 0])
+        hp.set_data(p[ok, 0] * mm, p[ok, 1] * mm)
+        label.set_text(f"t = {a['t'][k]:5.1f} s")
+        return [im, hp, label, *lines]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    anim.save(str(out), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return len(frames)

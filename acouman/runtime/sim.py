@@ -19,6 +19,7 @@ from ..array import DEFAULT_OBJECT_PLANE_Z, TransducerArray
 from ..control.models import CONTROL_PERIOD, SPHERE_GRADIENT
 from ..errors import ConfigError
 from ..field import propagators
+from .contact import ContactConfig, TriangleContacts
 
 __all__ = ["PlantConfig", "SpherePlant", "CameraConfig", "SimulatedCamera", "waterline_radius",
            "calibrate_force_gain"]
@@ -311,8 +312,11 @@ class TrianglePlantConfig:
     pool_half_width: float = 0.060
     substeps: int = 4
     z: float = DEFAULT_OBJECT_PLANE_Z
+    contact: ContactConfig | None = field(default_factory=ContactConfig)
 
     def __post_init__(self) -> None:
+        if isinstance(self.contact, dict):
+            self.contact = ContactConfig(**self.contact)
         if self.drag <= 0 or self.rotational_drag <= 0:
             raise ConfigError("drags must be positive")
         if self.edge_points < 4:
@@ -369,6 +373,8 @@ class TrianglePlant:
             kt, kr = calibrate_triangle_gains(array, self.tri, cfg.z, cfg.edge_points)
         self.kt = cfg.force_gain if cfg.force_gain is not None else kt
         self.kr = cfg.torque_gain if cfg.torque_gain is not None else kr
+        self.contacts = TriangleContacts(self.tri.vertices, cfg.contact) if cfg.contact is not None else None
+        self.max_penetration = 0.0
 
     def describe(self) -> dict:
         d = asdict(self.config)
@@ -389,17 +395,33 @@ class TrianglePlant:
             e = np.exp(-d * Ts / 2)
             mid = self.q + self.v * (1 - e) / d + a0 * (Ts / 2 - (1 - e) / d) / d
             a = self.acceleration(phases, mid)
+        L = cfg.pool_half_width
+        if self.contacts is not None and self.n > 1:
+            self.contacts.update_bonds(self.q)
+        if self.contacts is not None and self.n > 1 and (len(self.contacts.pairs(self.q)) or self.contacts.bonds):
+            steps = max(cfg.substeps, int(math.ceil(Ts / self.contacts.config.step - 1e-9)))
+            h = Ts / steps
+            eh = np.exp(-d * h)
+            for _ in range(steps):  # semi-implicit: velocity under drag, field and contacts, then position
+                ac = self.contacts.accelerations(self.q, self.v)
+                self.max_penetration = max(self.max_penetration, self.contacts.last_penetration)
+                self.v = self.v * eh + (a + ac) * (1 - eh) / d
+                self.q = self.q + self.v * h
+                self._walls(L)
+            return
         h = Ts / cfg.substeps
         eh = np.exp(-d * h)
-        L = cfg.pool_half_width
         for _ in range(cfg.substeps):
             dq = self.v * (1 - eh) / d + a * (h - (1 - eh) / d) / d
             self.v = self.v * eh + a * (1 - eh) / d
             self.q = self.q + dq
-            for k in range(2):  # centroids stay in the pool
-                out = np.abs(self.q[:, k]) > L
-                self.q[out, k] = np.sign(self.q[out, k]) * L
-                self.v[out, k] = 0.0
+            self._walls(L)
+
+    def _walls(self, L: float) -> None:
+        for k in range(2):  # centroids stay in the pool
+            out = np.abs(self.q[:, k]) > L
+            self.q[out, k] = np.sign(self.q[out, k]) * L
+            self.v[out, k] = 0.0
 
 
 @lru_cache(maxsize=8)

@@ -1,0 +1,546 @@
+"""Assembling triangles into a formation (thesis chapter 6).
+
+A :class:`Formation` holds the goal pose of each triangle. Which edges touch which is derived
+from the geometry, and from it the priorities (objects with every edge touching come first)
+and the waiting positions (the goal moved away from its neighbours along the sum of the
+normals of its touching edges). The :class:`AssemblySupervisor` applies the two switching
+rules of 6.1 and the potential-field planners (6.1)-(6.3) once per control period and hands
+the reference poses to the triangle controller.
+
+Units: metres, radians; planner velocities are displacements per control period, as in (6.2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..geometry import outward_normals, separation, touching_edges
+from .models import CONTROL_PERIOD
+from .triangles import Triangle
+
+__all__ = ["Formation", "Contact", "load_formation", "PlannerConfig", "AssemblySupervisor", "PlannedReference",
+           "MANIPULATION_HALF_WIDTH"]
+
+#: Half the side of the manipulation area (the 100 x 100 mm of the thesis), m.
+MANIPULATION_HALF_WIDTH = 0.050
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Edge ``edge_a`` of object ``a`` touches edge ``edge_b`` of object ``b`` along ``length`` m."""
+
+    a: int
+    edge_a: int
+    b: int
+    edge_b: int
+    length: float
+
+
+def _wrap(a: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _relative(base: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """``pose`` in the frame of ``base`` ([x, y, theta] each)."""
+    c, s = math.cos(base[2]), math.sin(base[2])
+    d = pose[:2] - base[:2]
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], float(_wrap(pose[2] - base[2]))])
+
+
+@dataclass
+class Formation:
+    """Goal poses ``[x, y, theta]`` (n, 3) of identical triangles and what follows from them.
+
+    Parameters
+    ----------
+    goals
+        (n, 3) goal poses, m and rad.
+    triangle
+        The objects' shape.
+    waiting_distance
+        How far the waiting position lies from the goal, m.
+    tolerance
+        Edges closer than this (and anti-parallel within ``angle_tolerance``) touch; goals that
+        overlap by more than this are an error. m.
+    half_width
+        Every goal and waiting triangle must lie inside the square ``|x|, |y| <= half_width``.
+    name, names
+        The formation's and the objects' names (for messages and figures).
+
+    Raises
+    ------
+    ConfigError
+        Overlapping goals, a goal or waiting position outside the manipulation area, a waiting
+        position that overlaps another object's goal or waiting position.
+    """
+
+    goals: np.ndarray
+    triangle: Triangle = field(default_factory=Triangle)
+    waiting_distance: float = 0.012
+    tolerance: float = 0.0005
+    angle_tolerance: float = math.radians(3.0)
+    half_width: float = MANIPULATION_HALF_WIDTH
+    name: str = "formation"
+    names: list[str] | None = None
+
+    def __post_init__(self) -> None:
+        g = np.asarray(self.goals, float)
+        if g.ndim != 2 or g.shape[1] != 3 or g.shape[0] < 1:
+            raise ConfigError(f"formation {self.name!r}: goals must be (n, 3) poses, got shape {g.shape}")
+        if not np.isfinite(g).all():
+            raise ConfigError(f"formation {self.name!r}: goal poses must be finite numbers")
+        if not 0 < self.tolerance < 0.005:
+            raise ConfigError(f"formation {self.name!r}: tolerance must be in (0, 5 mm), got {self.tolerance} m")
+        if not 0 < self.waiting_distance < 0.05:
+            raise ConfigError(f"formation {self.name!r}: waiting_distance must be in (0, 50 mm), "
+                              f"got {self.waiting_distance} m")
+        self.goals = g
+        self.n = g.shape[0]
+        self.names = list(self.names) if self.names else [f"T{i + 1}" for i in range(self.n)]
+        if len(self.names) != self.n:
+            raise ConfigError(f"formation {self.name!r}: {len(self.names)} names for {self.n} goals")
+        self._check_inside(g, "goal")
+        for i in range(self.n):
+            for j in range(i + 1, self.n):
+                s = separation(self.vertices(i), self.vertices(j))
+                if s < -self.tolerance:
+                    raise ConfigError(f"formation {self.name!r}: the goals of {self.names[i]} and {self.names[j]} "
+                                      f"overlap by {-s * 1e3:.2f} mm")
+        self.contacts = self._contacts()
+        self.order = self._order()
+        self.waiting = self._waiting()
+        self._check_inside(self.waiting[self.order[1:]], "waiting position", self.order[1:])
+        for i in self.order[1:]:  # the first object goes straight to its goal
+            Wi = self.triangle.world_vertices(*self.waiting[i])
+            for j in range(self.n):
+                if j == i:
+                    continue
+                for what, pose in (("goal", self.goals[j]), ("waiting position", self.waiting[j])):
+                    if what == "waiting position" and (j == self.order[0] or j < i):
+                        continue
+                    if separation(Wi, self.triangle.world_vertices(*pose)) < 0.001:
+                        raise ConfigError(
+                            f"formation {self.name!r}: the waiting position of {self.names[i]} comes within 1 mm "
+                            f"of the {what} of {self.names[j]}; change waiting_distance "
+                            f"({self.waiting_distance * 1e3:.1f} mm)")
+
+    # ------------------------------------------------------------------ derived geometry
+    def vertices(self, i: int, pose: np.ndarray | None = None) -> np.ndarray:
+        """World vertices (3, 2) of object i at its goal (or at ``pose``)."""
+        return self.triangle.world_vertices(*(self.goals[i] if pose is None else pose))
+
+    def _check_inside(self, poses: np.ndarray, what: str, which: list[int] | None = None) -> None:
+        for k, p in enumerate(poses):
+            i = k if which is None else which[k]
+            V = self.triangle.world_vertices(*p)
+            far = np.abs(V).max()
+            if far > self.half_width:
+                k = int(np.argmax(np.abs(V).max(axis=1)))
+                raise ConfigError(
+                    f"formation {self.name!r}: the {what} of {self.names[i]} is unreachable: its vertex at "
+                    f"({V[k, 0] * 1e3:.1f}, {V[k, 1] * 1e3:.1f}) mm lies outside the "
+                    f"{2 * self.half_width * 1e3:.0f} x {2 * self.half_width * 1e3:.0f} mm manipulation area")
+
+    def _contacts(self) -> list[Contact]:
+        out = []
+        for i in range(self.n):
+            for j in range(i + 1, self.n):
+                for ea, eb, L in touching_edges(self.vertices(i), self.vertices(j), self.tolerance,
+                                                self.angle_tolerance):
+                    out.append(Contact(i, ea, j, eb, L))
+        return out
+
+    def touching(self, i: int) -> list[tuple[int, int]]:
+        """(own edge, other object) of every edge of object i that touches another object."""
+        r = []
+        for c in self.contacts:
+            if c.a == i:
+                r.append((c.edge_a, c.b))
+            elif c.b == i:
+                r.append((c.edge_b, c.a))
+        return r
+
+    def inside(self, i: int) -> bool:
+        """Every edge of object i touches another object."""
+        return len({e for e, _ in self.touching(i)}) == 3
+
+    def _order(self) -> list[int]:
+        """Inside objects first, then outside ones; within each group the next object is the one
+        touching most of the objects already placed (so that the assembly grows connected),
+        then the one with most touching edges, then the first in the file."""
+        placed: list[int] = []
+        for group in ([i for i in range(self.n) if self.inside(i)], [i for i in range(self.n) if not self.inside(i)]):
+            left = list(group)
+            while left:
+                def key(i: int) -> tuple:
+                    nb = [o for _, o in self.touching(i)]
+                    return (-sum(o in placed for o in nb), -len(nb), i)
+
+                k = min(left, key=key)
+                placed.append(k)
+                left.remove(k)
+        return placed
+
+    def priority(self, i: int) -> int:
+        """0 for the first object to assemble."""
+        return self.order.index(i)
+
+    def waiting_direction(self, i: int) -> np.ndarray:
+        """Unit vector from the goal of object i to its waiting position: the sum of the
+        normals of its touching edges pointing away from the neighbours (the opposite of the
+        edges' outward normals); from the formation's centre when that sum vanishes (an object
+        surrounded on every side) or when nothing touches it."""
+        n = outward_normals(self.vertices(i))
+        d = -sum((n[e] for e, _ in self.touching(i)), np.zeros(2))
+        if np.linalg.norm(d) < 1e-6:
+            d = self.goals[i, :2] - self.goals[:, :2].mean(axis=0)
+        if np.linalg.norm(d) < 1e-6:
+            d = np.array([1.0, 0.0])
+        return d / np.linalg.norm(d)
+
+    def _waiting(self) -> np.ndarray:
+        W = self.goals.copy()
+        for i in range(self.n):
+            W[i, :2] += self.waiting_distance * self.waiting_direction(i)
+        return W
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "names": self.names, "goals": self.goals.tolist(),
+                "triangle": {"base": self.triangle.base, "height": self.triangle.height},
+                "waiting_distance": self.waiting_distance, "tolerance": self.tolerance,
+                "order": [self.names[i] for i in self.order], "waiting": self.waiting.tolist(),
+                "contacts": [[self.names[c.a], c.edge_a, self.names[c.b], c.edge_b, c.length] for c in self.contacts],
+                "inside": [self.names[i] for i in range(self.n) if self.inside(i)]}
+
+
+_FORMATION_KEYS = {"name", "waiting_distance", "tolerance", "half_width", "triangle", "goal"}
+_GOAL_KEYS = {"name", "x", "y", "theta", "theta_deg"}
+_TRIANGLE_KEYS = {"base", "height"}
+
+
+def load_formation(path: str | Path, waiting_distance: float | None = None) -> Formation:
+    """Read a formation file (TOML).
+
+    Layout::
+
+        name = "four-triangles"
+        waiting_distance = 0.012     # m, optional
+        tolerance = 0.0005           # m, optional
+        [triangle]                   # optional: base and height, m
+        base = 0.030
+        height = 0.035
+        [[goal]]                     # one per object
+        name = "centre"              # optional
+        x = -0.011667                # m
+        y = 0.0
+        theta = 3.141593             # rad (or theta_deg = 180)
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the problem: unknown keys, missing or non-numeric values,
+        overlapping goals, unreachable goals.
+    """
+    from ..runtime.tomlfile import read_toml
+
+    p = Path(path)
+    d = read_toml(p, "formation file")
+    where = str(p)
+
+    def num(tab: dict, key: str, ctx: str) -> float:
+        v = tab[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"{where}: {ctx}{key} must be a finite number, got {v!r}")
+        return float(v)
+
+    unknown = set(d) - _FORMATION_KEYS
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; "
+                          f"allowed: {', '.join(sorted(_FORMATION_KEYS))}")
+    tri = Triangle()
+    if "triangle" in d:
+        t = d["triangle"]
+        if not isinstance(t, dict):
+            raise ConfigError(f"{where}: [triangle] must be a table")
+        bad = set(t) - _TRIANGLE_KEYS
+        if bad:
+            raise ConfigError(f"{where}: unknown key(s) in [triangle]: {', '.join(sorted(bad))}")
+        tri = Triangle(num(t, "base", "triangle.") if "base" in t else tri.base,
+                       num(t, "height", "triangle.") if "height" in t else tri.height)
+    goals_in = d.get("goal")
+    if not isinstance(goals_in, list) or not goals_in:
+        raise ConfigError(f"{where}: no [[goal]] tables (one per object)")
+    goals, names = [], []
+    for k, g in enumerate(goals_in, 1):
+        if not isinstance(g, dict):
+            raise ConfigError(f"{where}: goal {k} must be a table")
+        bad = set(g) - _GOAL_KEYS
+        if bad:
+            raise ConfigError(f"{where}: goal {k}: unknown key(s) {', '.join(sorted(bad))}; "
+                              f"allowed: {', '.join(sorted(_GOAL_KEYS))}")
+        for key in ("x", "y"):
+            if key not in g:
+                raise ConfigError(f"{where}: goal {k}: missing {key} (m)")
+        if ("theta" in g) == ("theta_deg" in g):
+            raise ConfigError(f"{where}: goal {k}: give exactly one of theta (rad) and theta_deg")
+        th = num(g, "theta", f"goal {k}: ") if "theta" in g else math.radians(num(g, "theta_deg", f"goal {k}: "))
+        goals.append([num(g, "x", f"goal {k}: "), num(g, "y", f"goal {k}: "), th])
+        names.append(str(g.get("name", f"T{k}")))
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{where}: goal names must be unique")
+    kw: dict[str, Any] = {}
+    for key in ("waiting_distance", "tolerance", "half_width"):
+        if key in d:
+            kw[key] = num(d, key, "")
+    if waiting_distance is not None:
+        kw["waiting_distance"] = waiting_distance
+    try:
+        return Formation(np.array(goals), tri, name=str(d.get("name", p.stem)), names=names, **kw)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+# ------------------------------------------------------------------------------ planners
+@dataclass
+class PlannerConfig:
+    """Coefficients of the potential-field planners (6.1)-(6.3) and the switching rules.
+
+    ``cv`` (retained velocity, in (0, 1)) and ``ca`` (attraction, per period) are
+    dimensionless; ``cr`` (repulsion) is in m^3. With ``repulsion="centroids"`` the term is
+    the thesis's ``cr (x_i - x_j) / d_ij^3`` with the centroids' distance d_ij. With
+    ``"outlines"`` (the default) d_ij is the gap between the two outlines and the term
+    ``cr u_ij (1 / d_ij^2 - 1 / d_max^2)`` acts only below ``repulsion_range`` = d_max
+    (u_ij the unit vector between the centroids): for objects as large as their spacing the
+    centroid distance says little about how close two edges are. With ``ca = 1 - cv`` (the
+    default) the reference settles on the target itself. ``goal_repulsion`` (m; 0 disables;
+    outlines only) adds to (6.3) the outline repulsion from objects still waiting, acting below this gap
+    only (never from those heading for or at their goals, which the object must touch):
+    without it an object on its way to the goal runs into waiting ones that are in its way,
+    and sticks to them; with the full range it could not pass between the waiting objects
+    round its goal, which are ``waiting_distance`` from it. ``max_speed`` (m/s) caps the attraction's planned velocity, twice it the velocity with
+    repulsion (not in the thesis; without a cap a far target would give references far beyond
+    what the field can follow).
+    An object has reached its goal when its estimate stays within ``reach_position`` (m)
+    and ``reach_orientation`` (rad) for ``dwell`` periods, its waiting position likewise
+    within ``reach_waiting`` (m).
+    """
+
+    cv: float = 0.8
+    ca: float = 0.2
+    cr: float = 4.0e-8
+    repulsion: str = "outlines"
+    repulsion_range: float = 0.015
+    goal_repulsion: float = 0.004
+    max_speed: float = 0.020
+    reach_position: float = 0.002
+    reach_waiting: float = 0.003
+    reach_orientation: float = math.radians(6.0)
+    dwell: int = 5
+
+    def __post_init__(self) -> None:
+        if not 0 < self.cv < 1:
+            raise ConfigError(f"cv must be in (0, 1), got {self.cv}")
+        if not self.ca > 0 or not self.cr >= 0:
+            raise ConfigError("ca must be positive and cr non-negative")
+        if not self.max_speed > 0 or not min(self.reach_position, self.reach_waiting, self.reach_orientation) > 0:
+            raise ConfigError("max_speed, reach_position and reach_orientation must be positive")
+        if self.dwell < 1:
+            raise ConfigError("dwell must be at least one period")
+        if self.repulsion not in ("outlines", "centroids"):
+            raise ConfigError(f"repulsion must be outlines or centroids, got {self.repulsion!r}")
+        if not self.repulsion_range > 0 or not self.goal_repulsion >= 0:
+            raise ConfigError("repulsion_range must be positive and goal_repulsion non-negative")
+
+
+class PlannedReference:
+    """Reference poses for the triangle controller, set by the supervisor every period: the
+    pose (6.2) at the time of the update, moving on with the planned velocity (for the MPC's
+    horizon) but not past the target; orientation held at the target's."""
+
+    name = "assembly"
+
+    def __init__(self, n: int, period: float = CONTROL_PERIOD) -> None:
+        self.n, self.period = n, period
+        self.t0 = 0.0
+        self.pose = np.full((n, 3), np.nan)
+        self.vel = np.zeros((n, 3))
+        self.target = np.full((n, 3), np.nan)
+        self.params: dict[str, Any] = {}
+
+    def update(self, t: float, pose: np.ndarray, vel: np.ndarray, target: np.ndarray) -> None:
+        self.t0 = float(t)
+        self.pose, self.vel, self.target = pose.copy(), vel.copy(), target.copy()
+
+    def __call__(self, t: float) -> np.ndarray:
+        dt = max(float(t) - self.t0, 0.0)
+        p = self.pose.copy()
+        step = self.vel[:, :2] * dt
+        room = np.linalg.norm(self.target[:, :2] - self.pose[:, :2], axis=1)
+        L = np.linalg.norm(step, axis=1)
+        scale = np.where(L > room, room / np.maximum(L, 1e-300), 1.0)
+        p[:, :2] += step * scale[:, None]
+        return p
+
+    def velocity(self, t: float) -> np.ndarray:
+        return self.vel.copy()
+
+
+class AssemblySupervisor:
+    """The two rules of 6.1 and the planners (6.1)-(6.3) for the objects of a formation.
+
+    Each period, :meth:`plan` takes the estimated poses (n, 3; NaN rows unknown) and returns
+    the reference poses. Every object except the first in priority starts towards its
+    waiting position, with repulsion from every other object (6.1); it switches, for good, to
+    its goal (6.3) once it has reached the waiting position and every object before it has
+    reached its goal.
+
+    With ``assign="nearest"`` (the default) the objects, being identical, are given the goals
+    once all are first seen, by the assignment that minimises the summed distance to where
+    each heads first (the first object's goal, the others' waiting positions) plus
+    ``rotation_cost`` (m/rad) times the turn (straight paths of a distance-minimising
+    assignment do not cross); with ``"file"`` object i gets goal i. Internally everything is
+    indexed by goal; :attr:`slot` maps object to goal.
+    """
+
+    WAITING, GOAL = 0, 1
+
+    def __init__(self, formation: Formation, config: PlannerConfig | None = None,
+                 period: float = CONTROL_PERIOD, assign: str = "nearest", rotation_cost: float = 0.012) -> None:
+        if assign not in ("nearest", "file"):
+            raise ConfigError(f"assign must be nearest or file, got {assign!r}")
+        self.assign, self.rotation_cost = assign, rotation_cost
+        self.obj: np.ndarray | None = None  # object of each goal
+        self.slot: np.ndarray | None = None  # goal of each object
+        self.f = formation
+        self.config = config or PlannerConfig()
+        self.period = period
+        n = formation.n
+        self.phase = np.full(n, self.WAITING)
+        self.phase[formation.order[0]] = self.GOAL
+        self.v = np.zeros((n, 2))
+        self.count_w = np.zeros(n, int)
+        self.count_g = np.zeros(n, int)
+        self.reference = PlannedReference(n, period)
+        self.switched_at: dict[int, float] = {formation.order[0]: 0.0}
+        self.attached: list[int] = []
+
+    def target(self, i: int) -> np.ndarray:
+        return self.f.goals[i] if self.phase[i] == self.GOAL else self.f.waiting[i]
+
+    def _near(self, est: np.ndarray, pose: np.ndarray, radius: float) -> bool:
+        c = self.config
+        return bool(np.isfinite(est).all() and np.linalg.norm(est[:2] - pose[:2]) <= radius
+                    and abs(_wrap(est[2] - pose[2])) <= c.reach_orientation)
+
+    def _repulsion(self, pi: np.ndarray, pj: np.ndarray, rng: float) -> np.ndarray:
+        c = self.config
+        dvec = pi[:2] - pj[:2]
+        if c.repulsion == "centroids":
+            d = max(float(np.linalg.norm(dvec)), 1e-3)
+            return c.cr * dvec / d**3  # (6.1)
+        D = float(np.linalg.norm(dvec))
+        if D > 2 * float(np.linalg.norm(self.f.triangle.vertices, axis=1).max()) + rng:
+            return np.zeros(2)
+        gap = separation(self.f.triangle.world_vertices(*pi), self.f.triangle.world_vertices(*pj))
+        if gap >= rng:
+            return np.zeros(2)
+        gap = max(gap, 0.5e-3)
+        return c.cr * (1 / gap**2 - 1 / rng**2) * dvec / max(D, 1e-6)
+
+    def _attached(self, i: int, est: np.ndarray) -> bool:
+        """Object i sits where the formation puts it relative to an object already heading for
+        (or at) its goal: it travels with that one, so it may head for its goal too."""
+        c = self.config
+        for j in range(self.f.n):
+            if j == i or self.phase[j] != self.GOAL or not np.isfinite(est[j]).all():
+                continue
+            rel_goal = _relative(self.f.goals[j], self.f.goals[i])
+            rel = _relative(est[j], est[i])
+            if np.linalg.norm(rel[:2] - rel_goal[:2]) <= c.reach_position and abs(
+                    _wrap(rel[2] - rel_goal[2])) <= c.reach_orientation:
+                return True
+        return False
+
+    def reached_goal(self, i: int) -> bool:
+        return self.count_g[i] >= self.config.dwell
+
+    def _assign(self, est: np.ndarray) -> None:
+        n = self.f.n
+        if self.assign == "file":
+            self.obj = np.arange(n)
+        else:
+            from scipy.optimize import linear_sum_assignment
+
+            g = self.f.waiting.copy()  # where each will head first: its waiting position,
+            g[self.f.order[0]] = self.f.goals[self.f.order[0]]  # or, for the first, its goal
+            cost = np.linalg.norm(est[:, None, :2] - g[None, :, :2], axis=2) + self.rotation_cost * np.abs(
+                _wrap(est[:, None, 2] - g[None, :, 2]))
+            rows, cols = linear_sum_assignment(cost)
+            self.obj = np.empty(n, int)
+            self.obj[cols] = rows
+        self.slot = np.argsort(self.obj)
+
+    def plan(self, t: float, est_objects: np.ndarray) -> np.ndarray:
+        """Reference poses (n, 3), per object, for the estimated poses (per object) at time ``t``."""
+        c = self.config
+        est_objects = np.asarray(est_objects, float).reshape(self.f.n, 3)
+        n = self.f.n
+        if self.obj is None:
+            if not np.isfinite(est_objects).all():
+                nan = np.full((n, 3), np.nan)
+                self.reference.update(t, nan, np.zeros((n, 3)), nan)
+                return nan
+            self._assign(est_objects)
+        est = est_objects[self.obj]  # by goal from here on
+        for i in range(n):
+            self.count_w[i] = self.count_w[i] + 1 if self._near(est[i], self.f.waiting[i], c.reach_waiting) else 0
+            self.count_g[i] = self.count_g[i] + 1 if self._near(est[i], self.f.goals[i], c.reach_position) else 0
+        # rule 2, in priority order: switch when waiting is reached and all before are at their goals
+        for k, i in enumerate(self.f.order):
+            if self.phase[i] == self.WAITING and self.count_w[i] >= c.dwell and all(
+                    self.reached_goal(j) for j in self.f.order[:k]):
+                self.phase[i] = self.GOAL
+                self.switched_at[i] = float(t)
+            elif self.phase[i] == self.WAITING and np.isfinite(est[i]).all() and self._attached(i, est):
+                self.phase[i] = self.GOAL  # stuck to its neighbour in the right place (an extension of rule 2)
+                self.switched_at[i] = float(t)
+                self.attached.append(i)
+        pose = np.full((n, 3), np.nan)
+        vel = np.zeros((n, 3))
+        targets = np.array([self.target(i) for i in range(n)])
+        vmax = c.max_speed * self.period
+        known = np.isfinite(est).all(axis=1)
+        for i in np.flatnonzero(known):
+            x = est[i, :2]
+            v = c.cv * self.v[i] + c.ca * (targets[i, :2] - x)  # (6.1) / (6.3), attraction
+            s = float(np.linalg.norm(v))
+            if s > vmax:  # the cap acts on the attraction, so that repulsion still tells
+                v = v * (vmax / s)
+            goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
+            if c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
+                rng = c.repulsion_range if self.phase[i] == self.WAITING else c.goal_repulsion
+                for j in np.flatnonzero(known):
+                    if j != i and (self.phase[i] == self.WAITING or self.phase[j] == self.WAITING):
+                        v = v + self._repulsion(est[i], est[j], rng)
+            s = float(np.linalg.norm(v))
+            if s > 2 * vmax:
+                v = v * (2 * vmax / s)
+            self.v[i] = v
+            pose[i, :2] = x + v  # (6.2)
+            pose[i, 2] = targets[i, 2]
+            vel[i, :2] = v / self.period
+        s = self.slot
+        self.reference.update(t, pose[s], vel[s], targets[s])
+        return pose[s]
+
+    def goals_of_objects(self) -> np.ndarray:
+        """The goal pose of each object (n, 3); NaN before the assignment."""
+        if self.slot is None:
+            return np.full((self.f.n, 3), np.nan)
+        return self.f.goals[self.slot]

@@ -1,0 +1,77 @@
+"""Plane geometry of convex polygons (triangles here): separation, overlap and touching edges.
+
+Vertices are (k, 2) arrays in metres, in either orientation. Used by formations (which edges
+touch, whether goals overlap) and by the simulated rig's contacts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["outward_normals", "separation", "touching_edges", "point_segment_distance"]
+
+
+def _ccw(V: np.ndarray) -> bool:
+    x, y = V[:, 0], V[:, 1]
+    return bool(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0)
+
+
+def outward_normals(V: np.ndarray) -> np.ndarray:
+    """Unit outward normals (k, 2) of the edges V[i] -> V[i + 1]."""
+    V = np.asarray(V, float)
+    d = np.roll(V, -1, axis=0) - V
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    n = np.column_stack([d[:, 1], -d[:, 0]])
+    return n if _ccw(V) else -n
+
+
+def separation(A: np.ndarray, B: np.ndarray) -> float:
+    """Signed separation of two convex polygons by the separating-axis test (m).
+
+    Positive: the polygons are apart (a lower bound of their distance, exact when the closest
+    features are a vertex and an edge). Negative: they overlap, and minus the value is the
+    shortest translation that separates them.
+    """
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    best = -np.inf
+    for P, Q in ((A, B), (B, A)):
+        for v, n in zip(P, outward_normals(P)):
+            best = max(best, float(np.min((Q - v) @ n)))
+    return best
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Distance from p to the segment ab and the parameter in [0, 1] of the closest point."""
+    ab = b - a
+    t = float(np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab))), t
+
+
+def touching_edges(A: np.ndarray, B: np.ndarray, tolerance: float, angle_tolerance: float = np.radians(3.0)
+                   ) -> list[tuple[int, int, float]]:
+    """Edges of A and B that touch: anti-parallel within ``angle_tolerance`` (rad), on lines at
+    most ``tolerance`` apart, and overlapping along their length by more than ``tolerance``.
+
+    Returns (edge of A, edge of B, length of the common part) for each touching pair; edge i
+    runs from vertex i to vertex i + 1.
+    """
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    nA, nB = outward_normals(A), outward_normals(B)
+    out = []
+    for i in range(len(A)):
+        a0, a1 = A[i], A[(i + 1) % len(A)]
+        for j in range(len(B)):
+            if nA[i] @ nB[j] > -np.cos(angle_tolerance):
+                continue
+            b0, b1 = B[j], B[(j + 1) % len(B)]
+            # both of B's ends lie within tolerance of A's edge line, and vice versa
+            if max(abs((b0 - a0) @ nA[i]), abs((b1 - a0) @ nA[i])) > tolerance:
+                continue
+            if max(abs((a0 - b0) @ nB[j]), abs((a1 - b0) @ nB[j])) > tolerance:
+                continue
+            t = (a1 - a0) / np.linalg.norm(a1 - a0)
+            s = sorted([(b0 - a0) @ t, (b1 - a0) @ t])
+            common = min(s[1], float(np.linalg.norm(a1 - a0))) - max(s[0], 0.0)
+            if common > tolerance:
+                out.append((i, j, float(common)))
+    return out

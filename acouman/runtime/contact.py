@@ -1,0 +1,245 @@
+"""Contact and adhesion between floating triangles in the simulated rig.
+
+Each triangle's edges carry ``samples`` points. For every pair of triangles close enough to
+touch, and both ways round, each sample point of one is tested against the other:
+
+* inside the other (penetration ``p`` along the nearest edge's normal ``n``): a spring-damper
+  pushes them apart, ``k p - c v_n`` per sample, never pulling;
+* outside, within ``adhesion_range`` of an edge of the other that faces its own edge
+  and beside it: capillary attraction along ``-n``,
+  falling linearly from its full value at contact to zero at the range. Its strength is
+  ``adhesion`` m/s^2 per metre of facing edge, so two flush edges pull with
+  ``adhesion x length``; the torque of the samples pulls facing edges flush (edges within
+  ``facing_angle`` of anti-parallel count as facing);
+* within contact (inside, or within half the range), viscous friction on the relative
+  tangential velocity, ``friction`` 1/s per metre of edge;
+* once two edges lie flush (within ``bond_gap`` and ``bond_angle``, sharing more than
+  ``bond_length``), the surface tension holds them: a bond of two springs at the ends of the
+  common segment (``bond_stiffness`` 1/s^2 each, ``bond_damping`` 1/s) holds the edges
+  together and flush, while along the edge the meniscus only drags (``bond_shear_damping``
+  1/s), so a controller can still slide a piece into place. It lets go only if the edges
+  slide ``bond_slide`` apart or a spring's pull exceeds ``bond_strength`` (m/s^2; the default is 20 times what one focus
+  gives). The bond replaces the pair's attraction. This is what keeps an assembled formation
+  together against the foci that push its members.
+
+Forces act at the sample points, so they turn the triangles as well as push them (the
+rotational inertia is the uniform triangle's). Accelerations are per unit mass, as the rest of
+the plant's model. The integration step must resolve the contact stiffness: 2 ms with the
+defaults (stiffness x step^2 stays far below the explicit limit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+
+__all__ = ["ContactConfig", "TriangleContacts"]
+
+
+@dataclass
+class ContactConfig:
+    """Contact and adhesion parameters (SI; accelerations per unit mass)."""
+
+    stiffness: float = 1000.0  # 1/s^2 per sample and metre of penetration
+    damping: float = 5.0  # 1/s per sample
+    adhesion: float = 4.0  # m/s^2 per metre of facing edge
+    adhesion_range: float = 0.001  # m
+    friction: float = 1000.0  # 1/s per metre of edge
+    samples: int = 5  # per edge, ends included
+    step: float = 0.002  # s, the integration step while any pair is close
+    bond_gap: float = 0.0002  # m
+    bond_angle: float = 0.02  # rad
+    bond_length: float = 0.003  # m
+    bond_stiffness: float = 5000.0  # 1/s^2 per spring
+    bond_damping: float = 20.0  # 1/s per spring
+    bond_strength: float = 0.5  # m/s^2 per spring (0.1 mm of stretch)
+    bond_shear_damping: float = 20.0  # 1/s per spring, along the edge
+    bond_slide: float = 0.005  # m: slid this far, the edges part
+    facing_angle: float = 0.436  # rad (25 degrees): edges this close to anti-parallel attract
+
+    def __post_init__(self) -> None:
+        for k in ("stiffness", "damping", "adhesion", "friction"):
+            if not getattr(self, k) >= 0:
+                raise ConfigError(f"contact {k} must be non-negative")
+        if not self.adhesion_range > 0 or not 0 < self.step <= 0.01:
+            raise ConfigError("contact adhesion_range must be positive and step in (0, 10 ms]")
+        if self.samples < 2:
+            raise ConfigError("contact samples must be at least 2 per edge")
+
+
+class TriangleContacts:
+    """Contact accelerations for identical triangles with local vertices ``vertices`` (3, 2)."""
+
+    def __init__(self, vertices: np.ndarray, config: ContactConfig | None = None) -> None:
+        self.config = cfg = config or ContactConfig()
+        V = np.asarray(vertices, float)
+        self.V = V
+        d = np.roll(V, -1, axis=0) - V
+        L = np.linalg.norm(d, axis=1)
+        ccw = float(np.sum(V[:, 0] * np.roll(V[:, 1], -1) - np.roll(V[:, 0], -1) * V[:, 1])) > 0
+        t = d / L[:, None]
+        self.N = np.column_stack([t[:, 1], -t[:, 0]]) * (1.0 if ccw else -1.0)  # outward, local
+        s = np.linspace(0.0, 1.0, cfg.samples)
+        self.S = (V[:, None, :] + s[None, :, None] * d[:, None, :]).reshape(-1, 2)  # (3 m, 2)
+        self.edge = np.repeat(np.arange(3), cfg.samples)
+        self.w = np.repeat(L / cfg.samples, cfg.samples)  # edge length per sample
+        self.radius = float(np.linalg.norm(V, axis=1).max())
+        a2 = float(np.sum(L**2))
+        self.rho2 = a2 / 36.0  # I / m of a uniform triangle about its centroid
+        self.last_penetration = 0.0
+        #: (i, j) -> anchors in i's frame (2, 2) and in j's frame (2, 2)
+        self.bonds: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self.bond_normals: dict[tuple[int, int], np.ndarray] = {}  # i's edge normal towards j, i's frame
+        self.broken = 0
+
+    def update_bonds(self, q: np.ndarray) -> None:
+        """Weld pairs whose edges have come flush (call once per control period)."""
+        from ..geometry import touching_edges
+
+        cfg = self.config
+        if cfg.bond_stiffness <= 0:
+            return
+        V, _, _ = self.world(q)
+        for i, j in self.pairs(q):
+            if i > j or (i, j) in self.bonds:
+                continue
+            for ea, _, L in touching_edges(V[i], V[j], cfg.bond_gap, cfg.bond_angle):
+                if L < cfg.bond_length:
+                    continue
+                a0, a1 = V[i][ea], V[i][(ea + 1) % 3]
+                t = (a1 - a0) / np.linalg.norm(a1 - a0)
+                b = [V[j][k] for k in range(3)]
+                s = sorted(float((p - a0) @ t) for p in b if abs((p - a0) @ np.array([t[1], -t[0]])) < 2 * cfg.bond_gap)
+                lo, hi = max(0.0, min(s) if s else 0.0), min(float(np.linalg.norm(a1 - a0)), max(s) if s else 0.0)
+                if hi - lo < cfg.bond_length:
+                    lo, hi = 0.5 * (lo + hi) - 0.5 * L, 0.5 * (lo + hi) + 0.5 * L
+                W = np.array([a0 + lo * t, a0 + hi * t])  # ends of the common segment, world
+                self.bonds[(int(i), int(j))] = (self._local(W, q[i]), self._local(W, q[j]))
+                c, s_ = np.cos(q[i, 2]), np.sin(q[i, 2])
+                self.bond_normals[(int(i), int(j))] = np.array([t[1], -t[0]]) @ np.array([[c, -s_], [s_, c]]) * (
+                    1.0 if (np.array([t[1], -t[0]]) @ (q[j, :2] - q[i, :2])) > 0 else -1.0)
+                break
+
+    @staticmethod
+    def _local(W: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        R = np.array([[c, -s], [s, c]])
+        return (W - pose[:2]) @ R
+
+    def _bond_accelerations(self, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+        cfg = self.config
+        for (i, j), (ai, aj) in list(self.bonds.items()):
+            ci, si = np.cos(q[i, 2]), np.sin(q[i, 2])
+            cj, sj = np.cos(q[j, 2]), np.sin(q[j, 2])
+            ri = ai @ np.array([[ci, si], [-si, ci]])
+            rj = aj @ np.array([[cj, sj], [-sj, cj]])
+            pi, pj = ri + q[i, :2], rj + q[j, :2]
+            vi = v[i, :2] + v[i, 2] * np.column_stack([-ri[:, 1], ri[:, 0]])
+            vj = v[j, :2] + v[j, 2] * np.column_stack([-rj[:, 1], rj[:, 0]])
+            n = self.bond_normals[(i, j)] @ np.array([[ci, si], [-si, ci]])  # i's edge normal, world
+            t = np.array([-n[1], n[0]])
+            gap = (pj - pi) @ n  # (2,)
+            slide = (pj - pi) @ t
+            if np.abs(cfg.bond_stiffness * gap).max() > cfg.bond_strength or np.abs(slide).max() > cfg.bond_slide:
+                del self.bonds[(i, j)]
+                self.broken += 1
+                continue
+            dv = vj - vi
+            # the meniscus holds the edges together and flush; along the edge it only drags
+            F = ((cfg.bond_stiffness * gap + cfg.bond_damping * (dv @ n))[:, None] * n
+                 + (cfg.bond_shear_damping * (dv @ t))[:, None] * t)  # on i at pi, -F on j at pj
+            out[i, :2] += F.sum(0)
+            out[j, :2] -= F.sum(0)
+            out[i, 2] += float(np.sum(ri[:, 0] * F[:, 1] - ri[:, 1] * F[:, 0])) / self.rho2
+            out[j, 2] -= float(np.sum(rj[:, 0] * F[:, 1] - rj[:, 1] * F[:, 0])) / self.rho2
+
+    def world(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (n, 2, 2)
+        V = np.einsum("nij,kj->nki", R, self.V) + q[:, None, :2]
+        N = np.einsum("nij,kj->nki", R, self.N)
+        S = np.einsum("nij,kj->nki", R, self.S) + q[:, None, :2]
+        return V, N, S
+
+    def pairs(self, q: np.ndarray) -> np.ndarray:
+        """Ordered pairs (k, 2) of triangles close enough to touch."""
+        n = q.shape[0]
+        i, j = np.triu_indices(n, 1)
+        near = np.linalg.norm(q[i, :2] - q[j, :2], axis=1) < 2 * self.radius + self.config.adhesion_range
+        i, j = i[near], j[near]
+        return np.column_stack([np.concatenate([i, j]), np.concatenate([j, i])]).astype(int)
+
+    def accelerations(self, q: np.ndarray, v: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
+        """Contact and adhesion accelerations ``[ax, ay, alpha]`` (n, 3)."""
+        cfg = self.config
+        n = q.shape[0]
+        out = np.zeros((n, 3))
+        P = self.pairs(q) if pairs is None else pairs
+        self.last_penetration = 0.0
+        if self.bonds:
+            self._bond_accelerations(q, v, out)
+        if len(P) == 0:
+            return out
+        V, N, S = self.world(q)
+        I, J = P[:, 0], P[:, 1]
+        X = S[I]  # (K, M, 2) sample points of the first of each pair
+        Vj, Nj = V[J], N[J]  # (K, 3, 2)
+        D = np.einsum("kmlj,klj->kml", X[:, :, None, :] - Vj[:, None, :, :], Nj)  # signed distances to j's lines
+        dmax = D.max(axis=2)  # (K, M): < 0 inside j
+        inside = dmax < 0
+        # relative velocity of the sample point (i's material point minus j's)
+        ri = X - q[I][:, None, :2]
+        rj = X - q[J][:, None, :2]
+        vi = v[I][:, None, :2] + v[I][:, None, 2:3] * np.stack([-ri[..., 1], ri[..., 0]], -1)
+        vj = v[J][:, None, :2] + v[J][:, None, 2:3] * np.stack([-rj[..., 1], rj[..., 0]], -1)
+        vrel = vi - vj
+        F = np.zeros_like(X)
+        near_contact = inside.copy()
+        if inside.any():
+            k_in = np.argmax(D, axis=2)
+            n_in = np.take_along_axis(Nj, k_in[..., None].repeat(2, -1), axis=1)  # (K, M, 2)
+            pen = np.where(inside, -dmax, 0.0)
+            vn = np.einsum("kmj,kmj->km", vrel, n_in)
+            f = np.where(inside, np.maximum(cfg.stiffness * pen - cfg.damping * vn, 0.0), 0.0)
+            F += f[..., None] * n_in
+            self.last_penetration = float(pen.max())
+        if cfg.adhesion > 0:
+            # distance and parameter to each of j's edges (segments)
+            A = Vj[:, None, :, :]  # (K, 1, 3, 2)
+            B = np.roll(Vj, -1, axis=1)[:, None, :, :]
+            AB = B - A
+            t = np.einsum("kmlj,kmlj->kml", X[:, :, None, :] - A, AB) / np.einsum("kmlj,kmlj->kml", AB, AB)
+            foot = A + np.clip(t, 0, 1)[..., None] * AB
+            dist = np.linalg.norm(X[:, :, None, :] - foot, axis=3)  # (K, M, 3)
+            e = np.argmin(dist, axis=2)
+            d = np.take_along_axis(dist, e[..., None], 2)[..., 0]
+            te = np.take_along_axis(t, e[..., None], 2)[..., 0]
+            ne = np.take_along_axis(Nj, e[..., None].repeat(2, -1), axis=1)
+            own = N[I][:, self.edge, :]  # (K, M, 2) normal of the sample's own edge
+            facing = np.einsum("kmj,kmj->km", own, ne) < -np.cos(cfg.facing_angle)
+            att = (~inside) & facing & (te > 0) & (te < 1) & (d < cfg.adhesion_range)
+            if self.bonds:  # a welded pair is held by its bond, not by the attraction any more
+                welded = np.array([(min(a, b), max(a, b)) in self.bonds for a, b in zip(I, J)])
+                att &= ~welded[:, None]
+            mag = np.where(att, 0.5 * cfg.adhesion * self.w[None, :] * (1 - d / cfg.adhesion_range), 0.0)
+            F -= mag[..., None] * ne
+            near_contact |= att & (d < 0.5 * cfg.adhesion_range)
+            if cfg.friction > 0 and near_contact.any():
+                nn = np.where(inside[..., None], 0.0, ne)
+                if inside.any():
+                    nn = np.where(inside[..., None], n_in, nn)
+                vt = vrel - np.einsum("kmj,kmj->km", vrel, nn)[..., None] * nn
+                F -= np.where(near_contact, 0.5 * cfg.friction * self.w[None, :], 0.0)[..., None] * vt
+        # F acts on i at X, -F on j at X
+        torque_i = ri[..., 0] * F[..., 1] - ri[..., 1] * F[..., 0]
+        torque_j = rj[..., 0] * F[..., 1] - rj[..., 1] * F[..., 0]
+        np.add.at(out[:, 0], I, F[..., 0].sum(1))
+        np.add.at(out[:, 1], I, F[..., 1].sum(1))
+        np.add.at(out[:, 2], I, torque_i.sum(1) / self.rho2)
+        np.add.at(out[:, 0], J, -F[..., 0].sum(1))
+        np.add.at(out[:, 1], J, -F[..., 1].sum(1))
+        np.add.at(out[:, 2], J, -torque_j.sum(1) / self.rho2)
+        return out

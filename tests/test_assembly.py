@@ -1,0 +1,254 @@
+"""Assembly into formations (thesis chapter 6): formation geometry, planners, switching rules,
+contact and adhesion in the simulated rig, and the `simulate assembly` command."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acouman.control.assembly import AssemblySupervisor, Formation, PlannerConfig, load_formation
+from acouman.control.triangles import Triangle
+from acouman.errors import ConfigError
+from acouman.geometry import outward_normals, separation, touching_edges
+
+ROOT = Path(__file__).resolve().parents[1]
+FORMATIONS = ROOT / "examples" / "formations"
+H, L = 0.035, 0.030
+
+
+def test_separation_and_touching_edges_of_two_triangles():
+    tri = Triangle()
+    a = tri.world_vertices(H / 3, 0.0, 0.0)
+    for gap in (0.001, 0.0, -0.0005):
+        b = tri.world_vertices(-H / 3 - gap, 0.0, math.pi)
+        assert separation(a, b) == pytest.approx(gap, abs=1e-12)
+    b = tri.world_vertices(-H / 3, 0.0, math.pi)
+    t = touching_edges(a, b, 1e-4)
+    assert len(t) == 1 and t[0][2] == pytest.approx(L)
+    # turned by 5 degrees the edges no longer count as touching (3 degree tolerance)
+    assert touching_edges(a, tri.world_vertices(-H / 3, 0.0, math.pi + math.radians(5)), 1e-4) == []
+    n = outward_normals(a)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1) and n[0] @ [-1, 0] == pytest.approx(1)
+
+
+def test_four_triangle_formation_is_derived_from_the_geometry():
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    assert f.names == ["centre", "apex", "left", "right"]
+    assert [f.inside(i) for i in range(4)] == [True, False, False, False]
+    assert f.order[0] == 0 and sorted(f.order) == [0, 1, 2, 3]
+    lengths = sorted(c.length for c in f.contacts)
+    side = math.hypot(L / 2, H)
+    assert lengths == pytest.approx([L, side, side], abs=1e-6)
+    assert all(0 in (c.a, c.b) for c in f.contacts)  # every contact is with the centre
+    # waiting positions: the goal moved 12 mm away from the centre, perpendicular to the touching edge
+    assert np.allclose(f.waiting[1, :2] - f.goals[1, :2], [f.waiting_distance, 0.0])
+    for i in (1, 2, 3):
+        d = f.waiting[i, :2] - f.goals[i, :2]
+        assert np.linalg.norm(d) == pytest.approx(f.waiting_distance)
+        assert d @ (f.goals[0, :2] - f.goals[i, :2]) < 0  # away from the centre
+        W = f.triangle.world_vertices(*f.waiting[i])
+        assert separation(W, f.vertices(0)) == pytest.approx(f.waiting_distance, abs=1e-4)
+
+
+def test_other_shipped_formations():
+    two = load_formation(FORMATIONS / "two-triangles.toml")
+    assert two.order == [0, 1] and not any(two.inside(i) for i in range(2)) and len(two.contacts) == 1
+    three = load_formation(FORMATIONS / "three-triangles.toml")
+    assert three.order[0] == 0 and len(three.contacts) == 2  # the centre touches both: it goes first
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "f.toml"
+    p.write_text(text)
+    return p
+
+
+GOOD = """name = "t"
+[[goal]]
+x = 0.0116667
+y = 0.0
+theta_deg = 0
+[[goal]]
+x = -0.0116667
+y = 0.0
+theta_deg = 180
+"""
+
+
+@pytest.mark.parametrize("text, message", [
+    (GOOD.replace("x = -0.0116667", "x = -0.0080000"), "overlap by"),
+    (GOOD.replace('name = "t"', 'name = "t"\ncolour = "red"'), "unknown key(s) colour"),
+    (GOOD.replace("theta_deg = 180", "theta_deg = 180\nspin = 1"), "goal 2: unknown key(s) spin"),
+    (GOOD.replace("x = 0.0116667", "x = 0.0400000"), "unreachable"),
+    (GOOD.replace("theta_deg = 180", "theta_deg = 180\ntheta = 3.14"), "exactly one of theta"),
+    (GOOD.replace("y = 0.0\ntheta_deg = 0", "y = \"up\"\ntheta_deg = 0"), "must be a finite number"),
+    ('name = "t"\n', "no [[goal]]"),
+    (GOOD.replace('name = "t"', 'name = "t"\nwaiting_distance = 0.03'), "waiting position"),
+    ("[[goal]\nx=1", "not valid TOML"),
+])
+def test_bad_formation_files_name_the_problem(tmp_path, text, message):
+    with pytest.raises(ConfigError) as e:
+        load_formation(_write(tmp_path, text))
+    assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_planner_follows_6_1_to_6_3(tmp_path):
+    f = load_formation(_write(tmp_path, GOOD))
+    cfg = PlannerConfig(cv=0.5, ca=0.1, cr=0.0, max_speed=10.0, goal_repulsion=0.0)
+    sup = AssemblySupervisor(f, cfg, assign="file")
+    x = np.array([[0.0, -0.03, 0.0], [-0.03, 0.03, math.pi]])
+    ref = sup.plan(0.0, x)
+    targets = np.array([f.goals[0], f.waiting[1]])
+    v1 = 0.1 * (targets[:, :2] - x[:, :2])
+    assert np.allclose(ref[:, :2], x[:, :2] + v1)  # (6.2) with v(0) = 0
+    assert np.allclose(ref[:, 2], targets[:, 2])
+    x2 = x.copy()
+    x2[:, :2] += 0.002
+    ref2 = sup.plan(0.04, x2)
+    v2 = 0.5 * v1 + 0.1 * (targets[:, :2] - x2[:, :2])
+    assert np.allclose(ref2[:, :2], x2[:, :2] + v2)
+    assert np.allclose(sup.reference.velocity(0.04)[:, :2], v2 / 0.04)
+
+
+def test_centroid_repulsion_is_the_thesis_term(tmp_path):
+    f = load_formation(_write(tmp_path, GOOD))
+    cfg = PlannerConfig(cv=0.5, ca=0.1, cr=3e-7, max_speed=10.0, repulsion="centroids")
+    sup = AssemblySupervisor(f, cfg, assign="file")
+    x = np.array([[0.02, -0.03, 0.0], [-0.03, 0.03, math.pi]])
+    ref = sup.plan(0.0, x)
+    d = x[1, :2] - x[0, :2]
+    v = 0.1 * (f.waiting[1, :2] - x[1, :2]) + 3e-7 * d / np.linalg.norm(d) ** 3
+    assert np.allclose(ref[1, :2], x[1, :2] + v)  # (6.1): the waiting object is pushed away
+    assert np.allclose(ref[0, :2], x[0, :2] + 0.1 * (f.goals[0, :2] - x[0, :2]))  # (6.3): no repulsion
+
+
+def test_outline_repulsion_acts_only_within_its_range(tmp_path):
+    f = load_formation(_write(tmp_path, GOOD))
+    sup = AssemblySupervisor(f, PlannerConfig(), assign="file")
+    a = np.array([0.0, 0.0, 0.0])
+    near = np.array([-H * 2 / 3 - 0.005, 0.0, math.pi])  # 5 mm gap
+    far = np.array([-H * 2 / 3 - 0.020, 0.0, math.pi])
+    r = sup._repulsion(a, near, 0.015)
+    assert r[0] > 0 and abs(r[1]) < 1e-12
+    assert np.allclose(sup._repulsion(a, far, 0.015), 0.0)
+
+
+def test_switching_rules(tmp_path):
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    sup = AssemblySupervisor(f, PlannerConfig(dwell=3), assign="file")
+    first, second = f.order[0], f.order[1]
+    est = f.waiting.copy()
+    est[first] = f.goals[first] + [0.0, 0.01, 0.0]  # the first is not yet at its goal
+    for k in range(6):
+        sup.plan(0.04 * k, est)
+    # rule 1: only the first heads for its goal; rule 2: the second waits for the first
+    assert sup.phase.tolist() == [1 if i == first else 0 for i in range(4)]
+    est[first] = f.goals[first]
+    for k in range(2):
+        sup.plan(0.3 + 0.04 * k, est)
+    assert sup.phase[second] == 0  # the first must stay at its goal for `dwell` periods
+    sup.plan(0.4, est)
+    sup.plan(0.44, est)
+    assert sup.phase[second] == 1 and sup.phase.sum() == 2  # the third waits for the second
+    ref = sup.plan(0.48, est)
+    assert np.allclose(ref[second, 2], f.goals[second, 2])
+
+
+def test_nearest_assignment_gives_each_goal_the_closest_triangle(tmp_path):
+    f = load_formation(_write(tmp_path, GOOD))
+    sup = AssemblySupervisor(f, PlannerConfig())
+    est = np.array([f.waiting[1] + [0.001, 0, 0], f.goals[0] + [0.002, 0, 0]])  # listed the other way round
+    sup.plan(0.0, est)
+    assert sup.slot.tolist() == [1, 0] and np.allclose(sup.goals_of_objects(), f.goals[[1, 0]])
+
+
+def _integrate(contacts, q, steps, push=np.zeros(3)):
+    v = np.zeros_like(q)
+    d = np.array([0.814, 0.814, 1.16])
+    h = 0.002
+    e = np.exp(-d * h)
+    worst = 0.0
+    tri = Triangle()
+    for k in range(steps):
+        if k % 20 == 0:
+            contacts.update_bonds(q)
+        a = contacts.accelerations(q, v)
+        a[0] += push
+        v = v * e + a * (1 - e) / d
+        q = q + v * h
+        worst = max(worst, -separation(tri.world_vertices(*q[0]), tri.world_vertices(*q[1])))
+    return q, worst
+
+
+def test_contact_keeps_triangles_apart_and_adhesion_holds_them():
+    from acouman.runtime.contact import TriangleContacts
+
+    c = TriangleContacts(Triangle().vertices)
+    # pushed against a free neighbour: no overlap beyond 0.1 mm, and they weld when flush
+    q0 = np.array([[H / 3 + 0.003, 0.0, 0.0], [-H / 3, 0.0, math.pi]])
+    q, worst = _integrate(c, q0.copy(), 1500, push=np.array([-0.02, 0.0, 0.0]))
+    assert worst < 1e-4 and (0, 1) in c.bonds
+    rel0 = q[0] - q[1]
+    # the weld holds against a pull of 0.02 m/s^2 (close to the most a focus gives): they move together
+    q2, _ = _integrate(c, q.copy(), 1500, push=np.array([0.02, 0.0, 0.0]))
+    assert q2[1, 0] - q[1, 0] > 0.005  # the neighbour was dragged along
+    rel = q2[0] - q2[1]
+    assert np.linalg.norm(rel[:2]) == pytest.approx(np.linalg.norm(rel0[:2]), abs=1e-4)
+    assert c.broken == 0
+    # without adhesion the same pull separates them
+    from acouman.runtime.contact import ContactConfig
+
+    free = TriangleContacts(Triangle().vertices, ContactConfig(adhesion=0.0, bond_stiffness=0.0))
+    q3, _ = _integrate(free, q.copy(), 1500, push=np.array([0.02, 0.0, 0.0]))
+    assert separation(Triangle().world_vertices(*q3[0]), Triangle().world_vertices(*q3[1])) > 0.005
+
+
+def test_capillary_attraction_aligns_facing_edges():
+    from acouman.runtime.contact import TriangleContacts
+
+    c = TriangleContacts(Triangle().vertices)
+    q0 = np.array([[H / 3 + 0.0007, 0.0, 0.04], [-H / 3, 0.0, math.pi]])  # 2.3 degrees off, a corner 0.1 mm away
+    q, worst = _integrate(c, q0, 2000)
+    rel = (q[0, 2] - q[1, 2]) % (2 * math.pi)
+    assert abs(rel - math.pi) < math.radians(0.5) and worst < 1e-4 and c.bonds
+
+
+def _cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "acouman.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+def test_two_triangles_assemble_on_the_simulated_rig(tmp_path):
+    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "two-triangles.toml"), "--seed", "0",
+             "--duration", "30", "--json", "--out", str(tmp_path / "run"))
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    for key in ("assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "order"):
+        assert key in s
+    assert s["order"] == ["east", "west"]
+    assert s["assembled"] and s["time_s"] < 30
+    assert max(s["pose_errors_mm"]) <= 1.5 and max(s["orientation_errors_deg"]) <= 5
+    assert s["max_overlap_mm"] < 0.2 and s["max_commanded_amplitude_pa"] <= 2500
+    from acouman.runtime.log import load_log
+
+    a, cfg = load_log(s["log"])
+    assert a["true"].shape == (750, 2, 3) and cfg["formation"]["order"] == ["east", "west"]
+
+
+def test_cli_assembly_plot_and_bad_file(tmp_path):
+    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "four-triangles.toml"), "--duration", "1",
+             "--plot", "--out", str(tmp_path / "run"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "run" / "assembly.png").stat().st_size > 10_000
+    assert (tmp_path / "run" / "assembly.gif").stat().st_size > 1_000
+    assert "NOT assembled" in r.stdout
+    bad = _write(tmp_path, GOOD.replace("x = -0.0116667", "x = -0.0080000"))
+    r = _cli("simulate", "assembly", "--formation", str(bad), "--json")
+    assert r.returncode != 0 and "overlap" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    r = _cli("simulate", "assembly", "--formation", str(tmp_path / "missing.toml"))
+    assert r.returncode != 0 and "does not exist" in r.stderr
