@@ -40,9 +40,10 @@ def test_four_triangle_formation_is_derived_from_the_geometry():
     assert f.names == ["centre", "apex", "left", "right"]
     assert [f.inside(i) for i in range(4)] == [True, False, False, False]
     assert f.order[0] == 0 and sorted(f.order) == [0, 1, 2, 3]
+    b, h = f.triangle.base, f.triangle.height
     lengths = sorted(c.length for c in f.contacts)
-    side = math.hypot(L / 2, H)
-    assert lengths == pytest.approx([L, side, side], abs=1e-6)
+    side = math.hypot(b / 2, h)
+    assert lengths == pytest.approx([b, side, side], abs=1e-6)
     assert all(0 in (c.a, c.b) for c in f.contacts)  # every contact is with the centre
     # waiting positions: the goal moved 12 mm away from the centre, perpendicular to the touching edge
     assert np.allclose(f.waiting[1, :2] - f.goals[1, :2], [f.waiting_distance, 0.0])
@@ -223,20 +224,22 @@ def _cli(*args, timeout=300):
 
 
 def test_two_triangles_assemble_on_the_simulated_rig(tmp_path):
-    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "two-triangles.toml"), "--seed", "0",
-             "--duration", "30", "--json", "--out", str(tmp_path / "run"))
+    # one seeded case end to end; the success rate over seeds is a benchmark (acouman bench assembly)
+    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "two-triangles.toml"), "--seed", "2",
+             "--duration", "25", "--json", "--out", str(tmp_path / "run"))
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     for key in ("assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "order"):
         assert key in s
     assert s["order"] == ["east", "west"]
-    assert s["assembled"] and s["time_s"] < 30
+    assert s["assembled"] and s["time_s"] < 25
     assert max(s["pose_errors_mm"]) <= 1.5 and max(s["orientation_errors_deg"]) <= 5
     assert s["max_overlap_mm"] < 0.2 and s["max_commanded_amplitude_pa"] <= 2500
     from acouman.runtime.log import load_log
 
     a, cfg = load_log(s["log"])
-    assert a["true"].shape == (750, 2, 3) and cfg["formation"]["order"] == ["east", "west"]
+    assert a["true"].shape == (625, 2, 3) and cfg["formation"]["order"] == ["east", "west"]
+    assert np.isfinite(a["slot"][-1]).all() and sorted(a["slot"][-1].tolist()) == [0, 1]
 
 
 def test_cli_assembly_plot_and_bad_file(tmp_path):

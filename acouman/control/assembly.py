@@ -315,15 +315,19 @@ class PlannerConfig:
     dimensionless; ``cr`` (repulsion) is in m^3. With ``repulsion="centroids"`` the term is
     the thesis's ``cr (x_i - x_j) / d_ij^3`` with the centroids' distance d_ij. With
     ``"outlines"`` (the default) d_ij is the gap between the two outlines and the term
-    ``cr u_ij (1 / d_ij^2 - 1 / d_max^2)`` acts only below ``repulsion_range`` = d_max
-    (u_ij the unit vector between the centroids): for objects as large as their spacing the
+    ``cr u_ij (1 / d_ij^2 - 1 / d_max^2)``, at most ``max_speed`` per pair, acts only below
+    ``repulsion_range`` = d_max (u_ij the unit vector between the centroids): for objects as large as their spacing the
     centroid distance says little about how close two edges are. With ``ca = 1 - cv`` (the
     default) the reference settles on the target itself. ``goal_repulsion`` (m; 0 disables;
     outlines only) adds to (6.3) the outline repulsion from objects still waiting, acting below this gap
     only (never from those heading for or at their goals, which the object must touch):
     without it an object on its way to the goal runs into waiting ones that are in its way,
     and sticks to them; with the full range it could not pass between the waiting objects
-    round its goal, which are ``waiting_distance`` from it. ``max_speed`` (m/s) caps the attraction's planned velocity, twice it the velocity with
+    round its goal, which are ``waiting_distance`` from it. An object more than
+    ``turning_angle`` from its target orientation is turning: for the outline repulsion it
+    counts as the disc its vertices sweep. With ``turn_when_clear`` a turning object keeps its
+    present orientation as its reference while another object's outline lies inside that
+    disc, and turns once it is clear (a triangle turning beside another sweeps into it). ``max_speed`` (m/s) caps the attraction's planned velocity, twice it the velocity with
     repulsion (not in the thesis; without a cap a far target would give references far beyond
     what the field can follow).
     An object has reached its goal when its estimate stays within ``reach_position`` (m)
@@ -337,11 +341,13 @@ class PlannerConfig:
     repulsion: str = "outlines"
     repulsion_range: float = 0.015
     goal_repulsion: float = 0.004
-    max_speed: float = 0.020
+    turning_angle: float = math.radians(15.0)
+    turn_when_clear: bool = True
+    max_speed: float = 0.030
     reach_position: float = 0.002
     reach_waiting: float = 0.003
     reach_orientation: float = math.radians(6.0)
-    dwell: int = 5
+    dwell: int = 3
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -411,7 +417,7 @@ class AssemblySupervisor:
     WAITING, GOAL = 0, 1
 
     def __init__(self, formation: Formation, config: PlannerConfig | None = None,
-                 period: float = CONTROL_PERIOD, assign: str = "nearest", rotation_cost: float = 0.012) -> None:
+                 period: float = CONTROL_PERIOD, assign: str = "nearest", rotation_cost: float = 0.03) -> None:
         if assign not in ("nearest", "file"):
             raise ConfigError(f"assign must be nearest or file, got {assign!r}")
         self.assign, self.rotation_cost = assign, rotation_cost
@@ -438,20 +444,43 @@ class AssemblySupervisor:
         return bool(np.isfinite(est).all() and np.linalg.norm(est[:2] - pose[:2]) <= radius
                     and abs(_wrap(est[2] - pose[2])) <= c.reach_orientation)
 
-    def _repulsion(self, pi: np.ndarray, pj: np.ndarray, rng: float) -> np.ndarray:
+    def _repulsion(self, pi: np.ndarray, pj: np.ndarray, rng: float, turning_i: bool = False,
+                   turning_j: bool = False) -> np.ndarray:
+        """Repulsion of object i (pose pi) from object j; a turning object counts as the disc
+        its vertices sweep."""
         c = self.config
         dvec = pi[:2] - pj[:2]
         if c.repulsion == "centroids":
             d = max(float(np.linalg.norm(dvec)), 1e-3)
             return c.cr * dvec / d**3  # (6.1)
         D = float(np.linalg.norm(dvec))
-        if D > 2 * float(np.linalg.norm(self.f.triangle.vertices, axis=1).max()) + rng:
+        R = float(np.linalg.norm(self.f.triangle.vertices, axis=1).max())
+        if D > 2 * R + rng:
             return np.zeros(2)
-        gap = separation(self.f.triangle.world_vertices(*pi), self.f.triangle.world_vertices(*pj))
+        tri = self.f.triangle
+        if turning_i and turning_j:
+            gap = D - 2 * R
+        elif turning_i or turning_j:
+            V = tri.world_vertices(*(pj if turning_i else pi))
+            centre = (pi if turning_i else pj)[:2]
+            gap = float(np.max(np.einsum("kj,kj->k", centre - V, outward_normals(V)))) - R
+        else:
+            gap = separation(tri.world_vertices(*pi), tri.world_vertices(*pj))
         if gap >= rng:
             return np.zeros(2)
         gap = max(gap, 0.5e-3)
-        return c.cr * (1 / gap**2 - 1 / rng**2) * dvec / max(D, 1e-6)
+        mag = min(c.cr * (1 / gap**2 - 1 / rng**2), c.max_speed * self.period)  # no pair drowns the attraction
+        return mag * dvec / max(D, 1e-6)
+
+    def _clear_to_turn(self, i: int, est: np.ndarray, known: np.ndarray) -> bool:
+        R = float(np.linalg.norm(self.f.triangle.vertices, axis=1).max())
+        for j in np.flatnonzero(known):
+            if j == i or np.linalg.norm(est[j, :2] - est[i, :2]) > 2 * R:
+                continue
+            V = self.f.triangle.world_vertices(*est[j])
+            if float(np.max(np.einsum("kj,kj->k", est[i, :2] - V, outward_normals(V)))) < R:
+                return False
+        return True
 
     def _attached(self, i: int, est: np.ndarray) -> bool:
         """Object i sits where the formation puts it relative to an object already heading for
@@ -516,6 +545,7 @@ class AssemblySupervisor:
         targets = np.array([self.target(i) for i in range(n)])
         vmax = c.max_speed * self.period
         known = np.isfinite(est).all(axis=1)
+        turning = np.abs(_wrap(est[:, 2] - targets[:, 2])) > c.turning_angle
         for i in np.flatnonzero(known):
             x = est[i, :2]
             v = c.cv * self.v[i] + c.ca * (targets[i, :2] - x)  # (6.1) / (6.3), attraction
@@ -527,13 +557,15 @@ class AssemblySupervisor:
                 rng = c.repulsion_range if self.phase[i] == self.WAITING else c.goal_repulsion
                 for j in np.flatnonzero(known):
                     if j != i and (self.phase[i] == self.WAITING or self.phase[j] == self.WAITING):
-                        v = v + self._repulsion(est[i], est[j], rng)
+                        v = v + self._repulsion(est[i], est[j], rng, bool(turning[i]), bool(turning[j]))
             s = float(np.linalg.norm(v))
             if s > 2 * vmax:
                 v = v * (2 * vmax / s)
             self.v[i] = v
             pose[i, :2] = x + v  # (6.2)
             pose[i, 2] = targets[i, 2]
+            if c.turn_when_clear and turning[i] and not self._clear_to_turn(i, est, known):
+                pose[i, 2] = est[i, 2]
             vel[i, :2] = v / self.period
         s = self.slot
         self.reference.update(t, pose[s], vel[s], targets[s])

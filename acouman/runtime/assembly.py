@@ -47,6 +47,7 @@ class AssemblyRunConfig:
     start_clearance: float = 0.008
     stop_when_assembled: float | None = None
     assign: str = "nearest"
+    rotation_cost: float = 0.03
     contact: ContactConfig = field(default_factory=ContactConfig)
 
     def __post_init__(self) -> None:
@@ -108,7 +109,7 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     plant = TrianglePlant(array, q0, TrianglePlantConfig(base=f.triangle.base, height=f.triangle.height,
                                                               contact=cfg.contact))
     camera = TriangleCamera(n, rng=rng)
-    sup = AssemblySupervisor(f, cfg.planner, assign=cfg.assign)
+    sup = AssemblySupervisor(f, cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost)
     from ..control.triangles import LookupTable
 
     table = LookupTable(f.triangle)
