@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["outward_normals", "separation", "touching_edges", "point_segment_distance"]
+__all__ = ["outward_normals", "separation", "separation_axis", "touching_edges", "point_segment_distance"]
 
 
 def _ccw(V: np.ndarray) -> bool:
@@ -38,6 +38,19 @@ def separation(A: np.ndarray, B: np.ndarray) -> float:
         for v, n in zip(P, outward_normals(P)):
             best = max(best, float(np.min((Q - v) @ n)))
     return best
+
+
+def separation_axis(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
+    """:func:`separation` and its axis: the unit vector along which B lies from A (moving B
+    along it by minus the separation, when negative, separates them)."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    best, axis = -np.inf, np.zeros(2)
+    for P, Q, sign in ((A, B, 1.0), (B, A, -1.0)):
+        for v, n in zip(P, outward_normals(P)):
+            s = float(np.min((Q - v) @ n))
+            if s > best:
+                best, axis = s, sign * n
+    return best, axis
 
 
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:

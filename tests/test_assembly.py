@@ -13,7 +13,7 @@ import pytest
 from acouman.control.assembly import AssemblySupervisor, Formation, PlannerConfig, load_formation
 from acouman.control.triangles import Triangle
 from acouman.errors import ConfigError
-from acouman.geometry import outward_normals, separation, touching_edges
+from acouman.geometry import outward_normals, separation, separation_axis, touching_edges
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATIONS = ROOT / "examples" / "formations"
@@ -31,6 +31,8 @@ def test_separation_and_touching_edges_of_two_triangles():
     assert len(t) == 1 and t[0][2] == pytest.approx(L)
     # turned by 5 degrees the edges no longer count as touching (3 degree tolerance)
     assert touching_edges(a, tri.world_vertices(-H / 3, 0.0, math.pi + math.radians(5)), 1e-4) == []
+    s, axis = separation_axis(a, tri.world_vertices(-H / 3 + 0.0005, 0.0, math.pi))
+    assert s == pytest.approx(-0.0005) and np.allclose(axis, [-1, 0])  # B lies towards -x from A
     n = outward_normals(a)
     assert np.allclose(np.linalg.norm(n, axis=1), 1) and n[0] @ [-1, 0] == pytest.approx(1)
 
@@ -181,6 +183,7 @@ def _integrate(contacts, q, steps, push=np.zeros(3)):
         a[0] += push
         v = v * e + a * (1 - e) / d
         q = q + v * h
+        contacts.project(q, v)
         worst = max(worst, -separation(tri.world_vertices(*q[0]), tri.world_vertices(*q[1])))
     return q, worst
 
@@ -255,3 +258,25 @@ def test_cli_assembly_plot_and_bad_file(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
     r = _cli("simulate", "assembly", "--formation", str(tmp_path / "missing.toml"))
     assert r.returncode != 0 and "does not exist" in r.stderr
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.5, 1.0, 2.0])
+def test_a_fast_impact_leaves_almost_no_overlap(angle):
+    from acouman.runtime.contact import TriangleContacts
+
+    tri = Triangle()
+    c = TriangleContacts(tri.vertices)
+    q = np.array([[H * 2 / 3 + 0.004, 0.0, angle], [-H / 3, 0.0, math.pi]])
+    v = np.array([[-0.03, 0.0, 0.0], [0.0, 0.0, 0.0]])  # 30 mm/s, the planner's top speed
+    d = np.array([0.814, 0.814, 1.16])
+    e = np.exp(-d * 0.002)
+    worst = 0.0
+    for k in range(500):
+        if k % 20 == 0:
+            c.update_bonds(q)
+        a = c.accelerations(q, v)
+        v = v * e + a * (1 - e) / d
+        q = q + v * 0.002
+        c.project(q, v)
+        worst = max(worst, -separation(tri.world_vertices(*q[0]), tri.world_vertices(*q[1])))
+    assert worst < 0.15e-3  # the projection keeps it near max_penetration (0.1 mm)

@@ -23,7 +23,10 @@ touch, and both ways round, each sample point of one is tested against the other
   together against the foci that push its members.
 
 Forces act at the sample points, so they turn the triangles as well as push them (the
-rotational inertia is the uniform triangle's). Accelerations are per unit mass, as the rest of
+rotational inertia is the uniform triangle's). A point more than ``max_penetration`` inside
+after a step is moved out (half each) and the approach stopped; once per control period,
+pairs whose outlines overlap by more than that (corner slivers no sample sees deep) are
+moved apart along the separating axis, so overlaps stay near it. Accelerations are per unit mass, as the rest of
 the plant's model. The integration step must resolve the contact stiffness: 2 ms with the
 defaults (stiffness x step^2 stays far below the explicit limit).
 """
@@ -59,6 +62,7 @@ class ContactConfig:
     bond_shear_damping: float = 20.0  # 1/s per spring, along the edge
     bond_slide: float = 0.005  # m: slid this far, the edges part
     facing_angle: float = 0.436  # rad (25 degrees): edges this close to anti-parallel attract
+    max_penetration: float = 0.0001  # m: deeper, the pair is moved apart
 
     def __post_init__(self) -> None:
         for k in ("stiffness", "damping", "adhesion", "friction"):
@@ -90,6 +94,7 @@ class TriangleContacts:
         a2 = float(np.sum(L**2))
         self.rho2 = a2 / 36.0  # I / m of a uniform triangle about its centroid
         self.last_penetration = 0.0
+        self._deep: list[tuple[int, int, float, np.ndarray]] = []
         #: (i, j) -> anchors in i's frame (2, 2) and in j's frame (2, 2)
         self.bonds: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.bond_normals: dict[tuple[int, int], np.ndarray] = {}  # i's edge normal towards j, i's frame
@@ -156,6 +161,45 @@ class TriangleContacts:
             out[i, 2] += float(np.sum(ri[:, 0] * F[:, 1] - ri[:, 1] * F[:, 0])) / self.rho2
             out[j, 2] -= float(np.sum(rj[:, 0] * F[:, 1] - rj[:, 1] * F[:, 0])) / self.rho2
 
+    def project(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Move pairs that the last :meth:`accelerations` found overlapping by more than
+        ``max_penetration`` apart (half each, along the contact normal) and stop their
+        approach: the spring alone lets a fast corner in too deep."""
+        lim = self.config.max_penetration
+        for i, j, pen, n in self._deep:
+            shift = 0.5 * (pen - lim) * n
+            q[i, :2] += shift
+            q[j, :2] -= shift
+            vn = (v[i, :2] - v[j, :2]) @ n
+            if vn < 0:
+                v[i, :2] -= 0.5 * vn * n
+                v[j, :2] += 0.5 * vn * n
+        self._deep = []
+
+    def separate(self, q: np.ndarray, v: np.ndarray) -> float:
+        """Move any pair of triangles whose outlines overlap by more than ``max_penetration``
+        apart along the separating axis (half each) and stop their approach; the worst
+        overlap found (m). Catches corner slivers that no sample point sees deep."""
+        from ..geometry import separation_axis
+
+        worst = 0.0
+        lim = self.config.max_penetration
+        V, _, _ = self.world(q)
+        for i, j in self.pairs(q):
+            if i > j:
+                continue
+            s, n = separation_axis(V[i], V[j])
+            worst = max(worst, -s)
+            if -s > lim:
+                shift = 0.5 * (-s - lim) * n
+                q[i, :2] -= shift
+                q[j, :2] += shift
+                vn = (v[j, :2] - v[i, :2]) @ n
+                if vn < 0:
+                    v[i, :2] += 0.5 * vn * n
+                    v[j, :2] -= 0.5 * vn * n
+        return worst
+
     def world(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
         R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (n, 2, 2)
@@ -179,6 +223,7 @@ class TriangleContacts:
         out = np.zeros((n, 3))
         P = self.pairs(q) if pairs is None else pairs
         self.last_penetration = 0.0
+        self._deep = []
         if self.bonds:
             self._bond_accelerations(q, v, out)
         if len(P) == 0:
@@ -206,6 +251,10 @@ class TriangleContacts:
             f = np.where(inside, np.maximum(cfg.stiffness * pen - cfg.damping * vn, 0.0), 0.0)
             F += f[..., None] * n_in
             self.last_penetration = float(pen.max())
+            deep = pen.max(axis=1) > cfg.max_penetration
+            for k in np.flatnonzero(deep):
+                m = int(np.argmax(pen[k]))
+                self._deep.append((int(I[k]), int(J[k]), float(pen[k, m]), n_in[k, m].copy()))
         if cfg.adhesion > 0:
             # distance and parameter to each of j's edges (segments)
             A = Vj[:, None, :, :]  # (K, 1, 3, 2)

@@ -280,7 +280,9 @@ def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArr
     for i in range(K):
         G = _triangle_outline(tri, *goals[i]) * mm
         ax.fill(G[:, 0], G[:, 1], color=_COLORS[i % len(_COLORS)], alpha=0.25)
-    lines = [ax.plot([], [], "-", color=_COLORS[i % len(_COLORS)], lw=1.6)[0] for i in range(K)]
+    slot = a["slot"][-1]  # each triangle drawn in the colour of the goal it was given
+    colour = [_COLORS[int(slot[i]) % len(_COLORS)] if slot[i] >= 0 else "white" for i in range(K)]
+    lines = [ax.plot([], [], "-", color=colour[i], lw=1.6)[0] for i in range(K)]
     hp, = ax.plot([], [], ".", color="#7fdbff", ms=6)
     label = ax.text(0.02, 0.96, "", transform=ax.transAxes, color="white", va="top", fontsize=9)
     ax.set_xlabel("x (mm)")

@@ -407,7 +407,9 @@ class TrianglePlant:
                 self.max_penetration = max(self.max_penetration, self.contacts.last_penetration)
                 self.v = self.v * eh + (a + ac) * (1 - eh) / d
                 self.q = self.q + self.v * h
+                self.contacts.project(self.q, self.v)
                 self._walls(L)
+            self.contacts.separate(self.q, self.v)
             return
         h = Ts / cfg.substeps
         eh = np.exp(-d * h)
