@@ -89,6 +89,19 @@ def plot_comparison(logs: dict[str, str | Path], out: str | Path, settle: float 
     plt.close(fig)
 
 
+def _field_canvas(plt, array: TransducerArray, z: float, grid: int, half_width: float, cmap: str):
+    """The propagators of a grid x grid square of the object plane (once), and a figure with
+    an |P| image over it (mm axes, 0-2500 Pa) and its colour bar."""
+    xs = np.linspace(-half_width, half_width, grid)
+    X, Y = np.meshgrid(xs, xs)
+    M = propagators(array, np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])).m  # (G, N)
+    fig, ax = plt.subplots(figsize=(5.6, 4.8), dpi=75)
+    e = half_width * 1e3
+    im = ax.imshow(np.zeros((grid, grid)), origin="lower", cmap=cmap, vmin=0, vmax=2500, extent=[-e, e, -e, e])
+    fig.colorbar(im, ax=ax, label="|P| (Pa)", fraction=0.046)
+    return M, fig, ax, im
+
+
 def animate_run(log_path: str | Path, out: str | Path, array: TransducerArray | None = None,
                 every: int = 10, fps: int = 10, grid: int = 96, half_width: float = 0.06) -> int:
     """A GIF of |P| in the object plane with the balls, their references and high-pressure points.
@@ -102,16 +115,9 @@ def animate_run(log_path: str | Path, out: str | Path, array: TransducerArray | 
     array = array or TransducerArray.acouman16()
     z = float(cfg.get("plant", {}).get("z", 0.075))
     radius = float(cfg.get("plant", {}).get("radius", 0.005))
-    xs = np.linspace(-half_width, half_width, grid)
-    X, Y = np.meshgrid(xs, xs)
-    pts = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
-    M = propagators(array, pts).m  # (G, N), once
+    M, fig, ax, im = _field_canvas(plt, array, z, grid, half_width, "viridis")
     frames = list(range(0, len(a["t"]), every))
-    fig, ax = plt.subplots(figsize=(5.6, 4.8), dpi=75)
     mm = 1e3
-    im = ax.imshow(np.zeros((grid, grid)), origin="lower", cmap="viridis", vmin=0, vmax=2500,
-                   extent=[-half_width * mm, half_width * mm, -half_width * mm, half_width * mm])
-    fig.colorbar(im, ax=ax, label="|P| (Pa)", fraction=0.046)
     K = a["true"].shape[1]
     balls = [plt.Circle((0, 0), radius * mm, fill=False, color="white", lw=1.5) for _ in range(K)]
     for b in balls:
@@ -266,15 +272,9 @@ def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArr
     array = array or TransducerArray.acouman16()
     z = float(cfg.get("plant", {}).get("z", 0.075))
     tri = _tri_vertices(cfg["formation"]["triangle"])
-    xs = np.linspace(-half_width, half_width, grid)
-    X, Y = np.meshgrid(xs, xs)
-    M = propagators(array, np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])).m
+    M, fig, ax, im = _field_canvas(plt, array, z, grid, half_width, "magma")
     frames = list(range(0, len(a["t"]), every))
-    fig, ax = plt.subplots(figsize=(5.6, 4.8), dpi=75)
     mm = 1e3
-    im = ax.imshow(np.zeros((grid, grid)), origin="lower", cmap="magma", vmin=0, vmax=2500,
-                   extent=[-half_width * mm, half_width * mm, -half_width * mm, half_width * mm])
-    fig.colorbar(im, ax=ax, label="|P| (Pa)", fraction=0.046)
     goals = np.asarray(a["goals"])
     K = goals.shape[0]
     for i in range(K):
