@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["outward_normals", "separation", "separation_axis", "touching_edges", "point_segment_distance"]
+__all__ = ["outward_normals", "signed_distance", "separation", "separation_axis", "touching_edges",
+           "point_segment_distance"]
 
 
 def _ccw(V: np.ndarray) -> bool:
@@ -23,6 +24,15 @@ def outward_normals(V: np.ndarray) -> np.ndarray:
     d /= np.linalg.norm(d, axis=1)[:, None]
     n = np.column_stack([d[:, 1], -d[:, 0]])
     return n if _ccw(V) else -n
+
+
+def signed_distance(points: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """The largest signed distance of each point (k, 2) to the edge lines of the convex polygon
+    V: negative inside (minus the depth to the nearest edge), positive outside (a lower bound
+    of the distance, exact beside an edge)."""
+    P = np.atleast_2d(np.asarray(points, float))
+    V = np.asarray(V, float)
+    return np.max(np.einsum("mkj,kj->mk", P[:, None, :] - V[None], outward_normals(V)), axis=1)
 
 
 def separation(A: np.ndarray, B: np.ndarray) -> float:

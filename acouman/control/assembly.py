@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..geometry import outward_normals, separation, touching_edges
+from ..geometry import outward_normals, separation, signed_distance, touching_edges
 from .models import CONTROL_PERIOD
 from .triangles import Triangle
 
@@ -424,6 +424,7 @@ class AssemblySupervisor:
         self.obj: np.ndarray | None = None  # object of each goal
         self.slot: np.ndarray | None = None  # goal of each object
         self.f = formation
+        self.radius = float(np.linalg.norm(formation.triangle.vertices, axis=1).max())  # circumradius
         self.config = config or PlannerConfig()
         self.period = period
         n = formation.n
@@ -454,7 +455,7 @@ class AssemblySupervisor:
             d = max(float(np.linalg.norm(dvec)), 1e-3)
             return c.cr * dvec / d**3  # (6.1)
         D = float(np.linalg.norm(dvec))
-        R = float(np.linalg.norm(self.f.triangle.vertices, axis=1).max())
+        R = self.radius
         if D > 2 * R + rng:
             return np.zeros(2)
         tri = self.f.triangle
@@ -463,7 +464,7 @@ class AssemblySupervisor:
         elif turning_i or turning_j:
             V = tri.world_vertices(*(pj if turning_i else pi))
             centre = (pi if turning_i else pj)[:2]
-            gap = float(np.max(np.einsum("kj,kj->k", centre - V, outward_normals(V)))) - R
+            gap = float(signed_distance(centre, V)[0]) - R
         else:
             gap = separation(tri.world_vertices(*pi), tri.world_vertices(*pj))
         if gap >= rng:
@@ -473,12 +474,12 @@ class AssemblySupervisor:
         return mag * dvec / max(D, 1e-6)
 
     def _clear_to_turn(self, i: int, est: np.ndarray, known: np.ndarray) -> bool:
-        R = float(np.linalg.norm(self.f.triangle.vertices, axis=1).max())
+        R = self.radius
         for j in np.flatnonzero(known):
             if j == i or np.linalg.norm(est[j, :2] - est[i, :2]) > 2 * R:
                 continue
             V = self.f.triangle.world_vertices(*est[j])
-            if float(np.max(np.einsum("kj,kj->k", est[i, :2] - V, outward_normals(V)))) < R:
+            if float(signed_distance(est[i, :2], V)[0]) < R:
                 return False
         return True
 
@@ -570,6 +571,12 @@ class AssemblySupervisor:
         s = self.slot
         self.reference.update(t, pose[s], vel[s], targets[s])
         return pose[s]
+
+    def stage_of_objects(self) -> np.ndarray:
+        """0 (waiting) or 1 (heading for or at its goal) per object; 0 before the assignment."""
+        if self.slot is None:
+            return np.zeros(self.f.n, int)
+        return self.phase[self.slot]
 
     def goals_of_objects(self) -> np.ndarray:
         """The goal pose of each object (n, 3); NaN before the assignment."""

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
-from ..geometry import outward_normals
+from ..geometry import signed_distance
 from .models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
 from .mpc import DP_MAX, MPCWeights, agp, condensed_qp, prediction_matrices, pso_indices
 from .triangles import LookupTable, rotation
@@ -147,15 +147,16 @@ class MPCPlanner:
         self.previous: np.ndarray | None = None
         self.qps = 0
 
-    def plan(self, x0: np.ndarray, Xr: np.ndarray, allowed: np.ndarray | None = None
-             ) -> tuple[np.ndarray, float, int]:
+    def plan(self, x0: np.ndarray, Xr: np.ndarray, allowed: np.ndarray | None = None,
+             world: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float, int]:
         """Best first high-pressure point (world, (2,)), its amplitude P (Pa), and the table index.
 
         ``allowed`` (m,) bool restricts the table: every index the swarm visits is replaced by
-        the nearest allowed one along the outline.
+        the nearest allowed one along the outline. ``world`` is ``table.world`` at the pose of
+        ``x0`` when the caller has it already.
         """
         w = self.weights
-        pts, vals = self.table.world(x0[1], x0[3], x0[5])
+        pts, vals = world if world is not None else self.table.world(x0[1], x0[3], x0[5])
         sols: dict[tuple, np.ndarray] = {}
         near = None
         if allowed is not None and not allowed.all():
@@ -287,9 +288,9 @@ class TriangleController:
                                     seed=cfg.seed + i, backend=backend) for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
 
-    def _allowed(self, i: int, est: np.ndarray) -> np.ndarray:
-        """Table entries of object i that lie at least ``clearance`` from every other object."""
-        pts, _ = self.table.world(est[i, 0], est[i, 1], est[i, 2])
+    def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
+        every other object."""
         ok = np.ones(len(pts), bool)
         tri = self.table.triangle
         for j in range(self.n):
@@ -297,11 +298,7 @@ class TriangleController:
                 continue
             if np.linalg.norm(est[j, :2] - est[i, :2]) > 0.1:
                 continue
-            V = tri.world_vertices(*est[j])
-            N = outward_normals(V)
-            d = np.max(np.einsum("mkj,kj->mk", pts[:, None, :] - V[None], N),
-                       axis=1)
-            ok &= d >= self.config.clearance
+            ok &= signed_distance(pts, tri.world_vertices(*est[j])) >= self.config.clearance
         return ok
 
     def describe(self) -> dict:
@@ -343,7 +340,8 @@ class TriangleController:
         for i in np.flatnonzero(active):
             x0 = np.array([et[i, 0, 0], et[i, 0, 1], et[i, 1, 0], et[i, 1, 1], er[i, 0, 0], er[i, 0, 1]])
             th = x0[5]
-            allowed = self._allowed(i, est) if self.n > 1 and self.config.clearance > 0 else None
+            world = self.table.world(x0[1], x0[3], th)  # table points and values at this pose, once
+            allowed = self._allowed(i, est, world[0]) if self.n > 1 and self.config.clearance > 0 else None
             if allowed is not None and not allowed.any():
                 continue  # every point would push a neighbour: leave this object to the others
             th_ref = th + (ref[i, 2] - th + np.pi) % (2 * np.pi) - np.pi
@@ -367,7 +365,7 @@ class TriangleController:
                     th_h = t + CONTROL_PERIOD * h
                     r, v = self.trajectory(th_h)[i], self.trajectory.velocity(th_h)[i]
                     Xr.append([v[0], r[0], v[1], r[1], v[2], th + (r[2] - th + np.pi) % (2 * np.pi) - np.pi])
-                point, P, k = self.planners[i].plan(x0, np.array(Xr), allowed)
+                point, P, k = self.planners[i].plan(x0, np.array(Xr), allowed, world)
                 dp = P - DEAD_ZONE
             f = self.table.values[k]
             fw = rotation(th) @ f[:2]

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import TransducerArray
-from ..control.assembly import AssemblySupervisor, Formation, PlannerConfig
+from ..control.assembly import AssemblySupervisor, Formation, PlannerConfig, _wrap
 from ..control.models import CONTROL_PERIOD
 from ..errors import ConfigError
 from ..geometry import separation
@@ -98,7 +98,7 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     from threadpoolctl import threadpool_limits
 
     from ..control.planar import TriangleController, TriangleControllerConfig
-    from ..phases import degrees_to_phases, quantise_phases
+    from .simulate import shape_foci
     from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
 
     array = array or TransducerArray.acouman16()
@@ -138,23 +138,15 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
                 est = ctrl.update(meas)
                 ref = sup.plan(t, est)
                 objs, pts, amps, u = ctrl.control(t)
-                res = shaper.solve("amplitude", np.column_stack([pts, np.full(len(objs), z)]) if len(objs)
-                                   else np.zeros((0, 3)), amps)
-                deg = quantise_phases(res["phases"])
+                res, phases, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n)
                 compute.append(time.perf_counter() - t0)
-                points = np.full((n, 3), np.nan)
-                amp_log = np.full(n, np.nan)
-                if len(objs):
-                    points[objs] = np.column_stack([pts, np.full(len(objs), z)])
-                    amp_log[objs] = amps
-                overlap = _max_overlap(f, plant.q)
                 slot = sup.slot if sup.slot is not None else np.full(n, -1)
-                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log, reference=ref,
+                log.record(t=t, phases=phases, points=points, amplitudes=amp_log, reference=ref,
                            measured=meas, true=plant.q.copy(), estimate=est, goal=sup.goals_of_objects(),
-                           slot=slot.copy(), stage=np.where(slot >= 0, sup.phase[np.maximum(slot, 0)], 0),
-                           overlap=overlap, bonds=len(plant.contacts.bonds) if plant.contacts else 0,
+                           slot=slot.copy(), stage=sup.stage_of_objects(), overlap=_max_overlap(f, plant.q),
+                           bonds=len(plant.contacts.bonds) if plant.contacts else 0,
                            compute_s=compute[-1], solve_ok=res["ok"])
-                plant.step(degrees_to_phases(deg) if res["ok"] or shaper.has_solution else None)
+                plant.step(phases if res["ok"] or shaper.has_solution else None)
                 if progress is not None:
                     progress(1)
                 if cfg.stop_when_assembled is not None:
@@ -178,10 +170,6 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
                     "log": str(out / "log.npz")})
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     return summary
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def _at_goals(goals: np.ndarray, q: np.ndarray, cfg: AssemblyRunConfig) -> np.ndarray:

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError
+from ..geometry import outward_normals
 
 __all__ = ["ContactConfig", "TriangleContacts"]
 
@@ -83,9 +84,7 @@ class TriangleContacts:
         self.V = V
         d = np.roll(V, -1, axis=0) - V
         L = np.linalg.norm(d, axis=1)
-        ccw = float(np.sum(V[:, 0] * np.roll(V[:, 1], -1) - np.roll(V[:, 0], -1) * V[:, 1])) > 0
-        t = d / L[:, None]
-        self.N = np.column_stack([t[:, 1], -t[:, 0]]) * (1.0 if ccw else -1.0)  # outward, local
+        self.N = outward_normals(V)  # local
         s = np.linspace(0.0, 1.0, cfg.samples)
         self.S = (V[:, None, :] + s[None, :, None] * d[:, None, :]).reshape(-1, 2)  # (3 m, 2)
         self.edge = np.repeat(np.arange(3), cfg.samples)

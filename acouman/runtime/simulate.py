@@ -324,7 +324,7 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
 
     from ..control.planar import TriangleController, TriangleControllerConfig, orbit
     from ..control.trajectories import Trajectory
-    from ..phases import degrees_to_phases, duties as duty_values, quantise_phases
+    from ..phases import duties as duty_values
     from .sim import TriangleCamera, TrianglePlant
 
     array = array or TransducerArray.acouman16()
@@ -360,19 +360,12 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
                 t0 = time.perf_counter()
                 meas = camera.observe(plant.q)
                 objs, pts, amps, u = ctrl.step(meas, t)
-                z = np.full(len(objs), plant.config.z)
-                res = shaper.solve("amplitude", np.column_stack([pts, z]) if len(objs) else np.zeros((0, 3)), amps)
-                deg = quantise_phases(res["phases"])
+                res, phases, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n)
                 compute.append(time.perf_counter() - t0)
-                points = np.full((n, 3), np.nan)
-                amp_log = np.full(n, np.nan)
-                if len(objs):
-                    points[objs] = np.column_stack([pts, z])
-                    amp_log[objs] = amps
-                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log,
+                log.record(t=t, phases=phases, points=points, amplitudes=amp_log,
                            reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
                            u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"])
-                plant.step(degrees_to_phases(deg) if res["ok"] or shaper.has_solution else None)
+                plant.step(phases if res["ok"] or shaper.has_solution else None)
                 if progress is not None:
                     progress(1)
     finally:
@@ -387,6 +380,24 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
                     "plant": plant.describe(), "log": str(out / "log.npz")})
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     return summary
+
+
+def shape_foci(shaper: FieldShaper, objs: np.ndarray, pts: np.ndarray, amps: np.ndarray, z: float,
+               n: int) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    """One period's field for the triangles' high-pressure points: the solve, the phases as
+    sent (rad, quantised to whole degrees), and the points (n, 3) and amplitudes (n,) per
+    object for the log (NaN for objects without a focus)."""
+    from ..phases import degrees_to_phases, quantise_phases
+
+    p3 = np.column_stack([pts, np.full(len(objs), z)]) if len(objs) else np.zeros((0, 3))
+    res = shaper.solve("amplitude", p3, amps)
+    phases = degrees_to_phases(quantise_phases(res["phases"]))
+    points = np.full((n, 3), np.nan)
+    amp_log = np.full(n, np.nan)
+    if len(objs):
+        points[objs] = p3
+        amp_log[objs] = amps
+    return res, phases, points, amp_log
 
 
 def summarise_triangles(log_path: str | Path, settle: float = 5.0) -> dict[str, Any]:
