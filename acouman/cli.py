@@ -268,6 +268,8 @@ def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Pat
     cfg = load_run_config(args.config, objects=args.objects, trajectory=args.trajectory, period=args.period,
                           mode=mode or args.mode, duration=args.duration, seed=args.seed, backend=args.backend,
                           generators=gens, generator_ports=ports, camera_kind=args.camera)
+    if getattr(args, "parameters", None):
+        cfg.controller = {**cfg.controller, "parameters": args.parameters}
     out = out_dir or (Path(args.out) if args.out else default_run_dir(f"spheres-{cfg.mode}"))
     bar = None
     if progress:
@@ -466,66 +468,129 @@ def cmd_rig_map(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_identify(args: argparse.Namespace) -> int:
-    from .control.identify import IdentificationError, identify_axis, sphere_data_from_log
-    from .control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
-    from .runtime.log import load_log
+def _fmt_params(res: dict, names: list[str]) -> str:
+    return "; ".join(f"{n}: d = {res[n]['d']:.4g} 1/s, g = {res[n]['g']:.4g}" for n in names)
 
-    if args.model == "triangle":
-        raise IdentificationError("triangle identification is not available yet; use sphere-amplitude or "
-                                  "sphere-gradient")
-    try:
-        arrays, cfg = load_log(args.log)
-    except (OSError, ValueError, KeyError) as exc:
-        raise IdentificationError(f"cannot read the log {args.log}: {exc}") from None
-    mode = cfg.get("run", {}).get("mode")
-    want = "amplitude" if args.model == "sphere-amplitude" else "gradient"
-    if mode != want:
-        raise IdentificationError(f"the log is of a {mode} run; --model {args.model} needs a {want} run")
-    delay = int(cfg.get("controller", {}).get("delay", 2))
-    y, u = sphere_data_from_log(arrays, delay)
-    base = SPHERE_AMPLITUDE if want == "amplitude" else SPHERE_GRADIENT
-    fit = identify_axis(y, u, d0=base.d, g0=base.g)
-    res = {"model": args.model, **fit.as_dict(), "thesis": {"d": base.d, "g": base.g}}
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from .control.identify import IdentificationError
+    from .runtime.identification import identify_log, iterate_identification
+    from .runtime.simulate import default_run_dir
+
+    if args.iterate:
+        if args.log:
+            raise IdentificationError("--iterate runs its own experiments on the simulated rig; give no LOG")
+        out = Path(args.out) if args.out else default_run_dir(f"identify-{args.model}")
+        res = iterate_identification(args.model, out, iterations=args.iterations, duration=args.duration,
+                                     actuator=args.actuator, start_scale=args.start_scale, tolerance=args.tolerance,
+                                     seed=args.seed, method=args.method,
+                                     progress=None if args.json else (lambda msg: print(msg, flush=True)))
+        res["out"] = str(out)
+        if args.plot:
+            from .runtime.figures import plot_identification
+
+            plot_identification(res, out / "identification.png")
+            res["figure"] = str(out / "identification.png")
+        if args.json:
+            print(json.dumps(res, default=float))
+        else:
+            names = list(res["final"])
+            state = "settled" if res["settled"] else f"not settled within {args.tolerance:.0%}"
+            print(f"after {len(res['history'])} iteration(s), {state}: {_fmt_params(res['final'], names)}")
+            if "plant" in res:
+                print("plant: " + _fmt_params(res["plant"], names))
+            print(f"runs and identification.json in {out}" + (f"; figure {res['figure']}" if args.plot else ""))
+        return 0
+    if not args.log:
+        raise IdentificationError("give a run's LOG, or --iterate to run the iterative procedure on the simulated rig")
+    res = identify_log(args.log, args.model, args.method)
     if args.json:
-        print(json.dumps(res))
-    else:
-        print(f"{args.model}: d = {fit.d:.3f} 1/s, g = {fit.g:.4g} (thesis {base.d}, {base.g:.4g}); fit "
-              f"{fit.fit_percent:.1f} % over {fit.windows} windows, residual {fit.residual_rms * 1e3:.2f} mm RMS")
+        print(json.dumps(res, default=float))
+        return 0
+    names = [n for n in ("axis", "translation", "rotation") if n in res]
+    for n in names:
+        f = res[n]
+        thesis = res["thesis"][n]
+        plant = f", plant {res['plant'][n]['d']:.4g}, {res['plant'][n]['g']:.4g}" if "plant" in res else ""
+        label = args.model if n == "axis" else f"{args.model} {n}"
+        print(f"{label}: d = {f['d']:.4g} 1/s, g = {f['g']:.4g} (thesis {thesis['d']:.4g}, {thesis['g']:.4g}{plant}); "
+              f"fit {f['fit_percent']:.1f} % over {f['windows']} windows, residual {f['residual_rms_m'] * 1e3:.3g} "
+              f"{'mrad' if n == 'rotation' else 'mm'} RMS")
     return 0
 
 
 def cmd_tune_kalman(args: argparse.Namespace) -> int:
-    from .control.identify import IdentificationError, tune_kalman, variance_at_rest
-    from .control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
+    from .control.identify import IdentificationError, _unwrap, tune_kalman, variance_at_rest
+    from .control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
+    from .control.planar import (
+        TRIANGLE_ROTATION,
+        TRIANGLE_TRANSLATION,
+        TRIANGLE_V_ROTATION,
+        TRIANGLE_V_TRANSLATION,
+    )
     from .runtime.log import load_log
 
-    try:
-        a, cfg = load_log(args.log)
-    except (OSError, ValueError, KeyError) as exc:
-        raise IdentificationError(f"cannot read the log {args.log}: {exc}") from None
+    def read(path: str) -> tuple[dict, dict]:
+        try:
+            return load_log(path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise IdentificationError(f"cannot read the log {path}: {exc}") from None
+
+    def model_of(d: dict | None, base: AxisModel) -> AxisModel:
+        return base.with_params(d.get("d"), d.get("g")) if isinstance(d, dict) else base
+
+    a, cfg = read(args.log)
     for key in ("measured", "u"):
         if key not in a:
-            raise IdentificationError(f"the log has no {key!r} array; it is not a sphere run log")
-    T = a["measured"].shape[0]
-    y = a["measured"].reshape(T, -1)
-    u = a["u"].reshape(T, -1)
-    if args.rest:
-        try:
-            rest, _ = load_log(args.rest)
-            V = variance_at_rest(rest["measured"].reshape(rest["measured"].shape[0], -1)[10:])
-        except (OSError, ValueError, KeyError) as exc:
-            raise IdentificationError(f"cannot read the log at rest {args.rest}: {exc}") from None
+            raise IdentificationError(f"the log has no {key!r} array; it is not a run log")
+    meas, u = np.asarray(a["measured"], float), np.asarray(a["u"], float)
+    T = meas.shape[0]
+    ctrl = cfg.get("controller", {})
+    delay = int(ctrl.get("delay", 2))
+    triangle = meas.ndim == 3 and meas.shape[2] == 3
+    if triangle:
+        series = {"translation": (meas[:, :, :2].reshape(T, -1), u[:, :, :2].reshape(T, -1),
+                                  model_of(ctrl.get("translation"), TRIANGLE_TRANSLATION), TRIANGLE_V_TRANSLATION),
+                  "rotation": (_unwrap(meas[:, :, 2]), u[:, :, 2],
+                               model_of(ctrl.get("rotation"), TRIANGLE_ROTATION), TRIANGLE_V_ROTATION)}
     else:
-        V = 1.17e-6
-    model = SPHERE_AMPLITUDE if cfg.get("run", {}).get("mode") == "amplitude" else SPHERE_GRADIENT
-    res = tune_kalman(y, u, model, V, delay=int(cfg.get("controller", {}).get("delay", 2)))
-    out = {k: res[k] for k in ("W", "V", "whiteness", "q")}
+        base = SPHERE_AMPLITUDE if cfg.get("run", {}).get("mode") == "amplitude" else SPHERE_GRADIENT
+        series = {"axis": (meas.reshape(T, -1), u.reshape(T, -1), model_of(ctrl.get("model"), base), 1.17e-6)}
+    if args.rest:
+        rest, _ = read(args.rest)
+        if "measured" not in rest or np.asarray(rest["measured"]).shape[1:] != meas.shape[1:]:
+            raise IdentificationError(f"the log at rest {args.rest} does not hold the same objects as {args.log}")
+        r = np.asarray(rest["measured"], float)[10:]
+        Tr = r.shape[0]
+        if triangle:
+            V = {"translation": variance_at_rest(r[:, :, :2].reshape(Tr, -1)),
+                 "rotation": variance_at_rest(_unwrap(r[:, :, 2]))}
+        else:
+            V = {"axis": variance_at_rest(r.reshape(Tr, -1))}
+    else:
+        V = {name: s[3] for name, s in series.items()}
+    out: dict[str, Any] = {}
+    curves = {}
+    for name, (y, uu, model, _) in series.items():
+        res = tune_kalman(y, uu, model, V[name], delay=delay)
+        out[name] = {k: res[k] for k in ("W", "V", "whiteness", "q")}
+        curves[name] = {k: np.array(v) for k, v in res["curves"].items()}
+    if not triangle:
+        out.update(out["axis"])
+    if args.plot:
+        from .runtime.figures import plot_innovation_autocovariance
+
+        plot_innovation_autocovariance(curves, args.plot, title=f"innovations of {args.log}")
+        out["figure"] = str(args.plot)
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"V = {out['V']:.3g} m^2, q = {out['q']:.3g}, W = {np.array(out['W']).tolist()}, "
-              f"normalised innovation autocovariance {out['whiteness']:.3f}")
+        for name in series:
+            o = out[name]
+            print(f"{name}: V = {o['V']:.3g}, q = {o['q']:.3g}, W = {np.array(o['W']).tolist()}, "
+                  f"mean |normalised innovation autocovariance| over lags 1-20: {o['whiteness']:.3f}")
+        if args.plot:
+            print(f"figure: {args.plot}")
     return 0
 
 
@@ -535,7 +600,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
                             duration=args.duration, seed=args.seed, backend=args.backend, out=None,
-                            generators=None, generator_ports=None, camera=None)
+                            generators=None, generator_ports=None, camera=None, parameters=args.parameters)
     out = Path(args.out) if args.out else default_run_dir("demo")
     print(f"acouman demo: three balls on the Infinity trajectory (40 mm, T = 20 s) for {args.duration:g} s "
           "on the simulated rig", file=sys.stderr)
@@ -559,6 +624,8 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
             raise InputError(f"--controller {item!r}: expected NAME=VALUE")
         k, v = item.split("=", 1)
         ctrl[k] = _float(v, f"--controller {item!r}")
+    if args.parameters:
+        ctrl["parameters"] = args.parameters
     res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None,
                         modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion)
     if args.json:
@@ -724,6 +791,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model: delay and noise (default); render: frames through the OpenCV detector")
     p.add_argument("--plot", action="store_true", help="also run the other mode and write figure 4.7a-b")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+                   help="the controller's model parameters: the thesis's (default) or those identified on "
+                   "the simulated rig by `acouman identify --iterate`")
     p.set_defaults(func=cmd_simulate_spheres)
 
     p = ssub.add_parser("triangles", help="floating triangles (thesis chapter 5)")
@@ -731,7 +801,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=1.0,
                    help="factor on the MPC orientation weight Q_r of (5.38)")
     p.add_argument("--objects", type=int, default=1)
-    p.add_argument("--trajectory", default="orbit", choices=["orbit", "hold"])
+    p.add_argument("--trajectory", default="orbit", choices=["orbit", "hold", "steps"],
+                   help="orbit (5.41), hold, or steps (random reference steps, an identification experiment)")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
@@ -788,17 +859,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dwell", type=float, default=0.0, help="seconds per channel instead of waiting for Enter")
     p.set_defaults(func=cmd_rig_map)
 
-    p = sub.add_parser("identify", help="grey-box identification of d and g from a run's log (thesis 4.3.1)")
-    p.add_argument("log", help="log.npz of a closed-loop run")
+    p = sub.add_parser("identify", help="grey-box identification of d and g from a run's log, or the iterative "
+                       "procedure on the simulated rig (thesis 4.3.1, 5.3.1)")
+    p.add_argument("log", nargs="?", help="log.npz of a closed-loop run")
     p.add_argument("--model", required=True, choices=["sphere-amplitude", "sphere-gradient", "triangle"])
+    p.add_argument("--method", default="pem", choices=["pem", "output-error"],
+                   help="prediction error on the innovations form (default) or windowed output error")
+    p.add_argument("--iterate", action="store_true",
+                   help="run, identify, redesign, run again on the simulated rig until the estimates settle")
+    p.add_argument("--iterations", type=int, default=5, help="with --iterate: most runs")
+    p.add_argument("--duration", type=float, default=60.0, help="with --iterate: seconds per run")
+    p.add_argument("--actuator", default="field", choices=["field", "model"],
+                   help="with --iterate: the simulated rig's field physics, or the idealised actuator "
+                   "whose parameters are known")
+    p.add_argument("--start-scale", dest="start_scale", type=float, default=1.0,
+                   help="with --iterate: the first guess is the thesis's d and g times this")
+    p.add_argument("--tolerance", type=float, default=0.02, help="with --iterate: settled below this relative change")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="with --iterate: folder for the runs (default runs/<timestamp>-identify-<model>/)")
+    p.add_argument("--plot", action="store_true", help="with --iterate: write the estimates per iteration "
+                   "(figures 4.4, 5.4)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_identify)
 
     tune = sub.add_parser("tune", help="tuning procedures (thesis 4.3.2)")
     tsub = tune.add_subparsers(dest="tune_command", parser_class=_Parser)
     p = tsub.add_parser("kalman", help="W by innovation whiteness, V from a run at rest")
-    p.add_argument("log", help="log.npz of a closed-loop sphere run")
-    p.add_argument("--rest", metavar="LOG", help="log.npz of a run at rest, for V (default 1.17 mm^2)")
+    p.add_argument("log", help="log.npz of a closed-loop sphere or triangle run")
+    p.add_argument("--rest", metavar="LOG", help="log.npz of a run at rest, for V (default the thesis's: "
+                   "1.17 mm^2 for balls, 0.873 mm^2 and 0.001 rad^2 for triangles)")
+    p.add_argument("--plot", metavar="PNG", help="write the normalised innovation autocovariance (figures 4.5, 5.5)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune_kalman)
 
@@ -814,6 +904,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-demo/)")
+    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+                   help="the controller's model parameters: the thesis's (default) or those identified on "
+                   "the simulated rig")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("emulate-generators", help="emulated FPGA generator boards on pseudo-terminals")
@@ -869,6 +962,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="controller setting, e.g. g=9.4e-5 for an identified gain (applies to every mode run)")
     p.add_argument("--mode", action="append", choices=["amplitude", "gradient"], help="limit to these modes")
     p.add_argument("--criterion", help="field criterion of amplitude mode (default true_max)")
+    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+                   help="the controller's model parameters: the thesis's (default) or those identified on "
+                   "the simulated rig by `acouman identify --iterate`")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_spheres)
     return parser

@@ -26,14 +26,12 @@ def test_van_loan_equals_numerical_integration():
     assert np.allclose(W, W.T) and np.linalg.eigvalsh(W).min() >= 0
 
 
-def test_identification_recovers_an_exact_model():
-    """Closed-loop data (60 s, 6 axes) from the exact discrete model with the thesis's noise:
-    the steady-state gain g/d within 2 %; d and g themselves move together and scatter by up
-    to 14 % from seed to seed at this noise and length (measured), so they are held to 15 %."""
+def _closed_loop_data(seed: int, T: int = 1500, S: int = 6):
+    """Closed-loop data (60 s, S axes) from the exact discrete gradient model with the thesis's
+    measurement noise."""
     m = AxisModel(2.2, -1.22e-10)
     Ad, Bd = m.discrete
-    rng = np.random.default_rng(0)
-    T, S = 1500, 6
+    rng = np.random.default_rng(seed)
     u, y = np.zeros((T, S)), np.zeros((T, S))
     x = np.zeros((S, 2))
     for k in range(T):
@@ -41,9 +39,28 @@ def test_identification_recovers_an_exact_model():
         uk = np.clip(-(-36530804657 * x[:, 0] - 1e11 * (x[:, 1] - ref)), -1e9, 1e9)
         u[k], y[k] = uk, x[:, 1] + rng.normal(0, 1.08e-3, S)
         x = (Ad @ x.T).T + np.outer(uk, Bd[:, 0])
+    return y, u
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_identification_recovers_an_exact_model(seed):
+    """The prediction-error method recovers d and g within 5 % (measured: within 1 %) from a
+    first guess 30 % off."""
+    y, u = _closed_loop_data(seed)
     fit = identify_axis(y, u, d0=1.5, g0=-1e-10)
+    assert fit.method == "pem"
+    assert fit.d == pytest.approx(2.2, rel=0.05) and fit.g == pytest.approx(-1.22e-10, rel=0.05)
+    assert 0 < fit.fit_percent < 100
+
+
+def test_output_error_method_gets_the_gain_ratio():
+    """The windowed output-error method fits g / d within 2 %; d and g themselves scatter up to
+    about 8 % from seed to seed at this noise and length (measured), which is why it is not the
+    default."""
+    y, u = _closed_loop_data(0)
+    fit = identify_axis(y, u, d0=1.5, g0=-1e-10, method="output-error")
     assert fit.g / fit.d == pytest.approx(-1.22e-10 / 2.2, rel=0.02)
-    assert fit.d == pytest.approx(2.2, rel=0.15) and fit.g == pytest.approx(-1.22e-10, rel=0.15)
+    assert fit.d == pytest.approx(2.2, rel=0.15)
 
 
 def test_bad_data_is_refused():
@@ -109,3 +126,127 @@ def test_cli_tune_kalman(tmp_path, capsys):
     code = main(["tune", "kalman", str(tmp_path / "log.npz"), "--rest", str(tmp_path / "log.npz"), "--json"])
     d = json.loads(capsys.readouterr().out)
     assert code == 0 and len(d["W"]) == 2 and d["V"] > 0 and 0 <= d["whiteness"] < 1
+
+
+# ------------------------------------------------------------------ identification on the simulated rig
+MODEL_ACTUATOR = {"actuator": "model"}
+
+
+def _sphere_run(tmp_path, mode, duration=30.0, seed=0, **plant):
+    from dataclasses import replace
+
+    from acouman.runtime.simulate import load_run_config, simulate_spheres
+
+    cfg = load_run_config(None, objects=3, trajectory="infinity", duration=duration, mode=mode, seed=seed)
+    cfg = replace(cfg, plant=replace(cfg.plant, **plant))
+    return simulate_spheres(cfg, tmp_path)["log"]
+
+
+@pytest.mark.parametrize("mode", ["gradient", "amplitude"])
+def test_identification_recovers_the_simulated_plant(tmp_path, capsys, mode):
+    """Closed loop on the simulated rig with the idealised actuator, whose parameters are known
+    (drag 2.20 and the mode's g): the identified d and g within 5 % (measured: within 0.6 %)."""
+    from acouman.cli import main
+
+    log = _sphere_run(tmp_path, mode, **MODEL_ACTUATOR)
+    assert main(["identify", log, "--model", f"sphere-{mode}", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    base = SPHERE_AMPLITUDE if mode == "amplitude" else SPHERE_GRADIENT
+    assert d["plant"]["axis"] == {"d": 2.2, "g": base.g}
+    assert abs(d["relative_error"]["axis"]["d"]) < 0.05 and abs(d["relative_error"]["axis"]["g"]) < 0.05
+    assert d["d"] == pytest.approx(2.2, rel=0.05) and d["g"] == pytest.approx(base.g, rel=0.05)
+
+
+def test_triangle_identification_recovers_both_subsystems(tmp_path, capsys):
+    """One triangle under LQR on reference steps, idealised actuator: d_t, g_t, d_r, g_r of the
+    plant (the thesis's 5.36) within 5 % (measured: within 1.3 %)."""
+    from acouman.cli import main
+    from acouman.runtime.simulate import TriangleRunConfig, simulate_triangles
+
+    s = simulate_triangles(TriangleRunConfig(controller="lqr", trajectory="steps", duration=50.0, actuator="model"),
+                           tmp_path)
+    assert main(["identify", s["log"], "--model", "triangle", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert set(d["relative_error"]) == {"translation", "rotation"}
+    for sub, m in (("translation", (0.814, 5.99e-6)), ("rotation", (1.16, 0.0243))):
+        assert d["plant"][sub] == {"d": m[0], "g": m[1]}
+        assert d[sub]["d"] == pytest.approx(m[0], rel=0.05) and d[sub]["g"] == pytest.approx(m[1], rel=0.05)
+    # a sphere model on a triangle log is refused
+    assert main(["identify", s["log"], "--model", "sphere-gradient"]) == 2
+    assert "needs a gradient run" in capsys.readouterr().err
+
+
+def test_iterative_identification_converges_and_plots(tmp_path, capsys):
+    """The procedure of 4.3.1 from a first guess half the plant's values: the final estimate
+    within 5 % of the plant's, the estimates per iteration written and plotted (figure 4.4)."""
+    from acouman.cli import main
+
+    code = main(["identify", "--iterate", "--model", "sphere-gradient", "--actuator", "model", "--start-scale", "0.5",
+                 "--iterations", "3", "--duration", "20", "--out", str(tmp_path), "--plot", "--json"])
+    assert code == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["history"][0]["used"]["axis"]["d"] == pytest.approx(1.1)
+    assert r["settled"] and 2 <= len(r["history"]) <= 3
+    assert abs(r["relative_error"]["axis"]["d"]) < 0.05 and abs(r["relative_error"]["axis"]["g"]) < 0.05
+    assert (tmp_path / "identification.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "identification.json").read_text())["final"] == r["final"]
+
+
+def test_parameters_identified_on_the_field_rig_track_better(tmp_path):
+    """On the simulated rig's field physics, the parameters the iterative procedure found
+    (SIM_RIG_AMPLITUDE) track Infinity better than the thesis's, which were identified on
+    another rig: the point of identifying."""
+    from dataclasses import replace
+
+    from acouman.control.models import SIM_RIG_AMPLITUDE
+    from acouman.runtime.simulate import load_run_config, simulate_spheres
+
+    base = load_run_config(None, objects=3, trajectory="infinity", duration=30.0, mode="amplitude")
+    thesis = simulate_spheres(base, tmp_path / "thesis")
+    ident = simulate_spheres(replace(base, controller={"parameters": "simulated-rig"}), tmp_path / "ident")
+    from acouman.runtime.log import load_log
+
+    used = load_log(ident["log"])[1]["controller"]["model"]
+    assert (used["d"], used["g"]) == (SIM_RIG_AMPLITUDE.d, SIM_RIG_AMPLITUDE.g)
+    assert max(ident["rms_error_mm"]) < min(thesis["rms_error_mm"])
+
+
+def test_bad_logs_are_refused(tmp_path, capsys):
+    from acouman.cli import main
+
+    np.savez(tmp_path / "empty.npz", x=np.zeros(3))
+    assert main(["identify", str(tmp_path / "empty.npz"), "--model", "triangle"]) == 2
+    assert "cannot read the log" in capsys.readouterr().err
+    (tmp_path / "junk.npz").write_bytes(b"not a log")
+    assert main(["identify", str(tmp_path / "junk.npz"), "--model", "sphere-gradient"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot read the log" in err
+    assert main(["identify", "--model", "sphere-gradient"]) == 2
+    assert "give a run's LOG" in capsys.readouterr().err
+    short = _sphere_run(tmp_path / "short", "gradient", duration=2.0)
+    assert main(["identify", short, "--model", "sphere-gradient"]) == 2
+    assert "too short" in capsys.readouterr().err
+    # a run with every input zero (no excitation) is refused, not fitted
+    a = dict(np.load(short))
+    T = 400
+    a.update(measured=np.random.default_rng(0).normal(0, 1e-3, (T, 3, 2)), u=np.zeros((T, 3, 2)), t=np.arange(T) * 0.04)
+    np.savez(tmp_path / "flat.npz", **a)
+    assert main(["identify", str(tmp_path / "flat.npz"), "--model", "sphere-gradient"]) == 2
+    assert "no excitation" in capsys.readouterr().err
+
+
+def test_kalman_tuning_of_a_triangle_run_with_figure(tmp_path, capsys):
+    """Both triangle subsystems tuned, with the thesis's V by default, and the innovation
+    autocovariance plotted (figure 5.5)."""
+    from acouman.cli import main
+    from acouman.runtime.simulate import TriangleRunConfig, simulate_triangles
+
+    s = simulate_triangles(TriangleRunConfig(controller="lqr", trajectory="orbit", duration=20.0), tmp_path)
+    png = tmp_path / "innovations.png"
+    assert main(["tune", "kalman", s["log"], "--plot", str(png), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    for sub in ("translation", "rotation"):
+        W = np.array(d[sub]["W"])
+        assert W.shape == (2, 2) and np.linalg.eigvalsh(W).min() > 0 and 0 <= d[sub]["whiteness"] < 0.2
+    assert d["rotation"]["V"] == pytest.approx(0.001) and d["translation"]["V"] == pytest.approx(0.873e-6)
+    assert png.stat().st_size > 10_000

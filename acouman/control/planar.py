@@ -15,7 +15,7 @@ from .mpc import DP_MAX, MPCWeights, agp, condensed_qp, prediction_matrices, pso
 from .triangles import LookupTable, rotation
 from .trajectories import Trajectory
 
-__all__ = ["TRIANGLE_TRANSLATION", "TRIANGLE_ROTATION", "LQR_WEIGHTS", "MPC_WEIGHTS", "select_lqr",
+__all__ = ["TRIANGLE_TRANSLATION", "TRIANGLE_ROTATION", "LQR_WEIGHTS", "MPC_WEIGHTS", "select_lqr", "steps",
            "select_lqr_reference", "orbit", "qp_instances", "MPCPlanner"]
 
 # (5.36) in the thesis's units (mm, kPa): dt = 0.814, gt = 5.99 mm/s^2 per kPa of f dP;
@@ -65,6 +65,37 @@ def select_lqr_reference(values: np.ndarray, u_body: np.ndarray, u_theta: float,
         if cand[0] < best[2]:
             best = (i, float(cand[1]), float(cand[0]))
     return best
+
+
+def steps(n: int, centres: np.ndarray | None = None, hold: float = 2.0, position: float = 0.008,
+          angle: float = np.radians(30.0), seed: int = 0, duration: float = 3600.0) -> Trajectory:
+    """An identification experiment: poses that jump every ``hold`` seconds to a random offset
+    (uniform, up to ``position`` m in x and y and ``angle`` rad) from ``centres``.
+
+    The steps excite the transients that identify d and g separately (a smooth trajectory
+    mostly shows their ratio). They fall half a period after the multiples of ``hold``, so that
+    no control period samples a jump.
+    """
+    _check_positive(hold=hold, position=position, angle=angle)
+    c = np.zeros((n, 2)) if centres is None else np.asarray(centres, float).reshape(n, 2)
+    rng = np.random.default_rng(seed)
+    count = int(np.ceil(duration / hold)) + 2
+    offsets = np.concatenate([rng.uniform(-position, position, (count, n, 2)),
+                              rng.uniform(-angle, angle, (count, n, 1))], axis=2)
+    offsets[0] = 0.0
+    base = np.column_stack([c, np.zeros(n)])
+
+    def fn(t: float) -> np.ndarray:
+        k = int(np.clip(np.floor((t - CONTROL_PERIOD / 2) / hold) + 1, 0, count - 1))
+        return base + offsets[k]
+
+    return Trajectory("steps", n, fn, {"hold": hold, "position": position, "angle": angle, "seed": seed})
+
+
+def _check_positive(**values: float) -> None:
+    for k, v in values.items():
+        if not (np.isfinite(v) and v > 0):
+            raise ConfigError(f"{k} must be positive, got {v}")
 
 
 def orbit(n: int, radius: float = 0.025, orbit_period: float = 30.0, rotation_period: float = 30.0,
@@ -125,6 +156,8 @@ class MPCPlanner:
     agp_iterations: int = 35
     seed: int = 0
     backend: str = "numpy"
+    translation: AxisModel = TRIANGLE_TRANSLATION
+    rotation: AxisModel = TRIANGLE_ROTATION
 
     def __post_init__(self) -> None:
         self.compiled = None
@@ -137,12 +170,15 @@ class MPCPlanner:
             if not same or not np.allclose(w.Qr, scale * t.Qr, rtol=1e-12) or self.agp_iterations != 35:
                 raise ConfigError("the compiled MPC is generated for the weights (5.38) (Q_r scaled) "
                                   "and 35 AGP iterations")
+            if (self.translation, self.rotation) != (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION):
+                raise ConfigError("the compiled MPC is generated for the models (5.36); use the numpy backend "
+                                  "with other models")
             self.qr_scale = scale
             self.compiled = load_mpc()
         elif self.backend != "numpy":
             raise ConfigError(f"MPC backend must be numpy or c, got {self.backend!r}")
-        self.tr = prediction_matrices(TRIANGLE_TRANSLATION, self.weights.hp)
-        self.ro = prediction_matrices(TRIANGLE_ROTATION, self.weights.hp)
+        self.tr = prediction_matrices(self.translation, self.weights.hp)
+        self.ro = prediction_matrices(self.rotation, self.weights.hp)
         self.rng = np.random.default_rng(self.seed)
         self.previous: np.ndarray | None = None
         self.qps = 0
@@ -232,6 +268,8 @@ class TriangleControllerConfig:
     qr_scale: float = 1.0
     mpc_backend: str = "auto"
     clearance: float = 0.004
+    translation: AxisModel = TRIANGLE_TRANSLATION
+    rotation: AxisModel = TRIANGLE_ROTATION
 
     def __post_init__(self) -> None:
         if not self.clearance >= 0:
@@ -258,16 +296,15 @@ class TriangleController:
         self.n = n
         self.table = table or LookupTable()
         self.trajectory = trajectory
-        self.trans = DelayedKalmanPredictor(TRIANGLE_TRANSLATION, TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n,
-                                            cfg.delay)
-        self.rot = DelayedKalmanPredictor(TRIANGLE_ROTATION, TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay,
-                                          axes=1)
+        mt, mr = cfg.translation, cfg.rotation
+        self.trans = DelayedKalmanPredictor(mt, TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n, cfg.delay)
+        self.rot = DelayedKalmanPredictor(mr, TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay, axes=1)
         u_t = float(np.abs(self.table.values[:, :2]).max() * DP_MAX)
         u_r = float(np.abs(self.table.values[:, 2]).max() * DP_MAX)
-        self.Rt = r_for_no_saturation(TRIANGLE_TRANSLATION, u_t, 0.010, LQR_WEIGHTS["Qt"])
-        self.Rr = r_for_no_saturation(TRIANGLE_ROTATION, u_r, np.radians(5.0), LQR_WEIGHTS["Qr"])
-        self.Kt = dlqr_gain(TRIANGLE_TRANSLATION, LQR_WEIGHTS["Qt"], self.Rt)[0]
-        self.Kr = dlqr_gain(TRIANGLE_ROTATION, LQR_WEIGHTS["Qr"], self.Rr)[0]
+        self.Rt = r_for_no_saturation(mt, u_t, 0.010, LQR_WEIGHTS["Qt"])
+        self.Rr = r_for_no_saturation(mr, u_r, np.radians(5.0), LQR_WEIGHTS["Qr"])
+        self.Kt = dlqr_gain(mt, LQR_WEIGHTS["Qt"], self.Rt)[0]
+        self.Kr = dlqr_gain(mr, LQR_WEIGHTS["Qr"], self.Rr)[0]
         w = MPC_WEIGHTS
         weights = w if cfg.qr_scale == 1.0 else MPCWeights(w.Qt, w.Qr * cfg.qr_scale, w.R, w.hp, w.hc)
         backend = cfg.mpc_backend
@@ -275,7 +312,8 @@ class TriangleController:
             from ..codegen import CodegenError
 
             backend = "numpy"
-            if cfg.agp_iterations == 35 and self.table.m == 300:
+            if cfg.agp_iterations == 35 and self.table.m == 300 and (mt, mr) == (TRIANGLE_TRANSLATION,
+                                                                                   TRIANGLE_ROTATION):
                 try:
                     from ..codegen.mpc import load_mpc
 
@@ -285,7 +323,8 @@ class TriangleController:
                     pass
         self.mpc_backend = backend
         self.planners = [MPCPlanner(self.table, weights, cfg.particles, cfg.iterations, cfg.agp_iterations,
-                                    seed=cfg.seed + i, backend=backend) for i in range(n)]
+                                    seed=cfg.seed + i, backend=backend, translation=mt, rotation=mr)
+                         for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -303,7 +342,9 @@ class TriangleController:
 
     def describe(self) -> dict:
         c = self.config
-        return {"controller": c.controller, "w_tau": c.w_tau, "clearance": c.clearance, "Rt": self.Rt, "Rr": self.Rr, "Kt": self.Kt.tolist(),
+        return {"controller": c.controller, "w_tau": c.w_tau, "clearance": c.clearance, "Rt": self.Rt, "Rr": self.Rr,
+                "translation": c.translation.as_dict(), "rotation": c.rotation.as_dict(), "delay": c.delay,
+                "Kt": self.Kt.tolist(),
                 "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
                                                   "model": self.table.model},
                 "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles, "qr_scale": c.qr_scale,

@@ -12,7 +12,8 @@ from ..array import TransducerArray
 from ..field import propagators
 from .log import load_log
 
-__all__ = ["plot_tracking", "plot_comparison", "animate_run", "plot_triangle_comparison", "plot_assembly", "animate_assembly"]
+__all__ = ["plot_tracking", "plot_comparison", "animate_run", "plot_triangle_comparison", "plot_assembly", "animate_assembly",
+           "plot_identification", "plot_innovation_autocovariance"]
 
 _COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 
@@ -304,3 +305,60 @@ def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArr
     anim.save(str(out), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return len(frames)
+
+
+def plot_identification(result: dict, out: str | Path) -> None:
+    """Thesis figures 4.4 and 5.4: the parameters identified at each iteration, with the
+    thesis's values (dotted) and, for the idealised actuator, the plant's true ones (dashed)."""
+    plt = _plt()
+    names = list(result["final"])
+    fig, axes = plt.subplots(len(names), 2, figsize=(9, 2.8 * len(names)), dpi=110, squeeze=False)
+    its = [h["iteration"] for h in result["history"]]
+    for r, name in enumerate(names):
+        for c, key in enumerate(("d", "g")):
+            ax = axes[r, c]
+            first = result["history"][0]["used"][name][key]
+            vals = [first] + [h["identified"][name][key] for h in result["history"]]
+            ax.plot([0] + its, vals, "o-", color=_COLORS[r], lw=1.2, label="estimate (0: first guess)")
+            ax.axhline(result["thesis"][name][key], color="0.4", ls=":", lw=1, label="thesis")
+            ax.axhline(result["final"][name][key], color=_COLORS[r], ls="-", lw=0.8, alpha=0.6,
+                       label="final (mean of iterations 2-)")
+            if "plant" in result:
+                ax.axhline(result["plant"][name][key], color="k", ls="--", lw=1, label="plant (known)")
+            units = {"sphere-amplitude": "m/s^2 per Pa", "sphere-gradient": "m/s^2 per Pa^2/m"}
+            unit = "(1/s)" if key == "d" else f"({units[result['model']]})" if result["model"] in units else ""
+            label = key if name == "axis" else f"{key} {name}"
+            ax.set_ylabel(f"{label} {unit}".strip())
+            ax.set_xlabel("iteration")
+            ax.grid(alpha=0.3)
+            ax.set_xticks([0] + its)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"iterative identification, {result['model']} ({result['actuator']} actuator)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def plot_innovation_autocovariance(curves: dict[str, dict[str, np.ndarray]], out: str | Path, title: str = "") -> None:
+    """Thesis figures 4.5 and 5.5: the normalised autocovariance of the innovation sequence
+    against the lag for the chosen process noise and its neighbours, one panel per subsystem.
+    ``curves``: subsystem -> {label: autocovariance over lags 0..L}."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(curves), figsize=(5.2 * len(curves), 3.4), dpi=110, squeeze=False)
+    for ax, (name, lines) in zip(axes[0], curves.items()):
+        for m, (label, c) in enumerate(lines.items()):
+            lags = np.arange(len(c))
+            ax.plot(lags, c, "o-", ms=3, lw=1, color=_COLORS[m], label=label)
+        n = max(len(c) for c in lines.values())
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlim(-0.5, n - 0.5)
+        ax.set_xlabel("lag (periods)")
+        ax.set_ylabel("normalised autocovariance")
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)

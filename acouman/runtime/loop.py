@@ -88,6 +88,9 @@ class SphereLoop:
         vref = self.reference.velocity(t)
         aref = self.reference.acceleration(t)
         targets = self.controller.step(measured, ref, vref, aref)
+        command = getattr(self.edges, "command", None)
+        if command is not None:  # simulated edges with an idealised actuator take the input itself
+            command(targets.u)
         if targets.mode == "amplitude":
             vals = np.minimum(targets.amplitudes, AMPLITUDE_CAP)  # the cap holds whatever happens upstream
             out = self.shaper.solve("amplitude", targets.points, vals)

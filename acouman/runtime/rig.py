@@ -173,6 +173,9 @@ class EmulatedRig:
         du = np.concatenate([o[1] for o in out])[: self.plant.array.n]
         return ph, du
 
+    def command(self, u: np.ndarray) -> None:
+        self.plant.command(u)
+
     def advance(self, period: float) -> None:
         ph, du = self._driven()
         self.plant.step_driven(degrees_to_phases(ph), du, period)
@@ -247,6 +250,9 @@ class ProcessEmulatedRig:
         else:
             self.failed_periods += 1
         return rep.ok
+
+    def command(self, u: np.ndarray) -> None:
+        self.plant.command(u)
 
     def advance(self, period: float) -> None:
         self.plant.step_driven(self.applied, self.duties, period)

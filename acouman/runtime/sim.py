@@ -64,6 +64,15 @@ class PlantConfig:
         Integration steps per control period (contacts are resolved at each).
     z : float
         Height of the water surface above the array, m.
+    actuator : {"field", "model"}
+        ``field`` (default): the ball feels the footprint-mean force of the field the phases
+        make. ``model``: an idealised actuator for validating identification and controller
+        design: the ball accelerates by exactly ``model_gain`` times the input the controller
+        commanded (the run mode's model, 4.5 or 4.7, with ``drag`` as d); the field is still
+        solved and logged, and outputs switched off still exert nothing.
+    model_gain : float, optional
+        g of the ``model`` actuator, in the mode's input units; default the thesis's g of the
+        run's mode.
     """
 
     radius: float = 0.005
@@ -74,8 +83,14 @@ class PlantConfig:
     pool_half_width: float = 0.060
     substeps: int = 8
     z: float = DEFAULT_OBJECT_PLANE_Z
+    actuator: str = "field"
+    model_gain: float | None = None
 
     def __post_init__(self) -> None:
+        if self.actuator not in ("field", "model"):
+            raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
+        if self.model_gain is not None and not (np.isfinite(self.model_gain) and self.model_gain != 0):
+            raise ConfigError("model_gain must be finite and non-zero")
         if not 0 < self.radius < 0.05:
             raise ConfigError(f"ball radius must be in (0, 50 mm), got {self.radius}")
         if self.drag <= 0:
@@ -163,7 +178,10 @@ class SpherePlant:
         self.v = np.zeros_like(self.p)
         self.n = self.p.shape[0]
         self.footprint = cfg.footprint
-        self.gain = cfg.force_gain if cfg.force_gain is not None else calibrate_force_gain(
+        self.commanded = np.zeros((self.n, 2))
+        if cfg.actuator == "model" and cfg.model_gain is None:
+            raise ConfigError("the model actuator needs model_gain (the run sets the mode's g)")
+        self.gain = cfg.force_gain if cfg.force_gain is not None or cfg.actuator == "model" else calibrate_force_gain(
             array, self.footprint, cfg.z, cfg.rim_points)
         self._resolve_contacts()
 
@@ -172,7 +190,13 @@ class SpherePlant:
         d.update({"footprint_radius": self.footprint, "force_gain": self.gain, "n_balls": self.n})
         return d
 
+    def command(self, u: np.ndarray) -> None:
+        """The input the controller commanded this period (n, 2); only the ``model`` actuator uses it."""
+        self.commanded = np.nan_to_num(np.asarray(u, float).reshape(self.n, 2))
+
     def acceleration(self, phases: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        if self.config.actuator == "model":
+            return self.config.model_gain * self.commanded
         G = footprint_gradient(self.array, phases, positions, self.footprint, self.config.z, self.config.rim_points)
         return -self.gain * G
 
@@ -300,6 +324,11 @@ class TrianglePlantConfig:
     the boundary (divergence and Green's theorems) with ``edge_points`` Gauss points per edge.
     ``k_t`` and ``k_r`` default to values calibrated so that high-pressure points of the
     lookup table act as the thesis's identified models (5.36) say on average.
+
+    ``actuator = "model"`` replaces the field by an idealised actuator (for validating
+    identification and controller design): the accelerations are exactly ``g_t`` and ``g_r``
+    (``model_gains``, default the thesis's 5.36) times the force and torque inputs the
+    controller commanded, with ``drag`` and ``rotational_drag`` as d_t and d_r.
     """
 
     base: float = 0.030
@@ -313,8 +342,15 @@ class TrianglePlantConfig:
     substeps: int = 4
     z: float = DEFAULT_OBJECT_PLANE_Z
     contact: ContactConfig | None = field(default_factory=ContactConfig)
+    actuator: str = "field"
+    model_gains: tuple[float, float] = (5.99e-6, 0.0243)
 
     def __post_init__(self) -> None:
+        if self.actuator not in ("field", "model"):
+            raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
+        self.model_gains = tuple(float(g) for g in self.model_gains)
+        if len(self.model_gains) != 2 or not all(np.isfinite(g) and g != 0 for g in self.model_gains):
+            raise ConfigError("model_gains must be two finite, non-zero gains (translation, rotation)")
         if isinstance(self.contact, dict):
             self.contact = ContactConfig(**self.contact)
         if self.drag <= 0 or self.rotational_drag <= 0:
@@ -369,7 +405,9 @@ class TrianglePlant:
         self.q = np.array(poses, float).reshape(-1, 3)
         self.v = np.zeros_like(self.q)
         self.n = self.q.shape[0]
-        if cfg.force_gain is None or cfg.torque_gain is None:
+        self.commanded = np.zeros((self.n, 3))
+        kt = kr = 0.0
+        if cfg.actuator == "field" and (cfg.force_gain is None or cfg.torque_gain is None):
             kt, kr = calibrate_triangle_gains(array, self.tri, cfg.z, cfg.edge_points)
         self.kt = cfg.force_gain if cfg.force_gain is not None else kt
         self.kr = cfg.torque_gain if cfg.torque_gain is not None else kr
@@ -381,7 +419,14 @@ class TrianglePlant:
         d.update({"force_gain": self.kt, "torque_gain": self.kr, "n_objects": self.n})
         return d
 
+    def command(self, u: np.ndarray) -> None:
+        """The inputs the controller commanded this period (n, 3); only the ``model`` actuator uses them."""
+        self.commanded = np.nan_to_num(np.asarray(u, float).reshape(self.n, 3))
+
     def acceleration(self, phases: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        if self.config.actuator == "model":
+            gt, gr = self.config.model_gains
+            return self.commanded * np.array([gt, gt, gr])
         grad, curl = triangle_wrench(self.array, phases, poses, self.tri, self.config.z, self.config.edge_points)
         return np.column_stack([-self.kt * grad, -self.kr * curl])
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable
@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import AMPLITUDE_CAP, TransducerArray
-from ..control.models import CONTROL_PERIOD, SPHERE_AMPLITUDE, SPHERE_GRADIENT
+from ..control.models import CONTROL_PERIOD, SPHERE_AMPLITUDE, SPHERE_GRADIENT, SPHERE_PARAMETERS
 from ..control.spheres import SphereController, SphereControllerConfig
 from ..control.trajectories import Trajectory, double_link, hold, infinity, switching
 from ..errors import ConfigError
@@ -44,6 +44,9 @@ class SimulatedRig:
         self.duties = np.asarray(duties).copy()
         self.switched_off = False
         return True
+
+    def command(self, u: np.ndarray) -> None:
+        self.plant.command(u)
 
     def advance(self, period: float) -> None:
         self.plant.step_driven(self.applied, self.duties, period)
@@ -163,7 +166,8 @@ def load_run_config(path: str | Path | None, **overrides: Any) -> SphereRunConfi
     plant = _dataclass_from(PlantConfig, data.get("plant", {}), "[plant]")
     camera = _dataclass_from(CameraConfig, data.get("camera", {}), "[camera]")
     controller = dict(data.get("controller", {}))
-    allowed = {"R", "V", "delay", "offset", "repulsion", "lost_after", "feedforward", "disturbance", "d", "g"}
+    allowed = {"R", "V", "delay", "offset", "repulsion", "lost_after", "feedforward", "disturbance", "d", "g",
+               "parameters"}
     bad = sorted(set(controller) - allowed)
     if bad:
         raise ConfigError(f"[controller]: unknown key(s) {', '.join(bad)}; known: {', '.join(sorted(allowed))}")
@@ -182,7 +186,10 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
     array = array or TransducerArray.acouman16()
     rng = np.random.default_rng(cfg.seed)
     traj = make_trajectory(cfg.trajectory, cfg.objects, cfg.period)
-    plant = SpherePlant(array, start_positions(traj, rng), cfg.plant)
+    plant_cfg = cfg.plant
+    if plant_cfg.actuator == "model" and plant_cfg.model_gain is None:
+        plant_cfg = replace(plant_cfg, model_gain=(SPHERE_AMPLITUDE if cfg.mode == "amplitude" else SPHERE_GRADIENT).g)
+    plant = SpherePlant(array, start_positions(traj, rng), plant_cfg)
     if cfg.camera_kind == "render":
         from .vision import RenderedCamera
 
@@ -190,8 +197,12 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
     else:
         camera = SimulatedCamera(cfg.objects, cfg.camera, rng)
     ctrl = dict(cfg.controller)
-    base = SPHERE_AMPLITUDE if cfg.mode == "amplitude" else SPHERE_GRADIENT
-    if "d" in ctrl or "g" in ctrl:  # identified parameters of the rig replace the thesis's
+    params = ctrl.pop("parameters", "thesis")
+    if params not in SPHERE_PARAMETERS:
+        raise ConfigError(f"[controller] parameters must be one of {', '.join(SPHERE_PARAMETERS)}, got {params!r}")
+    base = SPHERE_PARAMETERS[params][0 if cfg.mode == "amplitude" else 1]
+    ctrl["model"] = base
+    if "d" in ctrl or "g" in ctrl:  # identified parameters of the rig replace the set's
         ctrl["model"] = base.with_params(ctrl.pop("d", None), ctrl.pop("g", None))
     ctrl_cfg = SphereControllerConfig(mode=cfg.mode, **ctrl)
     controller = SphereController(cfg.objects, ctrl_cfg)
@@ -281,14 +292,19 @@ def summarise(log_path: str | Path, array: TransducerArray | None = None, settle
 
 
 def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
-    """``runs/<timestamp>-<kind>/``, made unique."""
+    """``runs/<timestamp>-<kind>/``, created here so that runs started in the same second
+    (in parallel) never share a folder."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     base = Path(root) / f"{stamp}-{kind}"
+    base.parent.mkdir(parents=True, exist_ok=True)
     p, i = base, 1
-    while p.exists():
-        p = Path(f"{base}-{i}")
-        i += 1
-    return p
+    while True:
+        try:
+            p.mkdir()
+            return p
+        except FileExistsError:
+            p = Path(f"{base}-{i}")
+            i += 1
 
 
 @dataclass
@@ -305,14 +321,23 @@ class TriangleRunConfig:
     seed: int = 0
     backend: str = "auto"
     qr_scale: float = 1.0
+    actuator: str = "field"
+    translation: tuple[float, float] | None = None  # (d_t, g_t) for the controller instead of (5.36)
+    rotation: tuple[float, float] | None = None  # (d_r, g_r)
 
     def __post_init__(self) -> None:
+        if self.actuator not in ("field", "model"):
+            raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
+        for name in ("translation", "rotation"):
+            v = getattr(self, name)
+            if v is not None and not (len(v) == 2 and v[0] > 0 and np.isfinite(v[1]) and v[1] != 0):
+                raise ConfigError(f"{name} must be (d > 0, g != 0), got {v!r}")
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if not 1 <= self.objects <= 4:
             raise ConfigError("objects must be between 1 and 4")
-        if self.trajectory not in ("orbit", "hold"):
-            raise ConfigError(f"unknown trajectory {self.trajectory!r}; use orbit or hold")
+        if self.trajectory not in ("orbit", "hold", "steps"):
+            raise ConfigError(f"unknown trajectory {self.trajectory!r}; use orbit, hold or steps")
         if not self.duration > 0:
             raise ConfigError("duration must be positive")
 
@@ -322,10 +347,17 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     """Run the triangle loop on the simulated rig; write ``log.npz``; return the summary."""
     from threadpoolctl import threadpool_limits
 
-    from ..control.planar import TriangleController, TriangleControllerConfig, orbit
+    from ..control.planar import (
+        TRIANGLE_ROTATION,
+        TRIANGLE_TRANSLATION,
+        TriangleController,
+        TriangleControllerConfig,
+        orbit,
+        steps,
+    )
     from ..control.trajectories import Trajectory
     from ..phases import duties as duty_values
-    from .sim import TriangleCamera, TrianglePlant
+    from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
 
     array = array or TransducerArray.acouman16()
     rng = np.random.default_rng(cfg.seed)
@@ -334,14 +366,21 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     if cfg.trajectory == "orbit":
         traj = orbit(n, cfg.radius if n == 1 else min(cfg.radius, 0.012), cfg.orbit_period, cfg.rotation_period,
                      centres)
+    elif cfg.trajectory == "steps":
+        traj = steps(n, centres, seed=cfg.seed, duration=cfg.duration)
     else:
         poses = np.column_stack([centres, np.zeros(n)])
         traj = Trajectory("hold", n, lambda t: poses.copy(), {"poses": poses.tolist()})
     q0 = traj(0.0) + np.column_stack([rng.uniform(-0.002, 0.002, (n, 2)), rng.uniform(-0.05, 0.05, n)])
-    plant = TrianglePlant(array, q0)
+    plant = TrianglePlant(array, q0, TrianglePlantConfig(actuator=cfg.actuator))
     camera = TriangleCamera(n, rng=rng)
+    models = {}
+    if cfg.translation is not None:
+        models["translation"] = TRIANGLE_TRANSLATION.with_params(*map(float, cfg.translation))
+    if cfg.rotation is not None:
+        models["rotation"] = TRIANGLE_ROTATION.with_params(*map(float, cfg.rotation))
     ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
-                                                                 qr_scale=cfg.qr_scale), trajectory=traj)
+                                                                 qr_scale=cfg.qr_scale, **models), trajectory=traj)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -362,6 +401,7 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
                 objs, pts, amps, u = ctrl.step(meas, t)
                 res, phases, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n)
                 compute.append(time.perf_counter() - t0)
+                plant.command(u)
                 log.record(t=t, phases=phases, points=points, amplitudes=amp_log,
                            reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
                            u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"])
