@@ -316,6 +316,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
     planner = {k: getattr(args, k) for k in ("cv", "ca", "cr") if getattr(args, k) is not None}
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
+                            generators=args.generators,
                             backend=args.backend, qr_scale=args.qr_scale, planner=PlannerConfig(**planner),
                             assign=args.assign)
     out = Path(args.out) if args.out else default_run_dir(f"assembly-{formation.name}")
@@ -358,7 +359,8 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
     from .runtime.simulate import TriangleRunConfig, default_run_dir, simulate_triangles
 
     cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
-                            duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale)
+                            duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale,
+                            generators=args.generators)
     out = Path(args.out) if args.out else default_run_dir(f"triangles-{cfg.controller}")
     bar = None
     if not args.json:
@@ -376,7 +378,8 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
 
         other = "lqr" if cfg.controller == "mpc" else "mpc"
         cfg2 = TriangleRunConfig(controller=other, objects=args.objects, trajectory=args.trajectory,
-                                 duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale)
+                                 duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale,
+                                 generators=args.generators)
         s2 = simulate_triangles(cfg2, out / other)
         plot_triangle_comparison({"LQR": (out if cfg.controller == "lqr" else out / "lqr") / "log.npz",
                                   "MPC": (out if cfg.controller == "mpc" else out / "mpc") / "log.npz"},
@@ -782,9 +785,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE.toml", help="[run], [plant], [camera], [controller] settings")
     p.add_argument("--backend", default=None, choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-spheres-<mode>/)")
-    p.add_argument("--generators", default=None, choices=["direct", "emulated"],
-                   help="direct (default: the plant takes the phases as sent) or emulated (through four "
-                        "emulated boards on pseudo-terminals in their own process)")
+    p.add_argument("--generators", default=None, choices=["emulated", "direct"],
+                   help="emulated (default: through four emulated boards on pseudo-terminals in their own "
+                        "process) or direct (the plant takes the phases as sent; faster)")
     p.add_argument("--generator-ports", dest="generator_ports", metavar="P1,P2,P3,P4",
                    help="also drive these serial ports (boards in standalone mode); logs generator_ok")
     p.add_argument("--camera", default=None, choices=["model", "render"],
@@ -806,6 +809,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
+    p.add_argument("--generators", default="emulated", choices=["emulated", "direct"],
+                   help="emulated (default: through four emulated boards on pseudo-terminals) or direct "
+                   "(the plant takes the phases as sent; faster)")
     p.add_argument("--out", help="run folder (default runs/<timestamp>-triangles-<controller>/)")
     p.add_argument("--plot", action="store_true", help="also run the other controller and write figure 5.6")
     p.add_argument("--json", action="store_true")
@@ -826,6 +832,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--assign", default="nearest", choices=["nearest", "file"],
                    help="which triangle takes which goal (default: the nearest assignment)")
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
+    p.add_argument("--generators", default="emulated", choices=["emulated", "direct"],
+                   help="emulated (default: through four emulated boards on pseudo-terminals) or direct "
+                   "(the plant takes the phases as sent; faster)")
     p.add_argument("--out", help="run folder (default runs/<timestamp>-assembly-<formation>/)")
     p.add_argument("--plot", action="store_true", help="write figure 6.2 (assembly.png) and an animation")
     p.add_argument("--json", action="store_true", help="print one JSON object")

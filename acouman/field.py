@@ -194,6 +194,7 @@ def propagators(
     order: int = 0,
     model: DirectivityModel = "exact",
     table_size: int = 32,
+    phase_precision: str = "double",
 ) -> Propagators:
     """Propagators ``M_i(x_k)`` and, up to ``order``, their spatial derivatives.
 
@@ -209,6 +210,11 @@ def propagators(
         Directivity from Bessel functions, or from the interpolated table of the thesis.
     table_size : int
         Samples of the table when ``model="table"``.
+    phase_precision : {"double", "single"}
+        ``single`` reduces ``k d`` to [-pi, pi] in double precision and takes its cosine and
+        sine in single precision (vectorised, about 15 times faster here): a relative error
+        of about 2e-7 in the propagators. For simulation, where that is far below the
+        physics' own uncertainty; field shaping uses ``double``.
 
     Returns
     -------
@@ -239,7 +245,13 @@ def propagators(
     live = (c > 0.0) & array.enabled[None, :]
     inv_d = np.where(live, 1.0 / d, 0.0)
     kd = k * d
-    g = (np.cos(kd) + 1j * np.sin(kd)) * inv_d  # exp(j k d) / d, zero where not live
+    if phase_precision == "single":
+        red = (kd - (2 * np.pi) * np.rint(kd * (0.5 / np.pi))).astype(np.float32)
+        g = (np.cos(red) + 1j * np.sin(red)) * inv_d
+    elif phase_precision == "double":
+        g = (np.cos(kd) + 1j * np.sin(kd)) * inv_d  # exp(j k d) / d, zero where not live
+    else:
+        raise InputError(f"phase_precision must be 'double' or 'single', got {phase_precision!r}")
     P0 = const.P0
     pg = P0 * g
     m = pg * D

@@ -149,3 +149,18 @@ def test_cli_rig_map_against_the_emulator(tmp_path, capsys):
     finally:
         p.terminate()
         p.communicate(timeout=20)
+
+
+def test_emulated_generators_are_the_default_and_change_nothing(tmp_path):
+    """Every simulated run crosses the emulated boards by default; the plant feels what they
+    acknowledged, which is what was sent: the run is the same as without the serial path."""
+    from acouman.runtime.simulate import TriangleRunConfig, load_run_config, simulate_triangles
+
+    assert load_run_config(None).generators == "emulated" and TriangleRunConfig().generators == "emulated"
+    runs = {}
+    for g in ("emulated", "direct"):
+        s = simulate_triangles(TriangleRunConfig(controller="lqr", duration=3.0, generators=g), tmp_path / g)
+        runs[g], _ = load_log(s["log"])
+    assert runs["emulated"]["generator_ok"].all() and bool(runs["emulated"]["outputs_off_at_exit"])
+    assert np.array_equal(runs["emulated"]["true"], runs["direct"]["true"])
+    assert np.array_equal(runs["emulated"]["phases"], runs["direct"]["phases"])

@@ -49,8 +49,11 @@ class AssemblyRunConfig:
     assign: str = "nearest"
     rotation_cost: float = 0.03
     contact: ContactConfig = field(default_factory=ContactConfig)
+    generators: str = "emulated"
 
     def __post_init__(self) -> None:
+        if self.generators not in ("emulated", "direct"):
+            raise ConfigError(f"generators must be emulated or direct, got {self.generators!r}")
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if not self.duration > 0:
@@ -98,7 +101,9 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     from threadpoolctl import threadpool_limits
 
     from ..control.planar import TriangleController, TriangleControllerConfig
-    from .simulate import shape_foci
+    from ..phases import degrees_to_phases
+    from ..phases import duties as duty_values
+    from .simulate import shape_foci, simulated_edges
     from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
 
     array = array or TransducerArray.acouman16()
@@ -129,24 +134,28 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     k = 0
     z = plant.config.z
     together = 0
+    duties = duty_values(array.enabled)
+    off = np.zeros_like(duties)
+    rig = simulated_edges(cfg.generators, plant, camera)
     try:
         with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
             for k in range(periods):
                 t = k * CONTROL_PERIOD
                 t0 = time.perf_counter()
-                meas = camera.observe(plant.q)
+                meas = rig.measure()
                 est = ctrl.update(meas)
                 ref = sup.plan(t, est)
                 objs, pts, amps, u = ctrl.control(t)
-                res, phases, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n)
+                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n)
                 compute.append(time.perf_counter() - t0)
+                acked = rig.apply(deg, duties if res["ok"] or shaper.has_solution else off)
                 slot = sup.slot if sup.slot is not None else np.full(n, -1)
-                log.record(t=t, phases=phases, points=points, amplitudes=amp_log, reference=ref,
+                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log, reference=ref,
                            measured=meas, true=plant.q.copy(), estimate=est, goal=sup.goals_of_objects(),
                            slot=slot.copy(), stage=sup.stage_of_objects(), overlap=_max_overlap(f, plant.q),
                            bonds=len(plant.contacts.bonds) if plant.contacts else 0,
-                           compute_s=compute[-1], solve_ok=res["ok"])
-                plant.step(phases if res["ok"] or shaper.has_solution else None)
+                           compute_s=compute[-1], solve_ok=res["ok"], generator_ok=acked)
+                rig.advance(CONTROL_PERIOD)
                 if progress is not None:
                     progress(1)
                 if cfg.stop_when_assembled is not None:
@@ -155,9 +164,12 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
                     if together * CONTROL_PERIOD >= cfg.stop_when_assembled:
                         break
     finally:
-        log.static["outputs_off_at_exit"] = np.array(True)
-        log.flush(complete=k + 1 >= periods or (cfg.stop_when_assembled is not None
-                                                and together * CONTROL_PERIOD >= cfg.stop_when_assembled))
+        try:
+            rig.off()
+            log.static["outputs_off_at_exit"] = np.array(True)
+        finally:
+            log.flush(complete=k + 1 >= periods or (cfg.stop_when_assembled is not None
+                                                    and together * CONTROL_PERIOD >= cfg.stop_when_assembled))
     wall = time.perf_counter() - t_wall
     summary = summarise_assembly(out / "log.npz", cfg.position_tolerance, cfg.orientation_tolerance)
     c = np.array(compute) * 1e3

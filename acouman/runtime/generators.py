@@ -75,10 +75,14 @@ class BoardMap:
         return cls(board, channel)
 
     def split(self, values: np.ndarray, boards: int, fill: int) -> list[list[int]]:
-        out = [[fill] * P.CHANNELS for _ in range(boards)]
-        for v, b, c in zip(np.asarray(values).tolist(), self.board.tolist(), self.channel.tolist()):
-            out[b][c] = int(v)
-        return out
+        """Per board, the 64 channel values of transducers 0..len(values)-1 (``fill`` on the
+        channels no value maps to)."""
+        v = np.asarray(values).astype(np.int64).reshape(-1)
+        if v.size > self.board.size:
+            raise ConfigError(f"{v.size} values for a map of {self.board.size} transducers")
+        out = np.full((boards, P.CHANNELS), fill, dtype=np.int64)
+        out[self.board[:v.size], self.channel[:v.size]] = v
+        return out.tolist()
 
 
 @dataclass

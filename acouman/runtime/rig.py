@@ -159,7 +159,7 @@ class EmulatedRig:
         self.failed_periods = 0
 
     def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.p)
+        return self.camera.observe(self.plant.pose)
 
     def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
         rep = self.bus.send(phases_deg, duties)
@@ -181,7 +181,7 @@ class EmulatedRig:
         self.plant.step_driven(degrees_to_phases(ph), du, period)
 
     def truth(self) -> np.ndarray:
-        return self.plant.p.copy()
+        return self.plant.pose.copy()
 
     def off(self) -> None:
         try:
@@ -240,7 +240,7 @@ class ProcessEmulatedRig:
         self.final_outputs_off = False
 
     def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.p)
+        return self.camera.observe(self.plant.pose)
 
     def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
         rep = self.bus.send(phases_deg, duties)
@@ -258,7 +258,7 @@ class ProcessEmulatedRig:
         self.plant.step_driven(self.applied, self.duties, period)
 
     def truth(self) -> np.ndarray:
-        return self.plant.p.copy()
+        return self.plant.pose.copy()
 
     def off(self) -> None:
         try:

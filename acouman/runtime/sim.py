@@ -121,7 +121,8 @@ def footprint_gradient(array: TransducerArray, phases: np.ndarray, positions: np
     nrm = _rim(rim_points)
     pts = (pos[:, None, :] + radius * nrm[None, :, :]).reshape(-1, 2)
     pts3 = np.column_stack([pts, np.full(pts.shape[0], z)])
-    p = propagators(array, pts3).m @ np.exp(1j * np.asarray(phases, float))
+    # single-precision phase factors: 2e-7 relative in P, far below the footprint quadrature's 2e-6
+    p = propagators(array, pts3, phase_precision="single").m @ np.exp(1j * np.asarray(phases, float))
     f = (p.real**2 + p.imag**2).reshape(pos.shape[0], rim_points)
     return (2.0 / radius) * np.einsum("nq,qk->nk", f, nrm) / rim_points
 
@@ -190,6 +191,11 @@ class SpherePlant:
         d.update({"footprint_radius": self.footprint, "force_gain": self.gain, "n_balls": self.n})
         return d
 
+    @property
+    def pose(self) -> np.ndarray:
+        """What the camera sees: the balls' positions (n, 2), m."""
+        return self.p
+
     def command(self, u: np.ndarray) -> None:
         """The input the controller commanded this period (n, 2); only the ``model`` actuator uses it."""
         self.commanded = np.nan_to_num(np.asarray(u, float).reshape(self.n, 2))
@@ -203,15 +209,18 @@ class SpherePlant:
     def step(self, phases: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
         """Advance ``Ts`` with the field of ``phases`` (rad, as applied) held constant.
 
-        The field force is evaluated at the start and at the predicted midpoint of the period
-        (second order); drag is integrated exactly; contacts are resolved at every substep.
+        The field force is evaluated once, at the midpoint of the period predicted from the
+        drift under drag (second order: the field's own contribution to the midpoint,
+        ``a Ts^2 / 8``, is at most about 20 um, against a field that varies over millimetres);
+        drag is integrated exactly; contacts are resolved at every substep.
         """
         cfg = self.config
         d = cfg.drag
-        a0 = self.acceleration(phases, self.p)
         e = math.exp(-d * Ts / 2)
-        mid = self.p + self.v * (1 - e) / d + a0 * (Ts / 2 - (1 - e) / d) / d
+        mid = self.p + self.v * (1 - e) / d
         a = self.acceleration(phases, mid)
+        if self._advance_clear(a, Ts):
+            return
         h = Ts / cfg.substeps
         eh = math.exp(-d * h)
         for _ in range(cfg.substeps):
@@ -220,6 +229,29 @@ class SpherePlant:
             self.v = self.v * eh + a * (1 - eh) / d
             self.p = self.p + dp
             self._resolve_contacts()
+
+    def _advance_clear(self, a: np.ndarray, Ts: float, margin: float = 0.002) -> bool:
+        """Advance ``Ts`` in one exact step when no ball can touch another or a wall during
+        it (start and end at least ``margin`` clear of contact; a ball moves well under a
+        millimetre per period), which gives the same motion as the substeps; False, with
+        nothing changed, otherwise."""
+        cfg = self.config
+        d = cfg.drag
+        e = math.exp(-d * Ts)
+        v1 = self.v * e + a * (1 - e) / d
+        p1 = self.p + self.v * (1 - e) / d + a * (Ts - (1 - e) / d) / d
+        lim = cfg.pool_half_width - cfg.radius - margin
+        if np.abs(self.p).max() > lim or np.abs(p1).max() > lim:
+            return False
+        if self.n > 1:
+            gap = (2 * cfg.radius + margin) ** 2
+            for q in (self.p, p1):
+                diff = q[:, None, :] - q[None, :, :]
+                d2 = (diff**2).sum(-1)[np.triu_indices(self.n, 1)]
+                if d2.min() < gap:
+                    return False
+        self.p, self.v = p1, v1
+        return True
 
     def step_driven(self, phases: np.ndarray, duties: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
         """Advance ``Ts`` under what the generators drive: channels with duty 0 do not radiate;
@@ -419,6 +451,26 @@ class TrianglePlant:
         d.update({"force_gain": self.kt, "torque_gain": self.kr, "n_objects": self.n})
         return d
 
+    @property
+    def pose(self) -> np.ndarray:
+        """What the camera sees: the poses ``[x, y, theta]`` (n, 3)."""
+        return self.q
+
+    def step_driven(self, phases: np.ndarray, duties: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
+        """Advance ``Ts`` under what the generators drive: channels with duty 0 do not radiate;
+        with every channel off only drag and contacts act."""
+        on = np.asarray(duties) > 0
+        if not on.any():
+            self.step(None, Ts)
+            return
+        arr = self.array
+        if not on.all():
+            self.array = arr.with_enabled(arr.enabled & on)
+        try:
+            self.step(phases, Ts)
+        finally:
+            self.array = arr
+
     def command(self, u: np.ndarray) -> None:
         """The inputs the controller commanded this period (n, 3); only the ``model`` actuator uses them."""
         self.commanded = np.nan_to_num(np.asarray(u, float).reshape(self.n, 3))
@@ -435,11 +487,9 @@ class TrianglePlant:
         d = np.array([cfg.drag, cfg.drag, cfg.rotational_drag])
         if phases is None:
             a = np.zeros_like(self.q)
-        else:
-            a0 = self.acceleration(phases, self.q)
+        else:  # once, at the midpoint of the drift under drag (as for the balls)
             e = np.exp(-d * Ts / 2)
-            mid = self.q + self.v * (1 - e) / d + a0 * (Ts / 2 - (1 - e) / d) / d
-            a = self.acceleration(phases, mid)
+            a = self.acceleration(phases, self.q + self.v * (1 - e) / d)
         L = cfg.pool_half_width
         if self.contacts is not None and self.n > 1:
             self.contacts.update_bonds(self.q)

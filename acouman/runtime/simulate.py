@@ -37,7 +37,7 @@ class SimulatedRig:
         self.switched_off = False
 
     def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.p)
+        return self.camera.observe(self.plant.pose)
 
     def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
         self.applied = np.radians(np.asarray(phases_deg, float))
@@ -52,7 +52,7 @@ class SimulatedRig:
         self.plant.step_driven(self.applied, self.duties, period)
 
     def truth(self) -> np.ndarray:
-        return self.plant.p.copy()
+        return self.plant.pose.copy()
 
     def off(self) -> None:
         self.duties = np.zeros_like(self.duties)
@@ -87,6 +87,27 @@ class PortsRig(SimulatedRig):
             self.bus.close()
 
 
+GENERATOR_KINDS = ("emulated", "direct", "ports")
+
+
+def simulated_edges(kind: str, plant, camera, ports: list[str] | None = None):
+    """The edges of a simulated run: ``emulated`` (the default: the phases cross real
+    pseudo-terminal serial ports to four emulated boards in their own process, and the plant
+    feels what they acknowledged), ``direct`` (the plant takes the phases as sent, no serial
+    path: faster), or ``ports`` (also drive external ports, boards in standalone mode)."""
+    if kind == "direct":
+        return SimulatedRig(plant, camera)
+    if kind == "emulated":
+        from .rig import ProcessEmulatedRig
+
+        return ProcessEmulatedRig(plant, camera)
+    if kind == "ports":
+        if not ports:
+            raise ConfigError("generators = ports needs generator_ports")
+        return PortsRig(plant, camera, list(ports))
+    raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}, got {kind!r}")
+
+
 def make_trajectory(name: str, n: int, period: float | None = None) -> Trajectory:  # noqa: D401
     """A named reference: ``infinity`` (T default 20 s), ``double-link`` (T1 default 60 s),
     ``hold``, or ``switch`` (Infinity, then Double link after half... see figure 4.7d)."""
@@ -114,7 +135,7 @@ class SphereRunConfig:
     seed: int = 0
     backend: str = "auto"
     criterion: str | None = None
-    generators: str = "direct"
+    generators: str = "emulated"
     generator_ports: list[str] | None = None
     camera_kind: str = "model"
     plant: PlantConfig = field(default_factory=PlantConfig)
@@ -132,8 +153,8 @@ class SphereRunConfig:
             raise ConfigError("period must be positive")
         if self.camera_kind not in ("model", "render"):
             raise ConfigError("camera must be model (delay and noise) or render (frames through the detector)")
-        if self.generators not in ("direct", "emulated", "ports"):
-            raise ConfigError("generators must be direct, emulated or ports")
+        if self.generators not in GENERATOR_KINDS:
+            raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}")
         if self.generators == "ports" and not self.generator_ports:
             raise ConfigError("generators = ports needs generator_ports")
 
@@ -218,14 +239,7 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
               "trajectory": {"name": traj.name, **traj.params}, "array": array.describe(),
               "criteria": criteria, "period": CONTROL_PERIOD}
     log = RunLog(out / "log.npz", {"transducers": array.positions}, config)
-    if cfg.generators == "direct":
-        rig = SimulatedRig(plant, camera)
-    elif cfg.generators == "emulated":
-        from .rig import ProcessEmulatedRig
-
-        rig = ProcessEmulatedRig(plant, camera)
-    else:
-        rig = PortsRig(plant, camera, cfg.generator_ports)
+    rig = simulated_edges(cfg.generators, plant, camera, cfg.generator_ports)
     loop = SphereLoop(controller, shaper, traj, rig, log, CONTROL_PERIOD)
     periods = int(round(cfg.duration / CONTROL_PERIOD))
     t0 = time.perf_counter()
@@ -322,12 +336,15 @@ class TriangleRunConfig:
     backend: str = "auto"
     qr_scale: float = 1.0
     actuator: str = "field"
+    generators: str = "emulated"
     translation: tuple[float, float] | None = None  # (d_t, g_t) for the controller instead of (5.36)
     rotation: tuple[float, float] | None = None  # (d_r, g_r)
 
     def __post_init__(self) -> None:
         if self.actuator not in ("field", "model"):
             raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
+        if self.generators not in ("emulated", "direct"):
+            raise ConfigError(f"generators must be emulated or direct, got {self.generators!r}")
         for name in ("translation", "rotation"):
             v = getattr(self, name)
             if v is not None and not (len(v) == 2 and v[0] > 0 and np.isfinite(v[1]) and v[1] != 0):
@@ -356,6 +373,7 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
         steps,
     )
     from ..control.trajectories import Trajectory
+    from ..phases import degrees_to_phases
     from ..phases import duties as duty_values
     from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
 
@@ -388,31 +406,38 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
               "trajectory": {"name": traj.name, **traj.params}, "array": array.describe(), "period": CONTROL_PERIOD}
     log = RunLog(out / "log.npz", {"transducers": array.positions}, config)
     duties = duty_values(array.enabled)
+    off = np.zeros_like(duties)
     periods = int(round(cfg.duration / CONTROL_PERIOD))
     compute = []
     t_wall = time.perf_counter()
     k = 0
+    rig = simulated_edges(cfg.generators, plant, camera)
     try:
         with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
             for k in range(periods):
                 t = k * CONTROL_PERIOD
                 t0 = time.perf_counter()
-                meas = camera.observe(plant.q)
+                meas = rig.measure()
                 objs, pts, amps, u = ctrl.step(meas, t)
-                res, phases, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n)
+                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n)
                 compute.append(time.perf_counter() - t0)
-                plant.command(u)
-                log.record(t=t, phases=phases, points=points, amplitudes=amp_log,
+                rig.command(u)
+                # no solution yet (the first solve failed): every output stays off
+                acked = rig.apply(deg, duties if res["ok"] or shaper.has_solution else off)
+                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log,
                            reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
-                           u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"])
-                plant.step(phases if res["ok"] or shaper.has_solution else None)
+                           u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"],
+                           generator_ok=acked)
+                rig.advance(CONTROL_PERIOD)
                 if progress is not None:
                     progress(1)
     finally:
-        log.static["outputs_off_at_exit"] = np.array(True)
-        log.flush(complete=k + 1 >= periods)
+        try:
+            rig.off()
+            log.static["outputs_off_at_exit"] = np.array(True)
+        finally:
+            log.flush(complete=k + 1 >= periods)
     wall = time.perf_counter() - t_wall
-    del duties
     summary = summarise_triangles(out / "log.npz")
     c = np.array(compute) * 1e3
     summary.update({"compute_ms_p50": float(np.percentile(c, 50)), "compute_ms_p99": float(np.percentile(c, 99)),
@@ -424,14 +449,14 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
 
 def shape_foci(shaper: FieldShaper, objs: np.ndarray, pts: np.ndarray, amps: np.ndarray, z: float,
                n: int) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
-    """One period's field for the triangles' high-pressure points: the solve, the phases as
-    sent (rad, quantised to whole degrees), and the points (n, 3) and amplitudes (n,) per
-    object for the log (NaN for objects without a focus)."""
-    from ..phases import degrees_to_phases, quantise_phases
+    """One period's field for the triangles' high-pressure points: the solve, the phases to
+    send (whole degrees), and the points (n, 3) and amplitudes (n,) per object for the log
+    (NaN for objects without a focus)."""
+    from ..phases import quantise_phases
 
     p3 = np.column_stack([pts, np.full(len(objs), z)]) if len(objs) else np.zeros((0, 3))
     res = shaper.solve("amplitude", p3, amps)
-    phases = degrees_to_phases(quantise_phases(res["phases"]))
+    phases = quantise_phases(res["phases"])
     points = np.full((n, 3), np.nan)
     amp_log = np.full(n, np.nan)
     if len(objs):
