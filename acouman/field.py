@@ -173,9 +173,15 @@ class Propagators:
     m: np.ndarray
     dm: np.ndarray | None = None
     d2m: np.ndarray | None = None
+    computed: frozenset[str] | None = None  # None: every feature of the order
 
     def feature(self, name: str) -> np.ndarray:
         """Rows for one feature name of :data:`FEATURES`, shape (K, N)."""
+        if name not in FEATURES:
+            raise InputError(f"unknown field feature {name!r}; known: {list(FEATURES)}")
+        if self.computed is not None and name not in self.computed and _FEATURE_ORDER[name] <= (
+                2 if self.d2m is not None else 1 if self.dm is not None else 0):
+            raise InputError(f"feature {name!r} was not computed (propagators(..., features=...))")
         i = FEATURES.index(name)
         if i == 0:
             return self.m
@@ -195,6 +201,7 @@ def propagators(
     model: DirectivityModel = "exact",
     table_size: int = 32,
     phase_precision: str = "double",
+    features: Sequence[str] | None = None,
 ) -> Propagators:
     """Propagators ``M_i(x_k)`` and, up to ``order``, their spatial derivatives.
 
@@ -215,6 +222,9 @@ def propagators(
         sine in single precision (vectorised, about 15 times faster here): a relative error
         of about 2e-7 in the propagators. For simulation, where that is far below the
         physics' own uncertainty; field shaping uses ``double``.
+    features : sequence of str, optional
+        Only these derivatives (names of :data:`FEATURES`) are needed: the others of the
+        requested order are not computed and :meth:`Propagators.feature` refuses them.
 
     Returns
     -------
@@ -259,24 +269,32 @@ def propagators(
         return Propagators(m)
 
     # dM/da = P0 g [Ds dsigma/da + D (j k - 1/d) r_a / d]
+    want = set(FEATURES) if features is None else {"p", *features}
+    unknown = want - set(FEATURES)
+    if unknown:
+        raise InputError(f"unknown field features {sorted(unknown)}; known: {list(FEATURES)}")
+    first = [i for i in range(3) if FEATURES[1 + i] in want]
+    pairs = [j for j in range(6) if FEATURES[4 + j] in want] if order == 2 else []
     w = 2.0 * c / d2
     grad_sigma = [w * (c * r[i] / d2 - nrm[i]) for i in range(3)]
     rhat = [r[i] * inv_d for i in range(3)]
-    dm = np.empty((pts.shape[0], 3, array.n), dtype=complex)
-    for i in range(3):
+    dm = np.full((pts.shape[0], 3, array.n), np.nan, dtype=complex)
+    for i in first:
         re = Ds * grad_sigma[i] - D * inv_d * rhat[i]
         im = k * D * rhat[i]
         dm[:, i] = pg * (re + 1j * im)
+    computed = frozenset(["p"] + [FEATURES[1 + i] for i in first] + [FEATURES[4 + j] for j in pairs])
     if order == 1:
-        return Propagators(m, dm)
+        return Propagators(m, dm, computed=computed)
 
     g1 = g * (1j * k - inv_d)  # dg/dd
     g2 = g * ((1j * k - inv_d) ** 2 + inv_d**2)  # d2g/dd2
     grad_g = [g1 * rhat[i] for i in range(3)]
     d4 = d2 * d2
     d6 = d4 * d2
-    d2m = np.empty((pts.shape[0], 6, array.n), dtype=complex)
-    for idx, (a, b) in enumerate(_SECOND_PAIRS):
+    d2m = np.full((pts.shape[0], 6, array.n), np.nan, dtype=complex)
+    for idx in pairs:
+        a, b = _SECOND_PAIRS[idx]
         delta = 1.0 if a == b else 0.0
         ra, rb = r[a], r[b]
         na, nb = nrm[a], nrm[b]
@@ -292,7 +310,7 @@ def propagators(
         d2m[:, idx] = P0 * (
             Dss * g * gs_a * gs_b + Ds * g * h_sigma + Ds * (gs_a * gg_b + gg_a * gs_b) + D * h_g
         )
-    return Propagators(m, dm, d2m)
+    return Propagators(m, dm, d2m, computed=computed)
 
 
 def feature_rows(
@@ -310,7 +328,7 @@ def feature_rows(
     if unknown:
         raise InputError(f"unknown field features {unknown}; known: {list(FEATURES)}")
     order = max(_FEATURE_ORDER[f] for f in features)
-    prop = propagators(array, points, order, model, table_size)
+    prop = propagators(array, points, order, model, table_size, features=features)
     return np.stack([prop.feature(f) for f in features], axis=1)
 
 

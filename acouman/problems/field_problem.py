@@ -88,7 +88,8 @@ class FieldProblem:
         self.model = model
         K, nf, N = self.n_points, self.criterion.n_features, array.n
         order = max(1, max(_FEATURE_ORDER[f] for f in self.criterion.features))
-        prop = propagators(array, self.points, order, model)  # once: validation, features, results
+        # once: validation, features, results (P, dP/dx, dP/dy); only the derivatives used
+        prop = propagators(array, self.points, order, model, features=(*self.criterion.features, "px", "py"))
         if validate:
             self._validate(prop)
         self.rows = np.stack([prop.feature(f) for f in self.criterion.features], axis=1)  # (K, nf, N)
