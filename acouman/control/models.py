@@ -91,14 +91,14 @@ SPHERE_AMPLITUDE = AxisModel(2.48, 134e-3 / 1e3, name="sphere-amplitude")
 SPHERE_GRADIENT = AxisModel(2.20, -0.122e-3 / 1e6, name="sphere-gradient")
 
 # The same models identified on acouman's simulated rig (field physics) by the thesis's own
-# procedure, `acouman identify --iterate --model sphere-amplitude|sphere-gradient` (4 runs of
-# 60 s from the thesis's values; the mean of the runs designed from identified parameters;
+# procedure, `acouman identify --iterate --model sphere-amplitude|sphere-gradient` (up to 5 runs
+# of 60 s from the thesis's values; the mean of the runs designed from identified parameters;
 # 2026-12-12, docs/identification.md). The simulated plant is not the thesis's rig: its
 # footprint-mean force has no dead zone and varies with the ball's offset from the commanded
 # point, which the identified d absorbs.
 #: Sphere, amplitude fitting, identified on the simulated rig.
-SIM_RIG_AMPLITUDE = AxisModel(1.885, 8.70e-5, name="sphere-amplitude (simulated rig)")
+SIM_RIG_AMPLITUDE = AxisModel(1.947, 8.94e-5, name="sphere-amplitude (simulated rig)")
 #: Sphere, gradient fitting, identified on the simulated rig.
-SIM_RIG_GRADIENT = AxisModel(1.630, -1.205e-10, name="sphere-gradient (simulated rig)")
+SIM_RIG_GRADIENT = AxisModel(1.628, -1.198e-10, name="sphere-gradient (simulated rig)")
 #: parameter sets for the sphere controller: name -> (amplitude model, gradient model)
 SPHERE_PARAMETERS = {"thesis": (SPHERE_AMPLITUDE, SPHERE_GRADIENT), "simulated-rig": (SIM_RIG_AMPLITUDE, SIM_RIG_GRADIENT)}
