@@ -250,3 +250,16 @@ def test_kalman_tuning_of_a_triangle_run_with_figure(tmp_path, capsys):
         assert W.shape == (2, 2) and np.linalg.eigvalsh(W).min() > 0 and 0 <= d[sub]["whiteness"] < 0.2
     assert d["rotation"]["V"] == pytest.approx(0.001) and d["translation"]["V"] == pytest.approx(0.873e-6)
     assert png.stat().st_size > 10_000
+
+
+def test_parameter_set_and_actuator_are_validated_at_start(tmp_path, capsys):
+    from acouman.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[controller]\nparameters = "my-rig"\n')
+    assert main(["simulate", "spheres", "--config", str(bad), "--duration", "1", "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "parameters must be one of thesis, simulated-rig" in err and err.count("\n") == 1
+    bad.write_text('[plant]\nactuator = "ideal"\n')
+    assert main(["simulate", "spheres", "--config", str(bad), "--duration", "1", "--json"]) == 2
+    assert "actuator must be field or model" in capsys.readouterr().err

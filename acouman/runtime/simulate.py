@@ -143,6 +143,10 @@ class SphereRunConfig:
     controller: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        params = self.controller.get("parameters", "thesis")
+        if params not in SPHERE_PARAMETERS:
+            raise ConfigError(f"[controller] parameters must be one of {', '.join(SPHERE_PARAMETERS)}, "
+                              f"got {params!r}")
         if not 1 <= self.objects <= 8:
             raise ConfigError(f"objects must be between 1 and 8, got {self.objects}")
         if not self.duration > 0:
@@ -218,10 +222,7 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
     else:
         camera = SimulatedCamera(cfg.objects, cfg.camera, rng)
     ctrl = dict(cfg.controller)
-    params = ctrl.pop("parameters", "thesis")
-    if params not in SPHERE_PARAMETERS:
-        raise ConfigError(f"[controller] parameters must be one of {', '.join(SPHERE_PARAMETERS)}, got {params!r}")
-    base = SPHERE_PARAMETERS[params][0 if cfg.mode == "amplitude" else 1]
+    base = SPHERE_PARAMETERS[ctrl.pop("parameters", "thesis")][0 if cfg.mode == "amplitude" else 1]
     ctrl["model"] = base
     if "d" in ctrl or "g" in ctrl:  # identified parameters of the rig replace the set's
         ctrl["model"] = base.with_params(ctrl.pop("d", None), ctrl.pop("g", None))
