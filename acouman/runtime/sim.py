@@ -169,7 +169,35 @@ def calibrate_force_gain(array: TransducerArray, radius: float, z: float = DEFAU
     return _calibrated_gain(key, float(radius), float(z), int(rim_points), int(samples))
 
 
-class SpherePlant:
+class _Driven:
+    """What the generators drive: channels with duty 0 do not radiate."""
+
+    array: TransducerArray
+
+    def step(self, phases, Ts: float = CONTROL_PERIOD) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def step_free(self, Ts: float = CONTROL_PERIOD) -> None:
+        """Advance ``Ts`` with every output off."""
+        self.step(None, Ts)
+
+    def step_driven(self, phases: np.ndarray, duties: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
+        """Advance ``Ts`` under what the generators drive: channels with duty 0 do not radiate;
+        with every channel off only drag and contacts act."""
+        on = np.asarray(duties) > 0
+        if not on.any():
+            self.step_free(Ts)
+            return
+        arr = self.array
+        if not on.all():
+            self.array = arr.with_enabled(arr.enabled & on)
+        try:
+            self.step(phases, Ts)
+        finally:
+            self.array = arr
+
+
+class SpherePlant(_Driven):
     """Balls on the water: positions and velocities (n, 2), advanced one period at a time."""
 
     def __init__(self, array: TransducerArray, positions: np.ndarray, config: PlantConfig | None = None) -> None:
@@ -252,21 +280,6 @@ class SpherePlant:
                     return False
         self.p, self.v = p1, v1
         return True
-
-    def step_driven(self, phases: np.ndarray, duties: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
-        """Advance ``Ts`` under what the generators drive: channels with duty 0 do not radiate;
-        with every channel off only drag and contacts act."""
-        on = np.asarray(duties) > 0
-        if not on.any():
-            self.step_free(Ts)
-            return
-        arr = self.array
-        if not on.all():
-            self.array = arr.with_enabled(arr.enabled & on)
-        try:
-            self.step(phases, Ts)
-        finally:
-            self.array = arr
 
     def step_free(self, Ts: float = CONTROL_PERIOD) -> None:
         """Advance ``Ts`` with every output off: drag and contacts only."""
@@ -425,7 +438,7 @@ def triangle_wrench(array: TransducerArray, phases: np.ndarray, poses: np.ndarra
     return grad, curl
 
 
-class TrianglePlant:
+class TrianglePlant(_Driven):
     """Floating triangles: poses ``[x, y, theta]`` and rates (n, 3), advanced one period at a time."""
 
     def __init__(self, array: TransducerArray, poses: np.ndarray, config: TrianglePlantConfig | None = None) -> None:
@@ -455,21 +468,6 @@ class TrianglePlant:
     def pose(self) -> np.ndarray:
         """What the camera sees: the poses ``[x, y, theta]`` (n, 3)."""
         return self.q
-
-    def step_driven(self, phases: np.ndarray, duties: np.ndarray, Ts: float = CONTROL_PERIOD) -> None:
-        """Advance ``Ts`` under what the generators drive: channels with duty 0 do not radiate;
-        with every channel off only drag and contacts act."""
-        on = np.asarray(duties) > 0
-        if not on.any():
-            self.step(None, Ts)
-            return
-        arr = self.array
-        if not on.all():
-            self.array = arr.with_enabled(arr.enabled & on)
-        try:
-            self.step(phases, Ts)
-        finally:
-            self.array = arr
 
     def command(self, u: np.ndarray) -> None:
         """The inputs the controller commanded this period (n, 3); only the ``model`` actuator uses them."""
