@@ -360,7 +360,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
 
     cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
                             duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale,
-                            generators=args.generators)
+                            generators=args.generators, shaping=args.shaping, parameters=args.parameters)
     out = Path(args.out) if args.out else default_run_dir(f"triangles-{cfg.controller}")
     bar = None
     if not args.json:
@@ -379,7 +379,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
         other = "lqr" if cfg.controller == "mpc" else "mpc"
         cfg2 = TriangleRunConfig(controller=other, objects=args.objects, trajectory=args.trajectory,
                                  duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale,
-                                 generators=args.generators)
+                                 generators=args.generators, shaping=args.shaping, parameters=args.parameters)
         s2 = simulate_triangles(cfg2, out / other)
         plot_triangle_comparison({"LQR": (out if cfg.controller == "lqr" else out / "lqr") / "log.npz",
                                   "MPC": (out if cfg.controller == "mpc" else out / "mpc") / "log.npz"},
@@ -812,6 +812,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--generators", default="emulated", choices=["emulated", "direct"],
                    help="emulated (default: through four emulated boards on pseudo-terminals) or direct "
                    "(the plant takes the phases as sent; faster)")
+    p.add_argument("--shaping", default="subaperture", choices=["subaperture", "lm"],
+                   help="high-pressure points from sub-apertures switched on and off (default) or from the "
+                   "LM solve of the local-maximum criterion (3.7) on the whole array")
+    p.add_argument("--parameters", default="thesis", choices=["thesis", "simulated-rig"],
+                   help="the controller's models: the thesis's (5.36) or those identified on the simulated rig")
     p.add_argument("--out", help="run folder (default runs/<timestamp>-triangles-<controller>/)")
     p.add_argument("--plot", action="store_true", help="also run the other controller and write figure 5.6")
     p.add_argument("--json", action="store_true")

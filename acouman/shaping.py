@@ -6,12 +6,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .array import TransducerArray
-from .field import DirectivityModel
+from .array import AMPLITUDE_CAP, TransducerArray
+from .errors import AmplitudeCapError, InputError
+from .field import DirectivityModel, as_points, propagators
 from .problems import FieldProblem
 from .solvers import FieldSolution, solve
 
-__all__ = ["shape_field", "FieldShaper"]
+__all__ = ["shape_field", "FieldShaper", "subaperture_foci"]
 
 
 def shape_field(
@@ -123,3 +124,54 @@ class FieldShaper:
         msg = "" if ok else f"solve {sol.status}, max residual {sol.max_residual:.2g}: kept the last phases"
         return {"phases": self.phases.copy(), "ok": ok, "status": sol.status, "iterations": sol.iterations,
                 "backend": sol.backend, "message": msg, "solution": sol}
+
+
+def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """High-pressure points of given amplitudes from sub-apertures switched on and off.
+
+    Each enabled transducer is given to the point it reaches most strongly; each point then
+    takes its own transducers in order of decreasing |M_i(x_k)|, focused on it (phase
+    ``-angle M_i(x_k)``), until their coherent sum reaches its amplitude, and the rest are
+    switched off (duty 0). A focus so made is clean: the transducers not needed are silent,
+    where weakening a full-aperture focus by detuning or by a least-squares solve spreads
+    the surplus as speckle over the plane (3.7-scale side lobes of up to a kilopascal).
+    Amplitudes are met from below to within one transducer's contribution (about 1 %), the
+    other foci's sub-apertures add a little at each point.
+
+    Parameters
+    ----------
+    array : TransducerArray
+    points : (K, 3) array, m
+    amplitudes : (K,) array, Pa (at most the amplitude cap)
+
+    Returns
+    -------
+    phases : (N,) rad
+    on : (N,) bool, the transducers to switch on
+    achieved : (K,) |P| at the points with these phases and duties, Pa
+    """
+    pts = as_points(points)
+    amps = np.asarray(amplitudes, dtype=float).reshape(-1)
+    if amps.shape[0] != pts.shape[0]:
+        raise InputError(f"{pts.shape[0]} points but {amps.shape[0]} amplitudes")
+    if not np.all(np.isfinite(amps)) or np.any(amps <= 0):
+        raise InputError("amplitudes must be positive and finite")
+    if np.any(amps > AMPLITUDE_CAP):
+        raise AmplitudeCapError(f"amplitude {amps.max():g} Pa exceeds the {AMPLITUDE_CAP:g} Pa cap")
+    m = propagators(array, pts).m  # (K, N), zero for disabled transducers
+    a = np.abs(m)
+    owner = np.argmax(a, axis=0)
+    live = a.max(axis=0) > 0
+    phases = np.zeros(array.n)
+    on = np.zeros(array.n, dtype=bool)
+    for k in range(pts.shape[0]):
+        mine = np.flatnonzero(live & (owner == k))
+        order = mine[np.argsort(-a[k, mine], kind="stable")]
+        cum = np.cumsum(a[k, order])
+        count = int(np.searchsorted(cum, amps[k], side="left"))
+        sel = order[:count]  # the largest set whose coherent sum stays within the amplitude
+        on[sel] = True
+        phases[sel] = -np.angle(m[k, sel])
+    achieved = np.abs(m[:, on] @ np.exp(1j * phases[on])) if on.any() else np.zeros(pts.shape[0])
+    return np.mod(phases, 2 * np.pi), on, achieved

@@ -80,3 +80,48 @@ def test_cli_triangles_plot_writes_figure_5_6(tmp_path, capsys):
     assert (tmp_path / "comparison.png").stat().st_size > 30000 and (tmp_path / "lqr" / "log.npz").is_file()
     s = json.loads((tmp_path / "summary.json").read_text())
     assert "lqr" in s["comparison"] and s["controller"] == "mpc"
+
+
+def test_subaperture_foci_are_clean_and_capped():
+    """Sub-aperture foci reach their amplitudes from below within 2 % (one point) and switch
+    the unneeded transducers off; the cap is refused; and the wrench such a focus puts on a
+    triangle is the same, in the triangle's frame, wherever the triangle sits (within 10 %),
+    where the whole-array LM solve's differs by more than half."""
+    from acouman.array import TransducerArray
+    from acouman.control.triangles import LookupTable
+    from acouman.errors import AmplitudeCapError
+    from acouman.problems import FieldProblem
+    from acouman.runtime.sim import triangle_wrench
+    from acouman.shaping import subaperture_foci
+    from acouman.solvers import solve_lm
+
+    arr = TransducerArray.acouman16()
+    ph, on, ach = subaperture_foci(arr, [[0.01, -0.02, 0.075]], [1700.0])
+    assert 0.98 * 1700 <= ach[0] <= 1700.0 + 1e-9 and 20 < on.sum() < 128
+    with pytest.raises(AmplitudeCapError):
+        subaperture_foci(arr, [[0.0, 0.0, 0.075]], [2600.0])
+    tab = LookupTable()
+
+    def body_wrenches(pose, how):
+        pts, _ = tab.world(*pose)
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        out = []
+        for i in range(0, tab.m, 30):
+            p3 = [[*pts[i], 0.075]]
+            if how == "subaperture":
+                phases, on, _ = subaperture_foci(arr, p3, [1700.0])
+                a = arr.with_enabled(on)
+            else:
+                phases = solve_lm(FieldProblem("local_max", arr, p3, [1700.0], start="detune"), backend="numpy").phases
+                a = arr
+            g, t = triangle_wrench(a, phases, [list(pose)], tab.triangle, 0.075)
+            out.append([g[0, 0] * c + g[0, 1] * s, -g[0, 0] * s + g[0, 1] * c, t[0]])
+        return np.array(out)
+
+    for how, bound in (("subaperture", 0.10), ("lm", None)):
+        a, b = body_wrenches((0.0, 0.0, 0.0), how), body_wrenches((0.02, -0.015, 1.0), how)
+        diff = np.linalg.norm(b - a) / np.linalg.norm(a)
+        if bound is not None:
+            assert diff < bound
+        else:
+            assert diff > 0.5

@@ -50,6 +50,7 @@ class AssemblyRunConfig:
     rotation_cost: float = 0.03
     contact: ContactConfig = field(default_factory=ContactConfig)
     generators: str = "emulated"
+    shaping: str = "lm"
 
     def __post_init__(self) -> None:
         if self.generators not in ("emulated", "direct"):
@@ -146,15 +147,17 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
                 est = ctrl.update(meas)
                 ref = sup.plan(t, est)
                 objs, pts, amps, u = ctrl.control(t)
-                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n)
+                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n, cfg.shaping)
                 compute.append(time.perf_counter() - t0)
-                acked = rig.apply(deg, duties if res["ok"] or shaper.has_solution else off)
+                now = res.get("duties", duties)
+                acked = rig.apply(deg, now if res["ok"] or shaper.has_solution else off)
                 slot = sup.slot if sup.slot is not None else np.full(n, -1)
                 log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log, reference=ref,
                            measured=meas, true=plant.q.copy(), estimate=est, goal=sup.goals_of_objects(),
                            slot=slot.copy(), stage=sup.stage_of_objects(), overlap=_max_overlap(f, plant.q),
                            bonds=len(plant.contacts.bonds) if plant.contacts else 0,
-                           compute_s=compute[-1], solve_ok=res["ok"], generator_ok=acked)
+                           compute_s=compute[-1], solve_ok=res["ok"], generator_ok=acked,
+                           duties=np.asarray(now, np.int16))
                 rig.advance(CONTROL_PERIOD)
                 if progress is not None:
                     progress(1)

@@ -338,6 +338,8 @@ class TriangleRunConfig:
     qr_scale: float = 1.0
     actuator: str = "field"
     generators: str = "emulated"
+    shaping: str = "subaperture"
+    parameters: str = "thesis"
     translation: tuple[float, float] | None = None  # (d_t, g_t) for the controller instead of (5.36)
     rotation: tuple[float, float] | None = None  # (d_r, g_r)
 
@@ -346,6 +348,12 @@ class TriangleRunConfig:
             raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
         if self.generators not in ("emulated", "direct"):
             raise ConfigError(f"generators must be emulated or direct, got {self.generators!r}")
+        if self.shaping not in ("subaperture", "lm"):
+            raise ConfigError(f"shaping must be subaperture or lm, got {self.shaping!r}")
+        from ..control.planar import TRIANGLE_PARAMETERS
+
+        if self.parameters not in TRIANGLE_PARAMETERS:
+            raise ConfigError(f"parameters must be one of {', '.join(TRIANGLE_PARAMETERS)}, got {self.parameters!r}")
         for name in ("translation", "rotation"):
             v = getattr(self, name)
             if v is not None and not (len(v) == 2 and v[0] > 0 and np.isfinite(v[1]) and v[1] != 0):
@@ -366,8 +374,7 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     from threadpoolctl import threadpool_limits
 
     from ..control.planar import (
-        TRIANGLE_ROTATION,
-        TRIANGLE_TRANSLATION,
+        TRIANGLE_PARAMETERS,
         TriangleController,
         TriangleControllerConfig,
         orbit,
@@ -393,11 +400,12 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     q0 = traj(0.0) + np.column_stack([rng.uniform(-0.002, 0.002, (n, 2)), rng.uniform(-0.05, 0.05, n)])
     plant = TrianglePlant(array, q0, TrianglePlantConfig(actuator=cfg.actuator))
     camera = TriangleCamera(n, rng=rng)
-    models = {}
+    mt, mr = TRIANGLE_PARAMETERS[cfg.parameters]
+    models = {"translation": mt, "rotation": mr}
     if cfg.translation is not None:
-        models["translation"] = TRIANGLE_TRANSLATION.with_params(*map(float, cfg.translation))
+        models["translation"] = mt.with_params(*map(float, cfg.translation))
     if cfg.rotation is not None:
-        models["rotation"] = TRIANGLE_ROTATION.with_params(*map(float, cfg.rotation))
+        models["rotation"] = mr.with_params(*map(float, cfg.rotation))
     ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
                                                                  qr_scale=cfg.qr_scale, **models), trajectory=traj)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
@@ -420,15 +428,16 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
                 t0 = time.perf_counter()
                 meas = rig.measure()
                 objs, pts, amps, u = ctrl.step(meas, t)
-                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n)
+                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n, cfg.shaping)
                 compute.append(time.perf_counter() - t0)
                 rig.command(u)
                 # no solution yet (the first solve failed): every output stays off
-                acked = rig.apply(deg, duties if res["ok"] or shaper.has_solution else off)
+                now = res.get("duties", duties)
+                acked = rig.apply(deg, now if res["ok"] or shaper.has_solution else off)
                 log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log,
                            reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
                            u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"],
-                           generator_ok=acked)
+                           generator_ok=acked, duties=np.asarray(now, np.int16))
                 rig.advance(CONTROL_PERIOD)
                 if progress is not None:
                     progress(1)
@@ -449,14 +458,26 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
 
 
 def shape_foci(shaper: FieldShaper, objs: np.ndarray, pts: np.ndarray, amps: np.ndarray, z: float,
-               n: int) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+               n: int, method: str = "lm") -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """One period's field for the triangles' high-pressure points: the solve, the phases to
     send (whole degrees), and the points (n, 3) and amplitudes (n,) per object for the log
     (NaN for objects without a focus)."""
-    from ..phases import quantise_phases
+    from ..phases import DUTY_OFF, DUTY_ON, quantise_phases
 
     p3 = np.column_stack([pts, np.full(len(objs), z)]) if len(objs) else np.zeros((0, 3))
-    res = shaper.solve("amplitude", p3, amps)
+    if method == "subaperture":
+        from ..shaping import subaperture_foci
+
+        if len(objs):
+            ph, on, achieved = subaperture_foci(shaper.array, p3, amps)
+        else:
+            ph, on, achieved = np.zeros(shaper.array.n), np.zeros(shaper.array.n, bool), np.zeros(0)
+        res = {"phases": ph, "ok": True, "status": "subaperture", "iterations": 0, "message": "",
+               "duties": np.where(on, DUTY_ON, DUTY_OFF).astype(np.int64), "achieved": achieved}
+    elif method == "lm":
+        res = shaper.solve("amplitude", p3, amps)
+    else:
+        raise ConfigError(f"unknown field shaping {method!r}; use lm or subaperture")
     phases = quantise_phases(res["phases"])
     points = np.full((n, 3), np.nan)
     amp_log = np.full(n, np.nan)
