@@ -136,8 +136,10 @@ def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.
     switched off (duty 0). A focus so made is clean: the transducers not needed are silent,
     where weakening a full-aperture focus by detuning or by a least-squares solve spreads
     the surplus as speckle over the plane (3.7-scale side lobes of up to a kilopascal).
-    Amplitudes are met from below to within one transducer's contribution (about 1 %), the
-    other foci's sub-apertures add a little at each point.
+    A lone point's amplitude is met from below to within one transducer's contribution
+    (about 1 %). The other points' sub-apertures add to or take from it (up to 16 % less for
+    two points 12 mm apart; a few percent at 30 mm). Should that push a point above the
+    amplitude cap, its weakest transducers are switched off until it is below.
 
     Parameters
     ----------
@@ -173,5 +175,13 @@ def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.
         sel = order[:count]  # the largest set whose coherent sum stays within the amplitude
         on[sel] = True
         phases[sel] = -np.angle(m[k, sel])
-    achieved = np.abs(m[:, on] @ np.exp(1j * phases[on])) if on.any() else np.zeros(pts.shape[0])
+    def field() -> np.ndarray:
+        return np.abs(m[:, on] @ np.exp(1j * phases[on])) if on.any() else np.zeros(pts.shape[0])
+
+    achieved = field()
+    while np.any(achieved > AMPLITUDE_CAP):  # the other sub-apertures' share pushed a point over the cap
+        k = int(np.argmax(achieved))
+        mine = np.flatnonzero(on & (owner == k))
+        on[mine[np.argmin(a[k, mine])]] = False  # drop its weakest transducer
+        achieved = field()
     return np.mod(phases, 2 * np.pi), on, achieved

@@ -125,3 +125,17 @@ def test_subaperture_foci_are_clean_and_capped():
             assert diff < bound
         else:
             assert diff > 0.5
+
+
+def test_subaperture_foci_never_exceed_the_cap_together():
+    """Two foci at the cap 12-30 mm apart: the other sub-aperture adds to or takes from each
+    point (measured: up to 16 % below at 12 mm), and the sub-apertures are trimmed until no
+    point is above 2500 Pa."""
+    from acouman.array import AMPLITUDE_CAP, TransducerArray
+    from acouman.shaping import subaperture_foci
+
+    arr = TransducerArray.acouman16()
+    for gap in (0.012, 0.02, 0.03):
+        pts = [[0.0, 0.0, 0.075], [gap, 0.0, 0.075]]
+        _, on, ach = subaperture_foci(arr, pts, [AMPLITUDE_CAP, AMPLITUDE_CAP])
+        assert np.all(ach <= AMPLITUDE_CAP) and np.all(ach > 0.8 * AMPLITUDE_CAP) and on.sum() < arr.n
