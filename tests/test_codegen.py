@@ -314,3 +314,21 @@ def test_compiled_mpc_missing_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
     with pytest.raises(cg.CodegenError, match="acouman codegen"):
         load_mpc()
+
+
+def test_compiled_mpc_batch_equals_one_call_per_sequence(use_build):
+    """The swarm's sequences scored in one call give the same amplitudes and costs, bit for
+    bit, as one call each."""
+    from acouman.codegen.mpc import load_mpc
+    from acouman.control.triangles import LookupTable
+
+    c = load_mpc()
+    tab = LookupTable()
+    rng = np.random.default_rng(4)
+    c.prepare(np.array([0.001, 0.02, -0.002, 0.01, 0.1, 0.3]), rng.normal(0, 0.01, (10, 6)), 10.0)
+    _, vals = tab.world(0.02, 0.01, 0.3)
+    idx = rng.integers(0, tab.m, (5, 5))
+    P, J = c.cost_batch(vals[idx])
+    for i in range(5):
+        p1, j1 = c.cost(vals[idx[i]])
+        assert np.array_equal(p1, P[i]) and j1 == J[i]

@@ -36,6 +36,19 @@ int acouman_mpc_eval(const casadi_real* nu, const casadi_real* x0, const casadi_
   arg[0] = nu; arg[1] = x0; arg[2] = xr; arg[3] = qr; res[0] = p; res[1] = j;
   return acouman_mpc_cost(arg, res, iw, w, 0);
 }
+/* n sequences at once (one call per swarm iteration): nu holds n column-major (hc x 3)
+   blocks, p n blocks of hc amplitudes, j n costs. */
+int acouman_mpc_eval_batch(int n, const casadi_real* nu, const casadi_real* x0, const casadi_real* xr,
+                           const casadi_real* qr, casadi_real* p, casadi_real* j) {
+  const casadi_int* si = acouman_mpc_cost_sparsity_in(0);
+  const casadi_int* so = acouman_mpc_cost_sparsity_out(0);
+  const casadi_int snu = si[0] * si[1], sp = so[0] * so[1];
+  for (int i = 0; i < n; ++i) {
+    int r = acouman_mpc_eval(nu + i * snu, x0, xr, qr, p + i * sp, j + i);
+    if (r) return r;
+  }
+  return 0;
+}
 """
 
 
@@ -96,7 +109,8 @@ def generate_mpc(out: Path | None = None, precision: str = "double") -> dict:
     src = sources_dir(out, precision)
     src.mkdir(parents=True, exist_ok=True)
     fn = mpc_function()
-    h = _sha(json.dumps({"fn": fn.serialize(), "casadi": ca.__version__, "precision": precision}).encode())
+    h = _sha(json.dumps({"fn": fn.serialize(), "casadi": ca.__version__, "precision": precision,
+                         "wrapper": WRAPPER}).encode())
     man_path = src / "mpc_manifest.json"
     files = ["mpc_cost.c", "mpc_cost.h"]
     if man_path.is_file():
@@ -150,6 +164,10 @@ class CompiledMPC:
         f.argtypes = [p, p, p, p, p, p]
         f.restype = ctypes.c_int
         self._f = f
+        fb = self.lib.acouman_mpc_eval_batch
+        fb.argtypes = [ctypes.c_int, p, p, p, p, p, p]
+        fb.restype = ctypes.c_int
+        self._fb = fb
         self._P = np.zeros(5)
         self._J = np.zeros(1)
 
@@ -171,6 +189,19 @@ class CompiledMPC:
         nu_c = np.ascontiguousarray(np.asarray(nu, dtype=float).T)  # column-major nu
         self._f(nu_c.ctypes.data, self._px0, self._pXr, self._pqr, self._pP, self._pJ)
         return self._P.copy(), float(self._J[0])
+
+    def cost_batch(self, nus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Amplitudes (n, hc) and costs (n,) of ``n`` table sequences ``nus`` (n, hc, 3) at the
+        prepared state, in one call."""
+        nus = np.asarray(nus, dtype=float)
+        n, hc = nus.shape[0], nus.shape[1]
+        nu_c = np.ascontiguousarray(nus.transpose(0, 2, 1))  # each block column-major
+        P = np.empty((n, hc))
+        J = np.empty(n)
+        r = self._fb(n, nu_c.ctypes.data, self._px0, self._pXr, self._pqr, P.ctypes.data, J.ctypes.data)
+        if r:
+            raise CodegenError(f"the compiled MPC returned {r}")
+        return P, J
 
 
 _LOADED: dict[str, CompiledMPC] = {}

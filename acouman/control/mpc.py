@@ -158,18 +158,23 @@ def agp(H: np.ndarray, F: np.ndarray, lb: float = 0.0, ub: float = DP_MAX, itera
 
 
 def pso_indices(cost, m: int, hc: int, rng: np.random.Generator, particles: int = 5, iterations: int = 7,
-                warm: np.ndarray | None = None, w_start: float = 0.9, w_end: float = 0.4):
+                warm: np.ndarray | None = None, w_start: float = 0.9, w_end: float = 0.4,
+                batch_cost=None):
     """Particle swarm over sequences of ``hc`` table indices in 0..m-1 (5.35), modulo m.
 
     ``cost(indices) -> float``; ``warm`` (hc,) seeds the first particle (the previous period's
-    best shifted by one). Returns (best indices, best cost, evaluations).
+    best shifted by one). ``batch_cost(indices (p, hc)) -> costs (p,)``, when given, scores a
+    whole swarm at once instead. Returns (best indices, best cost, evaluations).
     """
     z = rng.uniform(0, m, (particles, hc))
     if warm is not None:
         z[0] = np.asarray(warm, float)
     v = rng.uniform(-m / 4, m / 4, (particles, hc))
+    def score(idx: np.ndarray) -> np.ndarray:
+        return np.asarray(batch_cost(idx), float) if batch_cost is not None else np.array([cost(i) for i in idx])
+
     idx = np.mod(np.rint(z), m).astype(int)
-    costs = np.array([cost(i) for i in idx])
+    costs = score(idx)
     best_z, best_c = z.copy(), costs.copy()
     g = int(np.argmin(costs))
     gz, gc = z[g].copy(), costs[g]
@@ -183,7 +188,7 @@ def pso_indices(cost, m: int, hc: int, rng: np.random.Generator, particles: int 
         v = wk * v + r1 * db + r2 * dg
         z = np.mod(z + v, m)
         idx = np.mod(np.rint(z), m).astype(int)
-        costs = np.array([cost(i) for i in idx])
+        costs = score(idx)
         evals += particles
         better = costs < best_c
         best_z[better], best_c[better] = z[better], costs[better]

@@ -208,6 +208,7 @@ class MPCPlanner:
             gap = np.abs(np.arange(m)[:, None] - ok[None, :])
             near = ok[np.argmin(np.minimum(gap, m - gap), axis=1)]
 
+        batch = None
         if self.compiled is not None:
             self.compiled.prepare(x0, Xr, self.qr_scale)
 
@@ -215,6 +216,15 @@ class MPCPlanner:
                 P, J = self.compiled.cost(vals[idx])
                 self.qps += 1
                 sols[tuple(idx)] = P
+                return J
+
+            def batch(idx: np.ndarray) -> np.ndarray:  # a whole swarm in one call
+                if near is not None:
+                    idx = near[idx]
+                P, J = self.compiled.cost_batch(vals[idx])
+                self.qps += len(idx)
+                for row, p in zip(idx, P):
+                    sols[tuple(row)] = p
                 return J
         else:
             def cost(idx: np.ndarray) -> float:
@@ -231,7 +241,8 @@ class MPCPlanner:
                 return inner(near[idx])
 
         warm = None if self.previous is None else np.concatenate([self.previous[1:], self.previous[-1:]])
-        best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, warm)
+        best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, warm,
+                                 batch_cost=batch)
         if near is not None:
             best = near[best]
         self.previous = best
