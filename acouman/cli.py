@@ -523,63 +523,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_tune_kalman(args: argparse.Namespace) -> int:
-    from .control.identify import IdentificationError, _unwrap, tune_kalman, variance_at_rest
-    from .control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
-    from .control.planar import (
-        TRIANGLE_ROTATION,
-        TRIANGLE_TRANSLATION,
-        TRIANGLE_V_ROTATION,
-        TRIANGLE_V_TRANSLATION,
-    )
-    from .runtime.log import load_log
+    from .runtime.identification import tune_kalman_log
 
-    def read(path: str) -> tuple[dict, dict]:
-        try:
-            return load_log(path)
-        except (OSError, ValueError, KeyError) as exc:
-            raise IdentificationError(f"cannot read the log {path}: {exc}") from None
-
-    def model_of(d: dict | None, base: AxisModel) -> AxisModel:
-        return base.with_params(d.get("d"), d.get("g")) if isinstance(d, dict) else base
-
-    a, cfg = read(args.log)
-    for key in ("measured", "u"):
-        if key not in a:
-            raise IdentificationError(f"the log has no {key!r} array; it is not a run log")
-    meas, u = np.asarray(a["measured"], float), np.asarray(a["u"], float)
-    T = meas.shape[0]
-    ctrl = cfg.get("controller", {})
-    delay = int(ctrl.get("delay", 2))
-    triangle = meas.ndim == 3 and meas.shape[2] == 3
-    if triangle:
-        series = {"translation": (meas[:, :, :2].reshape(T, -1), u[:, :, :2].reshape(T, -1),
-                                  model_of(ctrl.get("translation"), TRIANGLE_TRANSLATION), TRIANGLE_V_TRANSLATION),
-                  "rotation": (_unwrap(meas[:, :, 2]), u[:, :, 2],
-                               model_of(ctrl.get("rotation"), TRIANGLE_ROTATION), TRIANGLE_V_ROTATION)}
-    else:
-        base = SPHERE_AMPLITUDE if cfg.get("run", {}).get("mode") == "amplitude" else SPHERE_GRADIENT
-        series = {"axis": (meas.reshape(T, -1), u.reshape(T, -1), model_of(ctrl.get("model"), base), 1.17e-6)}
-    if args.rest:
-        rest, _ = read(args.rest)
-        if "measured" not in rest or np.asarray(rest["measured"]).shape[1:] != meas.shape[1:]:
-            raise IdentificationError(f"the log at rest {args.rest} does not hold the same objects as {args.log}")
-        r = np.asarray(rest["measured"], float)[10:]
-        Tr = r.shape[0]
-        if triangle:
-            V = {"translation": variance_at_rest(r[:, :, :2].reshape(Tr, -1)),
-                 "rotation": variance_at_rest(_unwrap(r[:, :, 2]))}
-        else:
-            V = {"axis": variance_at_rest(r.reshape(Tr, -1))}
-    else:
-        V = {name: s[3] for name, s in series.items()}
-    out: dict[str, Any] = {}
-    curves = {}
-    for name, (y, uu, model, _) in series.items():
-        res = tune_kalman(y, uu, model, V[name], delay=delay)
-        out[name] = {k: res[k] for k in ("W", "V", "whiteness", "q")}
-        curves[name] = {k: np.array(v) for k, v in res["curves"].items()}
-    if not triangle:
-        out.update(out["axis"])
+    out, curves = tune_kalman_log(args.log, args.rest)
     if args.plot:
         from .runtime.figures import plot_innovation_autocovariance
 
@@ -588,7 +534,7 @@ def cmd_tune_kalman(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        for name in series:
+        for name in curves:
             o = out[name]
             print(f"{name}: V = {o['V']:.3g}, q = {o['q']:.3g}, W = {np.array(o['W']).tolist()}, "
                   f"mean |normalised innovation autocovariance| over lags 1-20: {o['whiteness']:.3f}")

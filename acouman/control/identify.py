@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 from ..errors import AcoumanError
 from .models import CONTROL_PERIOD, AxisModel
 
-__all__ = ["IdentificationError", "AxisFit", "identify_axis", "sphere_data_from_log", "triangle_data_from_log", "discrete_process_noise",
+__all__ = ["IdentificationError", "AxisFit", "identify_axis", "sphere_data_from_log", "triangle_data_from_log", "subsystem_series", "discrete_process_noise",
            "innovation_whiteness", "normalised_autocovariance", "tune_kalman", "variance_at_rest"]
 
 
@@ -226,6 +226,19 @@ def _unwrap(y: np.ndarray) -> np.ndarray:
     return out
 
 
+def subsystem_series(values: np.ndarray, angles: bool = True) -> dict[str, np.ndarray]:
+    """Per-period values of a run's objects (T, n, 2) or (T, n, 3) as the series of each
+    subsystem: ``axis`` (T, 2 n) for balls; ``translation`` (T, 2 n, x and y of every object)
+    and ``rotation`` (T, n) for triangles, the orientations unwrapped when ``angles`` (poses,
+    not inputs)."""
+    v = np.asarray(values, float)
+    T = v.shape[0]
+    if v.ndim == 3 and v.shape[2] == 3:
+        rot = v[:, :, 2]
+        return {"translation": v[:, :, :2].reshape(T, -1), "rotation": _unwrap(rot) if angles else rot}
+    return {"axis": v.reshape(T, -1)}
+
+
 def triangle_data_from_log(arrays: dict[str, np.ndarray], delay: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Aligned positions and inputs of a triangle run for the translational subsystem
     (T, 2 n: x and y of every object) and the rotational one (T, n: orientation unwrapped)."""
@@ -238,11 +251,8 @@ def triangle_data_from_log(arrays: dict[str, np.ndarray], delay: int) -> dict[st
     T = meas.shape[0]
     if T <= delay + 50:
         raise IdentificationError(f"the log is too short: {T} periods")
-    y = meas[delay:]
-    uu = u[: T - delay]
-    n = y.shape[1]
-    return {"translation": (y[:, :, :2].reshape(-1, 2 * n), uu[:, :, :2].reshape(-1, 2 * n)),
-            "rotation": (_unwrap(y[:, :, 2]), uu[:, :, 2])}
+    y, uu = subsystem_series(meas[delay:]), subsystem_series(u[: T - delay], angles=False)
+    return {name: (y[name], uu[name]) for name in y}
 
 
 def discrete_process_noise(model: AxisModel, q: float, Gamma: np.ndarray | None = None) -> np.ndarray:

@@ -24,7 +24,7 @@ from ..errors import ConfigError
 from ..geometry import separation
 from ..shaping import FieldShaper
 from .contact import ContactConfig
-from .log import RunLog, load_log, sigterm_as_interrupt
+from .log import RunLog, load_log
 
 __all__ = ["AssemblyRunConfig", "simulate_assembly", "summarise_assembly", "start_poses"]
 
@@ -99,12 +99,9 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
                       array: TransducerArray | None = None,
                       progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Assemble ``formation`` on the simulated rig; write ``log.npz`` and ``summary.json``."""
-    from threadpoolctl import threadpool_limits
-
     from ..control.planar import TriangleController, TriangleControllerConfig
     from ..phases import degrees_to_phases
-    from ..phases import duties as duty_values
-    from .simulate import shape_foci, simulated_edges
+    from .simulate import driven, shape_foci, simulated_edges
     from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
 
     array = array or TransducerArray.acouman16()
@@ -135,44 +132,34 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     k = 0
     z = plant.config.z
     together = 0
-    duties = duty_values(array.enabled)
-    off = np.zeros_like(duties)
     rig = simulated_edges(cfg.generators, plant, camera)
-    try:
-        with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
-            for k in range(periods):
-                t = k * CONTROL_PERIOD
-                t0 = time.perf_counter()
-                meas = rig.measure()
-                est = ctrl.update(meas)
-                ref = sup.plan(t, est)
-                objs, pts, amps, u = ctrl.control(t)
-                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n, cfg.shaping)
-                compute.append(time.perf_counter() - t0)
-                now = res.get("duties", duties)
-                acked = rig.apply(deg, now if res["ok"] or shaper.has_solution else off)
-                slot = sup.slot if sup.slot is not None else np.full(n, -1)
-                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log, reference=ref,
-                           measured=meas, true=plant.q.copy(), estimate=est, goal=sup.goals_of_objects(),
-                           slot=slot.copy(), stage=sup.stage_of_objects(), overlap=_max_overlap(f, plant.q),
-                           bonds=len(plant.contacts.bonds) if plant.contacts else 0,
-                           compute_s=compute[-1], solve_ok=res["ok"], generator_ok=acked,
-                           duties=np.asarray(now, np.int16))
-                rig.advance(CONTROL_PERIOD)
-                if progress is not None:
-                    progress(1)
-                if cfg.stop_when_assembled is not None:
-                    together = together + 1 if sup.slot is not None and _at_goals(
-                        f.goals[sup.slot], plant.q, cfg).all() else 0
-                    if together * CONTROL_PERIOD >= cfg.stop_when_assembled:
-                        break
-    finally:
-        try:
-            rig.off()
-            log.static["outputs_off_at_exit"] = np.array(True)
-        finally:
-            log.flush(complete=k + 1 >= periods or (cfg.stop_when_assembled is not None
-                                                    and together * CONTROL_PERIOD >= cfg.stop_when_assembled))
+    with driven(rig, log, lambda: k + 1 >= periods or (cfg.stop_when_assembled is not None
+                                                      and together * CONTROL_PERIOD >= cfg.stop_when_assembled)):
+        for k in range(periods):
+            t = k * CONTROL_PERIOD
+            t0 = time.perf_counter()
+            meas = rig.measure()
+            est = ctrl.update(meas)
+            ref = sup.plan(t, est)
+            objs, pts, amps, u = ctrl.control(t)
+            res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n, cfg.shaping)
+            compute.append(time.perf_counter() - t0)
+            acked = rig.apply(deg, res["duties"])
+            slot = sup.slot if sup.slot is not None else np.full(n, -1)
+            log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log, reference=ref,
+                       measured=meas, true=plant.q.copy(), estimate=est, goal=sup.goals_of_objects(),
+                       slot=slot.copy(), stage=sup.stage_of_objects(), overlap=_max_overlap(f, plant.q),
+                       bonds=len(plant.contacts.bonds) if plant.contacts else 0,
+                       compute_s=compute[-1], solve_ok=res["ok"], generator_ok=acked,
+                       duties=res["duties"].astype(np.int16))
+            rig.advance(CONTROL_PERIOD)
+            if progress is not None:
+                progress(1)
+            if cfg.stop_when_assembled is not None:
+                together = together + 1 if sup.slot is not None and _at_goals(
+                    f.goals[sup.slot], plant.q, cfg).all() else 0
+                if together * CONTROL_PERIOD >= cfg.stop_when_assembled:
+                    break
     wall = time.perf_counter() - t_wall
     summary = summarise_assembly(out / "log.npz", cfg.position_tolerance, cfg.orientation_tolerance)
     c = np.array(compute) * 1e3

@@ -20,12 +20,15 @@ from ..control.identify import (
     IdentificationError,
     identify_axis,
     sphere_data_from_log,
+    subsystem_series,
     triangle_data_from_log,
+    tune_kalman,
+    variance_at_rest,
 )
 from ..control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 from .log import load_log
 
-__all__ = ["MODELS", "identify_log", "iterate_identification", "known_parameters"]
+__all__ = ["MODELS", "identify_log", "iterate_identification", "known_parameters", "tune_kalman_log"]
 
 #: identification targets: name -> the subsystems and the thesis's parameters of each
 MODELS = ("sphere-amplitude", "sphere-gradient", "triangle")
@@ -103,6 +106,62 @@ def identify_log(log: str | Path, model: str, method: str = "pem") -> dict[str, 
         out["plant"] = known
         out["relative_error"] = {name: {k: out[name][k] / known[name][k] - 1.0 for k in ("d", "g")} for name in known}
     return out
+
+
+def tune_kalman_log(log: str | Path, rest: str | Path | None = None) -> tuple[dict[str, Any], dict]:
+    """Kalman tuning (4.3.2) of a sphere or triangle run's log, per subsystem.
+
+    V is the variance measured in the log ``rest`` of the same objects at rest, or the
+    thesis's (1.17 mm^2 for balls; 0.873 mm^2 and 0.001 rad^2 for triangles); W is chosen by
+    innovation whiteness for the models the run's controller used.
+
+    Returns
+    -------
+    result : dict
+        Per subsystem ``W``, ``V``, ``whiteness``, ``q`` (also at the top level for balls).
+    curves : dict
+        Per subsystem, the normalised innovation autocovariance of the chosen q and its
+        neighbours (figures 4.5, 5.5).
+    """
+    from ..control.planar import (
+        TRIANGLE_ROTATION,
+        TRIANGLE_TRANSLATION,
+        TRIANGLE_V_ROTATION,
+        TRIANGLE_V_TRANSLATION,
+    )
+
+    def model_of(d: dict | None, base: AxisModel) -> AxisModel:
+        return base.with_params(d.get("d"), d.get("g")) if isinstance(d, dict) else base
+
+    a, cfg = _read(log)
+    for key in ("measured", "u"):
+        if key not in a:
+            raise IdentificationError(f"the log has no {key!r} array; it is not a run log")
+    meas = np.asarray(a["measured"], float)
+    ctrl = cfg.get("controller", {})
+    delay = int(ctrl.get("delay", 2))
+    ys, us = subsystem_series(meas), subsystem_series(a["u"], angles=False)
+    if "axis" in ys:
+        base = SPHERE_AMPLITUDE if cfg.get("run", {}).get("mode") == "amplitude" else SPHERE_GRADIENT
+        models, V = {"axis": model_of(ctrl.get("model"), base)}, {"axis": 1.17e-6}
+    else:
+        models = {"translation": model_of(ctrl.get("translation"), TRIANGLE_TRANSLATION),
+                  "rotation": model_of(ctrl.get("rotation"), TRIANGLE_ROTATION)}
+        V = {"translation": TRIANGLE_V_TRANSLATION, "rotation": TRIANGLE_V_ROTATION}
+    if rest is not None:
+        r, _ = _read(rest)
+        if "measured" not in r or np.asarray(r["measured"]).shape[1:] != meas.shape[1:]:
+            raise IdentificationError(f"the log at rest {rest} does not hold the same objects as {log}")
+        V = {name: variance_at_rest(y) for name, y in subsystem_series(np.asarray(r["measured"], float)[10:]).items()}
+    out: dict[str, Any] = {}
+    curves = {}
+    for name, model in models.items():
+        res = tune_kalman(ys[name], us[name], model, V[name], delay=delay)
+        out[name] = {k: res[k] for k in ("W", "V", "whiteness", "q")}
+        curves[name] = {k: np.array(v) for k, v in res["curves"].items()}
+    if "axis" in out:
+        out.update(out["axis"])
+    return out, curves
 
 
 def _run(model: str, params: dict[str, tuple[float, float]], duration: float, actuator: str, seed: int,

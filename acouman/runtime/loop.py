@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -77,6 +77,8 @@ class SphereLoop:
         self._duties = duty_values(shaper.array.enabled)
         self._nan_points = np.full((n, 3), np.nan)
         self.messages: list[str] = []
+        # simulated edges also take the input itself (their idealised actuator uses it)
+        self._command = getattr(edges, "command", None)
 
     def step(self) -> None:
         """One control period."""
@@ -88,9 +90,8 @@ class SphereLoop:
         vref = self.reference.velocity(t)
         aref = self.reference.acceleration(t)
         targets = self.controller.step(measured, ref, vref, aref)
-        command = getattr(self.edges, "command", None)
-        if command is not None:  # simulated edges with an idealised actuator take the input itself
-            command(targets.u)
+        if self._command is not None:
+            self._command(targets.u)
         if targets.mode == "amplitude":
             vals = np.minimum(targets.amplitudes, AMPLITUDE_CAP)  # the cap holds whatever happens upstream
             out = self.shaper.solve("amplitude", targets.points, vals)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields, replace
 from datetime import datetime
 from pathlib import Path
@@ -85,6 +86,24 @@ class PortsRig(SimulatedRig):
             self.bus.off()
         finally:
             self.bus.close()
+
+
+@contextmanager
+def driven(rig, log: RunLog, complete: Callable[[], bool]):
+    """The frame of a simulated run's periods: SIGTERM as an interrupt and BLAS on one thread
+    inside; on every exit the outputs are switched off through ``rig`` and the log is
+    written, ``complete`` telling whether every period ran."""
+    from threadpoolctl import threadpool_limits
+
+    try:
+        with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        try:
+            rig.off()
+            log.static["outputs_off_at_exit"] = np.array(True)
+        finally:
+            log.flush(complete=complete())
 
 
 GENERATOR_KINDS = ("emulated", "direct", "ports")
@@ -371,8 +390,6 @@ class TriangleRunConfig:
 def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: TransducerArray | None = None,
                        progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run the triangle loop on the simulated rig; write ``log.npz``; return the summary."""
-    from threadpoolctl import threadpool_limits
-
     from ..control.planar import (
         TRIANGLE_PARAMETERS,
         TriangleController,
@@ -382,7 +399,6 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     )
     from ..control.trajectories import Trajectory
     from ..phases import degrees_to_phases
-    from ..phases import duties as duty_values
     from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
 
     array = array or TransducerArray.acouman16()
@@ -414,39 +430,28 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     config = {"run": asdict(cfg), "plant": plant.describe(), "controller": ctrl.describe(),
               "trajectory": {"name": traj.name, **traj.params}, "array": array.describe(), "period": CONTROL_PERIOD}
     log = RunLog(out / "log.npz", {"transducers": array.positions}, config)
-    duties = duty_values(array.enabled)
-    off = np.zeros_like(duties)
     periods = int(round(cfg.duration / CONTROL_PERIOD))
     compute = []
     t_wall = time.perf_counter()
     k = 0
     rig = simulated_edges(cfg.generators, plant, camera)
-    try:
-        with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
-            for k in range(periods):
-                t = k * CONTROL_PERIOD
-                t0 = time.perf_counter()
-                meas = rig.measure()
-                objs, pts, amps, u = ctrl.step(meas, t)
-                res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n, cfg.shaping)
-                compute.append(time.perf_counter() - t0)
-                rig.command(u)
-                # no solution yet (the first solve failed): every output stays off
-                now = res.get("duties", duties)
-                acked = rig.apply(deg, now if res["ok"] or shaper.has_solution else off)
-                log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log,
-                           reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
-                           u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"],
-                           generator_ok=acked, duties=np.asarray(now, np.int16))
-                rig.advance(CONTROL_PERIOD)
-                if progress is not None:
-                    progress(1)
-    finally:
-        try:
-            rig.off()
-            log.static["outputs_off_at_exit"] = np.array(True)
-        finally:
-            log.flush(complete=k + 1 >= periods)
+    with driven(rig, log, lambda: k + 1 >= periods):
+        for k in range(periods):
+            t = k * CONTROL_PERIOD
+            t0 = time.perf_counter()
+            meas = rig.measure()
+            objs, pts, amps, u = ctrl.step(meas, t)
+            res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, plant.config.z, n, cfg.shaping)
+            compute.append(time.perf_counter() - t0)
+            rig.command(u)
+            acked = rig.apply(deg, res["duties"])
+            log.record(t=t, phases=degrees_to_phases(deg), points=points, amplitudes=amp_log,
+                       reference=traj(t), measured=meas, true=plant.q.copy(), estimate=ctrl.estimate.copy(),
+                       u=u, compute_s=compute[-1], solve_ok=res["ok"], solve_iterations=res["iterations"],
+                       generator_ok=acked, duties=res["duties"].astype(np.int16))
+            rig.advance(CONTROL_PERIOD)
+            if progress is not None:
+                progress(1)
     wall = time.perf_counter() - t_wall
     summary = summarise_triangles(out / "log.npz")
     c = np.array(compute) * 1e3
@@ -459,9 +464,9 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
 
 def shape_foci(shaper: FieldShaper, objs: np.ndarray, pts: np.ndarray, amps: np.ndarray, z: float,
                n: int, method: str = "lm") -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
-    """One period's field for the triangles' high-pressure points: the solve, the phases to
-    send (whole degrees), and the points (n, 3) and amplitudes (n,) per object for the log
-    (NaN for objects without a focus)."""
+    """One period's field for the triangles' high-pressure points: the solve (with the
+    ``duties`` to send), the phases to send (whole degrees), and the points (n, 3) and
+    amplitudes (n,) per object for the log (NaN for objects without a focus)."""
     from ..phases import DUTY_OFF, DUTY_ON, quantise_phases
 
     p3 = np.column_stack([pts, np.full(len(objs), z)]) if len(objs) else np.zeros((0, 3))
@@ -476,6 +481,9 @@ def shape_foci(shaper: FieldShaper, objs: np.ndarray, pts: np.ndarray, amps: np.
                "duties": np.where(on, DUTY_ON, DUTY_OFF).astype(np.int64), "achieved": achieved}
     elif method == "lm":
         res = shaper.solve("amplitude", p3, amps)
+        # every enabled output on; none while there is no solution yet (the first solve failed)
+        on = shaper.array.enabled if res["ok"] or shaper.has_solution else np.zeros(shaper.array.n, bool)
+        res["duties"] = np.where(on, DUTY_ON, DUTY_OFF).astype(np.int64)
     else:
         raise ConfigError(f"unknown field shaping {method!r}; use lm or subaperture")
     phases = quantise_phases(res["phases"])
