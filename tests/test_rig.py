@@ -164,3 +164,24 @@ def test_emulated_generators_are_the_default_and_change_nothing(tmp_path):
     assert runs["emulated"]["generator_ok"].all() and bool(runs["emulated"]["outputs_off_at_exit"])
     assert np.array_equal(runs["emulated"]["true"], runs["direct"]["true"])
     assert np.array_equal(runs["emulated"]["phases"], runs["direct"]["phases"])
+
+
+def test_emulator_process_from_a_script_without_main_guard(tmp_path):
+    """The boards' process is a module of its own: a user's script without an
+    ``if __name__ == "__main__"`` guard runs once, and the child is gone afterwards."""
+    script = tmp_path / "run.py"
+    script.write_text(
+        "from acouman.runtime.emulator import EmulatorProcess\n"
+        "import os\n"
+        "open(os.environ['MARK'], 'a').write('x')\n"
+        "e = EmulatorProcess(2)\n"
+        "assert all(os.path.exists(p) for p in e.paths), e.paths\n"
+        "outs = e.stop()\n"
+        "assert e._p.poll() is not None\n"
+        "print(len(outs), sum(sum(d) for _, d in outs))\n")
+    mark = tmp_path / "mark"
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                       env={**__import__("os").environ, "MARK": str(mark)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["2", "0"]
+    assert mark.read_text() == "x"  # the script ran once

@@ -10,8 +10,11 @@ byte, a corrupted byte, or no reply. Every application is recorded.
 
 from __future__ import annotations
 
+import json
 import os
 import random
+import subprocess
+import sys
 import threading
 import time
 import tty
@@ -19,7 +22,7 @@ from dataclasses import dataclass, field
 
 from . import protocol as P
 
-__all__ = ["BoardState", "GeneratorEmulator", "Faults"]
+__all__ = ["BoardState", "EmulatorProcess", "GeneratorEmulator", "Faults"]
 
 
 @dataclass
@@ -233,3 +236,64 @@ class GeneratorEmulator:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class EmulatorProcess:
+    """Emulated boards served by a separate interpreter (``python -m acouman.runtime.emulator``),
+    so that their threads do not compete with the control loop for the interpreter.
+
+    The child is started as a module, not forked or spawned from the caller, so it neither
+    inherits the caller's threads nor re-runs the caller's main script. It prints the boards'
+    port paths as one JSON line, serves until its standard input closes or receives a line,
+    then prints the boards' final outputs and exits.
+
+    Raises
+    ------
+    AcoumanError
+        If the child does not report its ports within ``timeout`` seconds.
+    """
+
+    def __init__(self, boards: int = 4, faults: dict | None = None, timeout: float = 60.0) -> None:
+        import selectors
+
+        from ..errors import AcoumanError
+
+        args = [sys.executable, "-m", "acouman.runtime.emulator", str(boards), json.dumps(faults or {})]
+        self._p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        sel = selectors.DefaultSelector()
+        sel.register(self._p.stdout, selectors.EVENT_READ)
+        line = self._p.stdout.readline() if sel.select(timeout) else ""
+        sel.close()
+        if not line:
+            self._p.kill()
+            self._p.wait()
+            raise AcoumanError(f"the generator emulator did not start within {timeout:.0f} s")
+        self.paths: list[str] = json.loads(line)
+
+    def stop(self, timeout: float = 10.0) -> list | None:
+        """Stop the boards; their final (phases, duties), or None if the child did not answer."""
+        try:
+            out, _ = self._p.communicate("stop\n", timeout=timeout)
+            return json.loads(out.strip().splitlines()[-1]) if out.strip() else None
+        except (subprocess.TimeoutExpired, ValueError, OSError):
+            self._p.kill()
+            self._p.wait()
+            return None
+
+
+def _serve(boards: int, faults: dict) -> None:
+    emu = GeneratorEmulator(boards, chained=False, faults=Faults(**faults) if faults else None)
+    try:
+        print(json.dumps(emu.paths), flush=True)
+        sys.stdin.readline()  # a line, or the parent gone (end of file), stops the boards
+    finally:
+        outs = emu.outputs()
+        emu.close()
+        try:
+            print(json.dumps([list(map(list, o)) for o in outs]), flush=True)
+        except (BrokenPipeError, OSError):
+            pass
+
+
+if __name__ == "__main__":
+    _serve(int(sys.argv[1]), json.loads(sys.argv[2]))

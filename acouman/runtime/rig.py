@@ -195,21 +195,6 @@ class EmulatedRig:
         return all(sum(o[1]) == 0 for o in self.emulator.outputs())
 
 
-def _emulator_process(boards: int, conn, faults: dict | None) -> None:
-    """Body of the emulator process: open the boards, send their port paths, serve until told."""
-    from .emulator import Faults, GeneratorEmulator
-
-    emu = GeneratorEmulator(boards, chained=False, faults=Faults(**faults) if faults else None)
-    conn.send(emu.paths)
-    try:
-        conn.recv()  # any message (or the pipe closing) stops the boards
-    except EOFError:
-        pass
-    finally:
-        conn.send([list(map(list, o)) for o in emu.outputs()]) if not conn.closed else None
-        emu.close()
-
-
 class ProcessEmulatedRig:
     """The simulated rig behind emulated generators running in their own process (standalone
     mode, no trigger line): every period crosses real pseudo-terminal serial ports, without the
@@ -218,19 +203,12 @@ class ProcessEmulatedRig:
     checked."""
 
     def __init__(self, plant, camera, boards: int = 4, attempts: int = 3, faults: dict | None = None) -> None:
-        import multiprocessing as mp
-
+        from .emulator import EmulatorProcess
         from .generators import GeneratorBus
 
         self.plant, self.camera = plant, camera
-        ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_emulator_process, args=(boards, child, faults), daemon=True)
-        self._proc.start()
-        if not self._conn.poll(60):
-            self._proc.kill()
-            raise AcoumanError("the generator emulator did not start")
-        paths = self._conn.recv()
+        self._proc = EmulatorProcess(boards, faults)
+        paths = self._proc.paths
         self.bus = GeneratorBus(paths, trigger=None, attempts=attempts, n_transducers=plant.array.n)
         self.bus.discover()
         self.bus.off()
@@ -265,13 +243,8 @@ class ProcessEmulatedRig:
             self.bus.off()
         finally:
             self.bus.close()
-            try:
-                self._conn.send("stop")
-                outs = self._conn.recv() if self._conn.poll(10) else None
-                self.final_outputs_off = outs is not None and all(sum(o[1]) == 0 for o in outs)
-            except (OSError, EOFError):
-                self.final_outputs_off = False
-            self._proc.join(10)
+            outs = self._proc.stop()
+            self.final_outputs_off = outs is not None and all(sum(o[1]) == 0 for o in outs)
 
 
 class RigEdges:
