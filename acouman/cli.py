@@ -314,7 +314,8 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from .runtime.simulate import default_run_dir
 
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
-    planner = {k: getattr(args, k) for k in ("cv", "ca", "cr") if getattr(args, k) is not None}
+    planner = {k: getattr(args, k) for k in ("cv", "ca", "cr", "wait_for", "staging_distance", "swirl")
+               if getattr(args, k) is not None}
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
                             generators=args.generators,
                             backend=args.backend, qr_scale=args.qr_scale, planner=PlannerConfig(**planner),
@@ -782,6 +783,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cr", type=float, default=None, help="repulsion of (6.1), m^3 (default 4e-8)")
     p.add_argument("--assign", default="nearest", choices=["nearest", "file"],
                    help="which triangle takes which goal (default: the nearest assignment)")
+    p.add_argument("--wait-for", dest="wait_for", default=None, choices=["neighbours", "all"],
+                   help="rule 2 waits for the earlier objects a triangle touches (neighbours, default) "
+                   "or for all earlier objects (all, the thesis)")
+    p.add_argument("--staging-distance", dest="staging_distance", type=float, default=None,
+                   help="m from the goal where the others wait until the objects they wait for are placed "
+                   "(default 0.020; 0: straight to the waiting positions)")
+    p.add_argument("--swirl", type=float, default=None,
+                   help="sideways part of the repulsion that opposes the way to the target (default 1; 0: the thesis)")
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--generators", default="emulated", choices=["emulated", "direct"],
                    help="emulated (default: through four emulated boards on pseudo-terminals) or direct "

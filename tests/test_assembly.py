@@ -101,7 +101,7 @@ def test_bad_formation_files_name_the_problem(tmp_path, text, message):
 
 def test_planner_follows_6_1_to_6_3(tmp_path):
     f = load_formation(_write(tmp_path, GOOD))
-    cfg = PlannerConfig(cv=0.5, ca=0.1, cr=0.0, max_speed=10.0, goal_repulsion=0.0)
+    cfg = PlannerConfig(cv=0.5, ca=0.1, cr=0.0, max_speed=10.0, goal_repulsion=0.0, staging_distance=0.0)
     sup = AssemblySupervisor(f, cfg, assign="file")
     x = np.array([[0.0, -0.03, 0.0], [-0.03, 0.03, math.pi]])
     ref = sup.plan(0.0, x)
@@ -119,7 +119,8 @@ def test_planner_follows_6_1_to_6_3(tmp_path):
 
 def test_centroid_repulsion_is_the_thesis_term(tmp_path):
     f = load_formation(_write(tmp_path, GOOD))
-    cfg = PlannerConfig(cv=0.5, ca=0.1, cr=3e-7, max_speed=10.0, repulsion="centroids")
+    cfg = PlannerConfig(cv=0.5, ca=0.1, cr=3e-7, max_speed=10.0, repulsion="centroids", staging_distance=0.0,
+                        swirl=0.0)
     sup = AssemblySupervisor(f, cfg, assign="file")
     x = np.array([[0.02, -0.03, 0.0], [-0.03, 0.03, math.pi]])
     ref = sup.plan(0.0, x)
@@ -140,9 +141,51 @@ def test_outline_repulsion_acts_only_within_its_range(tmp_path):
     assert np.allclose(sup._repulsion(a, far, 0.015), 0.0)
 
 
+def test_staging_until_the_first_is_placed():
+    """staging_distance: the others wait 20 mm out (less where the area ends) until the object
+    they wait for is at its goal, then head for the waiting positions."""
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    sup = AssemblySupervisor(f, PlannerConfig(staging_distance=0.020), assign="file")
+    centre, outer = f.order[0], f.order[1:]
+    d = np.linalg.norm(sup.staging[outer, :2] - f.goals[outer, :2], axis=1)
+    assert np.all(d <= 0.020 + 1e-12) and np.all(d > f.waiting_distance)
+    assert max(np.abs(f.triangle.world_vertices(*sup.staging[i])).max() for i in outer) <= f.half_width
+    est = sup.staging.copy()
+    est[centre] = f.goals[centre] + [0.01, 0.0, 0.0]
+    sup.plan(0.0, est)
+    assert all(np.allclose(sup.target(i), sup.staging[i]) for i in outer)
+    est[centre] = f.goals[centre]
+    for k in range(4):
+        sup.plan(0.04 * (k + 1), est)
+    assert all(np.allclose(sup.target(i), f.waiting[i]) for i in outer)
+    assert sup.phase[outer].sum() == 0  # released, but not yet at the waiting positions
+    unstaged = AssemblySupervisor(f, PlannerConfig(staging_distance=0.0), assign="file")
+    assert np.allclose(unstaged.staging, f.waiting)
+
+
+def test_swirl_goes_round_instead_of_stopping(tmp_path):
+    """An object whose target lies straight behind another: repulsion and attraction cancel
+    along the line; swirl adds a way round, to one side, and never a pull towards the other."""
+    f = load_formation(_write(tmp_path, GOOD))
+    x = np.array([[0.0, 0.0, 0.0], [f.waiting[1, 0] + 0.06, f.waiting[1, 1], f.waiting[1, 2]]])
+    x[0, :2] = (x[1, :2] + f.waiting[1, :2]) / 2  # the other object between it and its target
+    x[0, 2] = f.goals[0, 2]
+    refs = {}
+    for swirl in (0.0, 1.0):
+        cfg = PlannerConfig(swirl=swirl, staging_distance=0.0, repulsion_range=0.03, cr=4e-7)
+        sup = AssemblySupervisor(f, cfg, assign="file")
+        refs[swirl] = sup.plan(0.0, x)[1, :2] - x[1, :2]
+    way = (f.waiting[1, :2] - x[1, :2]) / np.linalg.norm(f.waiting[1, :2] - x[1, :2])
+    across = np.array([-way[1], way[0]])
+    assert abs(refs[0.0] @ across) < 1e-9  # no sideways motion: the field's local minimum lies ahead
+    assert abs(refs[1.0] @ across) > 1e-4
+    with pytest.raises(ConfigError, match="swirl"):
+        PlannerConfig(swirl=-1)
+
+
 def test_switching_rules(tmp_path):
     f = load_formation(FORMATIONS / "four-triangles.toml")
-    sup = AssemblySupervisor(f, PlannerConfig(dwell=3), assign="file")
+    sup = AssemblySupervisor(f, PlannerConfig(dwell=3, wait_for="all"), assign="file")
     first, second = f.order[0], f.order[1]
     est = f.waiting.copy()
     est[first] = f.goals[first] + [0.0, 0.01, 0.0]  # the first is not yet at its goal
@@ -159,6 +202,23 @@ def test_switching_rules(tmp_path):
     assert sup.phase[second] == 1 and sup.phase.sum() == 2  # the third waits for the second
     ref = sup.plan(0.48, est)
     assert np.allclose(ref[second, 2], f.goals[second, 2])
+
+
+def test_rule_2_waits_for_the_neighbours_only():
+    """wait_for="neighbours": the outer triangles touch only the centre, so all three leave
+    their waiting positions once the centre is at its goal; with "all" they queue."""
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    centre = f.order[0]
+    for wait_for, switched in (("neighbours", 4), ("all", 2)):
+        sup = AssemblySupervisor(f, PlannerConfig(dwell=3, wait_for=wait_for), assign="file")
+        assert all(sup.predecessors(i) == [centre] for i in f.order[1:]) == (wait_for == "neighbours")
+        est = f.waiting.copy()
+        est[centre] = f.goals[centre]
+        for k in range(5):
+            sup.plan(0.04 * k, est)
+        assert sup.phase.sum() == switched
+    with pytest.raises(ConfigError, match="wait_for"):
+        PlannerConfig(wait_for="some")
 
 
 def test_nearest_assignment_gives_each_goal_the_closest_triangle(tmp_path):
@@ -258,6 +318,8 @@ def test_cli_assembly_plot_and_bad_file(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
     r = _cli("simulate", "assembly", "--formation", str(tmp_path / "missing.toml"))
     assert r.returncode != 0 and "does not exist" in r.stderr
+    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "four-triangles.toml"), "--swirl", "-1")
+    assert r.returncode == 2 and r.stderr.strip() == "acouman: error: swirl must be non-negative, got -1.0"
 
 
 @pytest.mark.parametrize("angle", [0.0, 0.5, 1.0, 2.0])

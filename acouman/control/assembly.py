@@ -210,6 +210,22 @@ class Formation:
             W[i, :2] += self.waiting_distance * self.waiting_direction(i)
         return W
 
+    def staging(self, distance: float) -> np.ndarray:
+        """Poses (n, 3) like the waiting positions but ``distance`` from the goals, each brought
+        back (in 0.5 mm steps, not below ``waiting_distance``) until it lies inside the
+        manipulation area."""
+        S = self.waiting.copy()
+        for i in range(self.n):
+            d = max(distance, self.waiting_distance)
+            while d > self.waiting_distance:
+                p = self.goals[i].copy()
+                p[:2] += d * self.waiting_direction(i)
+                if np.abs(self.triangle.world_vertices(*p)).max() <= self.half_width:
+                    S[i] = p
+                    break
+                d -= 0.0005
+        return S
+
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "names": self.names, "goals": self.goals.tolist(),
                 "triangle": {"base": self.triangle.base, "height": self.triangle.height},
@@ -333,6 +349,27 @@ class PlannerConfig:
     An object has reached its goal when its estimate stays within ``reach_position`` (m)
     and ``reach_orientation`` (rad) for ``dwell`` periods, its waiting position likewise
     within ``reach_waiting`` (m).
+
+    ``wait_for`` decides whom rule 2 waits for. ``"all"`` is the thesis's rule: an object
+    leaves its waiting position once every object before it in the order is at its goal.
+    ``"neighbours"`` (the default) waits only for the objects before it that it touches in
+    the formation (all before it if it touches none of them). Objects that do not touch
+    each other then dock at the same time, each from its own side. In the four-triangle
+    formation the three outer triangles touch only the centre, so they no longer queue
+    behind the slowest to turn.
+
+    ``staging_distance`` (m; 0 disables): until every object that an object waits for has
+    reached its goal, the object waits this far from its goal instead of ``waiting_distance``
+    (less where the manipulation area ends, :meth:`Formation.staging`), then moves in. The
+    waiting positions round the first object's goal leave gaps narrower than a triangle: a
+    first object arriving after the others are in place has to push between them, and sticks
+    to one.
+
+    ``swirl`` (0 disables) turns the potential field's local minima into ways round: where
+    the repulsion from an object points against the way to the target, a component across it
+    (``swirl`` times as large, to the side of the target) is added, so that an object whose
+    target lies behind others goes round them instead of stopping where the attraction and
+    the repulsion cancel.
     """
 
     cv: float = 0.8
@@ -348,6 +385,9 @@ class PlannerConfig:
     reach_waiting: float = 0.003
     reach_orientation: float = math.radians(6.0)
     dwell: int = 3
+    wait_for: str = "neighbours"
+    staging_distance: float = 0.020
+    swirl: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -358,6 +398,12 @@ class PlannerConfig:
             raise ConfigError("max_speed, reach_position and reach_orientation must be positive")
         if self.dwell < 1:
             raise ConfigError("dwell must be at least one period")
+        if not self.swirl >= 0:
+            raise ConfigError(f"swirl must be non-negative, got {self.swirl}")
+        if not 0 <= self.staging_distance < 0.05:
+            raise ConfigError(f"staging_distance must be in [0, 50 mm), got {self.staging_distance} m")
+        if self.wait_for not in ("neighbours", "all"):
+            raise ConfigError(f"wait_for must be neighbours or all, got {self.wait_for!r}")
         if self.repulsion not in ("outlines", "centroids"):
             raise ConfigError(f"repulsion must be outlines or centroids, got {self.repulsion!r}")
         if not self.repulsion_range > 0 or not self.goal_repulsion >= 0:
@@ -402,13 +448,14 @@ class AssemblySupervisor:
 
     Each period, :meth:`plan` takes the estimated poses (n, 3; NaN rows unknown) and returns
     the reference poses. Every object except the first in priority starts towards its
-    waiting position, with repulsion from every other object (6.1); it switches, for good, to
-    its goal (6.3) once it has reached the waiting position and every object before it has
-    reached its goal.
+    staging position, then (once the objects it waits for are at their goals) its waiting
+    position, with repulsion from every other object (6.1); it switches, for good, to its
+    goal (6.3) once it has reached the waiting position and the objects it waits for
+    (:meth:`predecessors`, ``PlannerConfig.wait_for``) have reached their goals.
 
     With ``assign="nearest"`` (the default) the objects, being identical, are given the goals
     once all are first seen, by the assignment that minimises the summed distance to where
-    each heads first (the first object's goal, the others' waiting positions) plus
+    each heads first (the first object's goal, the others' staging positions) plus
     ``rotation_cost`` (m/rad) times the turn (straight paths of a distance-minimising
     assignment do not cross); with ``"file"`` object i gets goal i. Internally everything is
     indexed by goal; :attr:`slot` maps object to goal.
@@ -436,9 +483,14 @@ class AssemblySupervisor:
         self.reference = PlannedReference(n, period)
         self.switched_at: dict[int, float] = {formation.order[0]: 0.0}
         self.attached: list[int] = []
+        c = self.config
+        self.staging = formation.staging(c.staging_distance) if c.staging_distance > 0 else formation.waiting
+        self.released = np.zeros(n, bool)  # past staging: heading for the waiting position
 
     def target(self, i: int) -> np.ndarray:
-        return self.f.goals[i] if self.phase[i] == self.GOAL else self.f.waiting[i]
+        if self.phase[i] == self.GOAL:
+            return self.f.goals[i]
+        return self.f.waiting[i] if self.released[i] else self.staging[i]
 
     def _near(self, est: np.ndarray, pose: np.ndarray, radius: float) -> bool:
         c = self.config
@@ -497,6 +549,15 @@ class AssemblySupervisor:
                 return True
         return False
 
+    def predecessors(self, i: int) -> list[int]:
+        """The objects that object i waits for (rule 2, ``PlannerConfig.wait_for``)."""
+        before = self.f.order[:self.f.order.index(i)]
+        if self.config.wait_for == "all":
+            return list(before)
+        touching = {j for _, j in self.f.touching(i)}
+        near = [j for j in before if j in touching]
+        return near if near else list(before)
+
     def reached_goal(self, i: int) -> bool:
         return self.count_g[i] >= self.config.dwell
 
@@ -507,7 +568,7 @@ class AssemblySupervisor:
         else:
             from scipy.optimize import linear_sum_assignment
 
-            g = self.f.waiting.copy()  # where each will head first: its waiting position,
+            g = self.staging.copy()  # where each will head first: its staging (or waiting) position,
             g[self.f.order[0]] = self.f.goals[self.f.order[0]]  # or, for the first, its goal
             cost = np.linalg.norm(est[:, None, :2] - g[None, :, :2], axis=2) + self.rotation_cost * np.abs(
                 _wrap(est[:, None, 2] - g[None, :, 2]))
@@ -531,10 +592,13 @@ class AssemblySupervisor:
         for i in range(n):
             self.count_w[i] = self.count_w[i] + 1 if self._near(est[i], self.f.waiting[i], c.reach_waiting) else 0
             self.count_g[i] = self.count_g[i] + 1 if self._near(est[i], self.f.goals[i], c.reach_position) else 0
-        # rule 2, in priority order: switch when waiting is reached and all before are at their goals
+        for i in range(n):
+            if not self.released[i] and all(self.reached_goal(j) for j in self.predecessors(i)):
+                self.released[i] = True
+        # rule 2, in priority order: switch when waiting is reached and those it waits for are at their goals
         for k, i in enumerate(self.f.order):
             if self.phase[i] == self.WAITING and self.count_w[i] >= c.dwell and all(
-                    self.reached_goal(j) for j in self.f.order[:k]):
+                    self.reached_goal(j) for j in self.predecessors(i)):
                 self.phase[i] = self.GOAL
                 self.switched_at[i] = float(t)
             elif self.phase[i] == self.WAITING and np.isfinite(est[i]).all() and self._attached(i, est):
@@ -556,9 +620,14 @@ class AssemblySupervisor:
             goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
             if c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
                 rng = c.repulsion_range if self.phase[i] == self.WAITING else c.goal_repulsion
+                way = targets[i, :2] - x
                 for j in np.flatnonzero(known):
                     if j != i and (self.phase[i] == self.WAITING or self.phase[j] == self.WAITING):
-                        v = v + self._repulsion(est[i], est[j], rng, bool(turning[i]), bool(turning[j]))
+                        r = self._repulsion(est[i], est[j], rng, bool(turning[i]), bool(turning[j]))
+                        if c.swirl > 0 and float(r @ way) < 0:
+                            across = np.array([-r[1], r[0]])
+                            r = r + c.swirl * (across if float(across @ way) >= 0 else -across)
+                        v = v + r
             s = float(np.linalg.norm(v))
             if s > 2 * vmax:
                 v = v * (2 * vmax / s)
