@@ -318,7 +318,8 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
                if getattr(args, k) is not None}
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
                             generators=args.generators,
-                            backend=args.backend, qr_scale=args.qr_scale, planner=PlannerConfig(**planner),
+                            backend=args.backend, qr_scale=args.qr_scale, qr_scale_assembled=args.qr_scale_assembled,
+                            planner=PlannerConfig(**planner),
                             assign=args.assign)
     out = Path(args.out) if args.out else default_run_dir(f"assembly-{formation.name}")
     bar = None
@@ -776,6 +777,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default="mpc", choices=["lqr", "mpc"])
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
+    p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=10.0,
+                   help="the factor while every triangle is at its goal (default 10)")
     p.add_argument("--waiting-distance", dest="waiting_distance", type=float, default=None,
                    help="m; overrides the formation file's")
     p.add_argument("--cv", type=float, default=None, help="retained velocity of (6.1)-(6.3) (default 0.8)")

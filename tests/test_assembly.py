@@ -342,3 +342,21 @@ def test_a_fast_impact_leaves_almost_no_overlap(angle):
         c.project(q, v)
         worst = max(worst, -separation(tri.world_vertices(*q[0]), tri.world_vertices(*q[1])))
     assert worst < 0.15e-3  # the projection keeps it near max_penetration (0.1 mm)
+
+
+def test_orientation_weight_can_be_scaled_per_planner():
+    """MPCPlanner.scale_orientation_weight: relative to the weights it was made with, for the
+    numpy cost (the weights) and the compiled one (its Q_r scale input) alike."""
+    from acouman.control.planar import MPC_WEIGHTS, MPCPlanner
+
+    p = MPCPlanner(weights=MPC_WEIGHTS, backend="numpy")
+    p.scale_orientation_weight(0.3)
+    assert np.allclose(p.weights.Qr, 0.3 * MPC_WEIGHTS.Qr) and np.allclose(p.weights.Qt, MPC_WEIGHTS.Qt)
+    p.scale_orientation_weight(1.0)
+    assert np.allclose(p.weights.Qr, MPC_WEIGHTS.Qr) and p.qr_scale == pytest.approx(1.0)
+    with pytest.raises(ConfigError):
+        p.scale_orientation_weight(0.0)
+    from acouman.runtime.assembly import AssemblyRunConfig
+
+    with pytest.raises(ConfigError, match="qr_scale_assembled"):
+        AssemblyRunConfig(qr_scale_assembled=-1.0)

@@ -189,6 +189,16 @@ class MPCPlanner:
         self.rng = np.random.default_rng(self.seed)
         self.previous: np.ndarray | None = None
         self.qps = 0
+        self._weights0, self._qr_scale0 = self.weights, getattr(self, "qr_scale", 1.0)
+
+    def scale_orientation_weight(self, factor: float) -> None:
+        """Multiply the orientation weight Q_r by ``factor`` relative to the weights this
+        planner was made with (both backends; the compiled one takes the scale as an input)."""
+        if not factor > 0:
+            raise ConfigError("the orientation weight's factor must be positive")
+        w = self._weights0
+        self.weights = MPCWeights(w.Qt, w.Qr * factor, w.R, w.hp, w.hc)
+        self.qr_scale = self._qr_scale0 * factor
 
     def plan(self, x0: np.ndarray, Xr: np.ndarray, allowed: np.ndarray | None = None,
              world: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float, int]:

@@ -34,7 +34,10 @@ class AssemblyRunConfig:
     """A simulated assembly run. ``position_tolerance`` (m) and ``orientation_tolerance``
     (rad) decide when a triangle counts as at its goal. ``qr_scale`` multiplies the MPC's
     orientation weight (33 by default: with the thesis's weights the MPC turns the triangles
-    too slowly for assembly, docs/triangles.md)."""
+    too slowly for assembly, docs/triangles.md). ``qr_scale_assembled`` (None: keep
+    ``qr_scale``) replaces it while every triangle is at its goal: the bonded formation turns
+    as one body, far slower than one triangle, and the weight tuned for one triangle makes
+    it wobble by a few degrees and up to 1.5 mm."""
 
     controller: str = "mpc"
     duration: float = 35.0
@@ -51,6 +54,7 @@ class AssemblyRunConfig:
     contact: ContactConfig = field(default_factory=ContactConfig)
     generators: str = "emulated"
     shaping: str = "lm"
+    qr_scale_assembled: float | None = 10.0
 
     def __post_init__(self) -> None:
         if self.generators not in ("emulated", "direct"):
@@ -65,6 +69,8 @@ class AssemblyRunConfig:
             self.contact = ContactConfig(**self.contact)
         if not self.position_tolerance > 0 or not self.orientation_tolerance > 0:
             raise ConfigError("tolerances must be positive")
+        if not self.qr_scale > 0 or (self.qr_scale_assembled is not None and not self.qr_scale_assembled > 0):
+            raise ConfigError("qr_scale and qr_scale_assembled must be positive")
 
 
 def start_poses(formation: Formation, rng: np.random.Generator, clearance: float = 0.008,
@@ -141,6 +147,10 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
             meas = rig.measure()
             est = ctrl.update(meas)
             ref = sup.plan(t, est)
+            if cfg.controller == "mpc" and cfg.qr_scale_assembled is not None:
+                done = all(sup.reached_goal(i) for i in range(n))  # the formation is closed
+                for planner in ctrl.planners:
+                    planner.scale_orientation_weight(cfg.qr_scale_assembled / cfg.qr_scale if done else 1.0)
             objs, pts, amps, u = ctrl.control(t)
             res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n, cfg.shaping)
             compute.append(time.perf_counter() - t0)
