@@ -314,7 +314,7 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
     from scipy import sparse
 
     from .control.mpc import DP_MAX, agp
-    from .control.planar import MPC_WEIGHTS, MPCPlanner, orbit, qp_instances
+    from .control.planar import MPCPlanner, orbit, qp_instances
 
     from .codegen import CodegenError
 

@@ -483,8 +483,8 @@ class AssemblySupervisor:
         self.reference = PlannedReference(n, period)
         self.switched_at: dict[int, float] = {formation.order[0]: 0.0}
         self.attached: list[int] = []
-        c = self.config
-        self.staging = formation.staging(c.staging_distance) if c.staging_distance > 0 else formation.waiting
+        self.staging = formation.staging(self.config.staging_distance)
+        self._waits_for = [self._predecessors(i) for i in range(n)]  # static: from the formation
         self.released = np.zeros(n, bool)  # past staging: heading for the waiting position
 
     def target(self, i: int) -> np.ndarray:
@@ -551,6 +551,9 @@ class AssemblySupervisor:
 
     def predecessors(self, i: int) -> list[int]:
         """The objects that object i waits for (rule 2, ``PlannerConfig.wait_for``)."""
+        return list(self._waits_for[i])
+
+    def _predecessors(self, i: int) -> list[int]:
         before = self.f.order[:self.f.order.index(i)]
         if self.config.wait_for == "all":
             return list(before)
@@ -560,6 +563,10 @@ class AssemblySupervisor:
 
     def reached_goal(self, i: int) -> bool:
         return self.count_g[i] >= self.config.dwell
+
+    def closed(self) -> bool:
+        """Every object has reached its goal: the formation is complete."""
+        return bool((self.count_g >= self.config.dwell).all())
 
     def _assign(self, est: np.ndarray) -> None:
         n = self.f.n
@@ -593,12 +600,12 @@ class AssemblySupervisor:
             self.count_w[i] = self.count_w[i] + 1 if self._near(est[i], self.f.waiting[i], c.reach_waiting) else 0
             self.count_g[i] = self.count_g[i] + 1 if self._near(est[i], self.f.goals[i], c.reach_position) else 0
         for i in range(n):
-            if not self.released[i] and all(self.reached_goal(j) for j in self.predecessors(i)):
+            if not self.released[i] and all(self.reached_goal(j) for j in self._waits_for[i]):
                 self.released[i] = True
         # rule 2, in priority order: switch when waiting is reached and those it waits for are at their goals
-        for k, i in enumerate(self.f.order):
+        for i in self.f.order:
             if self.phase[i] == self.WAITING and self.count_w[i] >= c.dwell and all(
-                    self.reached_goal(j) for j in self.predecessors(i)):
+                    self.reached_goal(j) for j in self._waits_for[i]):
                 self.phase[i] = self.GOAL
                 self.switched_at[i] = float(t)
             elif self.phase[i] == self.WAITING and np.isfinite(est[i]).all() and self._attached(i, est):

@@ -138,6 +138,7 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     k = 0
     z = plant.config.z
     together = 0
+    closed = False
     rig = simulated_edges(cfg.generators, plant, camera)
     with driven(rig, log, lambda: k + 1 >= periods or (cfg.stop_when_assembled is not None
                                                       and together * CONTROL_PERIOD >= cfg.stop_when_assembled)):
@@ -147,10 +148,10 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
             meas = rig.measure()
             est = ctrl.update(meas)
             ref = sup.plan(t, est)
-            if cfg.controller == "mpc" and cfg.qr_scale_assembled is not None:
-                done = all(sup.reached_goal(i) for i in range(n))  # the formation is closed
+            if cfg.controller == "mpc" and cfg.qr_scale_assembled is not None and sup.closed() != closed:
+                closed = sup.closed()  # the weights change only when the formation closes or opens
                 for planner in ctrl.planners:
-                    planner.scale_orientation_weight(cfg.qr_scale_assembled / cfg.qr_scale if done else 1.0)
+                    planner.scale_orientation_weight(cfg.qr_scale_assembled / cfg.qr_scale if closed else 1.0)
             objs, pts, amps, u = ctrl.control(t)
             res, deg, points, amp_log = shape_foci(shaper, objs, pts, amps, z, n, cfg.shaping)
             compute.append(time.perf_counter() - t0)

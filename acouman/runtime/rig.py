@@ -11,11 +11,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from ..errors import AcoumanError, ConfigError
+from ..errors import ConfigError
 from ..phases import degrees_to_phases
 from .tomlfile import read_toml
 
@@ -282,7 +282,7 @@ class RigEdges:
             self.bus.close()
 
 
-def channel_map_steps(n_transducers: int, bus) -> "Iterator[int]":
+def channel_map_steps(n_transducers: int, bus) -> Iterator[int]:
     """Switch on one channel at a time (all phases 0) so that a rig owner can see which
     transducer answers; yields the transducer index before moving on; every output off at the end."""
     try:
