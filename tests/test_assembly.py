@@ -161,6 +161,8 @@ def test_staging_until_the_first_is_placed():
     assert sup.phase[outer].sum() == 0  # released, but not yet at the waiting positions
     unstaged = AssemblySupervisor(f, PlannerConfig(staging_distance=0.0), assign="file")
     assert np.allclose(unstaged.staging, f.waiting)
+    with pytest.raises(ConfigError, match="staging_distance"):
+        PlannerConfig(staging_distance=0.2)
 
 
 def test_swirl_goes_round_instead_of_stopping(tmp_path):
