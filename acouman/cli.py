@@ -144,7 +144,7 @@ def cmd_field_solve(args: argparse.Namespace) -> int:
 
 
 def cmd_field_plot(args: argparse.Namespace) -> int:
-    from .plotting import plot_field
+    from .figures.field import plot_field
 
     problem, sol = _solve(args)
     out = Path(args.out)
@@ -175,8 +175,8 @@ def cmd_criteria(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_field(args: argparse.Namespace) -> int:
-    from .bench import bench_field
-    from .plotting import plot_benchmark
+    from .experiments.bench import bench_field
+    from .figures.field import plot_benchmark
 
     _load_user_criteria(args.criteria)
     names = args.criterion or None
@@ -261,7 +261,7 @@ def _print_sphere_summary(s: dict[str, Any]) -> None:
 
 def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Path | None = None,
                  progress: bool = False):
-    from .runtime.simulate import default_run_dir, load_run_config, simulate_spheres
+    from .experiments.simulate import default_run_dir, load_run_config, simulate_spheres
 
     ports = args.generator_ports.split(",") if args.generator_ports else None
     gens = "ports" if ports else args.generators
@@ -286,7 +286,7 @@ def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Pat
 
 
 def cmd_simulate_spheres(args: argparse.Namespace) -> int:
-    from .runtime.figures import plot_comparison, plot_tracking
+    from .figures.runs import plot_comparison, plot_tracking
 
     summary, out = _run_spheres(args, progress=not args.json)
     plot_tracking(out / "log.npz", out / "tracking.png")
@@ -310,8 +310,8 @@ def cmd_simulate_spheres(args: argparse.Namespace) -> int:
 
 def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from .control.assembly import PlannerConfig, load_formation
-    from .runtime.assembly import AssemblyRunConfig, simulate_assembly
-    from .runtime.simulate import default_run_dir
+    from .experiments.assembly import AssemblyRunConfig, simulate_assembly
+    from .experiments.simulate import default_run_dir
 
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
     planner = {k: getattr(args, k) for k in ("cv", "ca", "cr", "wait_for", "staging_distance", "swirl")
@@ -334,7 +334,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if args.plot:
-        from .runtime.figures import animate_assembly, plot_assembly
+        from .figures.runs import animate_assembly, plot_assembly
 
         plot_assembly(out / "log.npz", out / "assembly.png")
         animate_assembly(out / "log.npz", out / "assembly.gif")
@@ -358,7 +358,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate_triangles(args: argparse.Namespace) -> int:
-    from .runtime.simulate import TriangleRunConfig, default_run_dir, simulate_triangles
+    from .experiments.simulate import TriangleRunConfig, default_run_dir, simulate_triangles
 
     cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
                             duration=args.duration, seed=args.seed, backend=args.backend, qr_scale=args.qr_scale,
@@ -376,7 +376,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if args.plot:
-        from .runtime.figures import plot_triangle_comparison
+        from .figures.runs import plot_triangle_comparison
 
         other = "lqr" if cfg.controller == "mpc" else "mpc"
         cfg2 = TriangleRunConfig(controller=other, objects=args.objects, trajectory=args.trajectory,
@@ -405,7 +405,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
 
 def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
     from .control.triangles import LookupTable, Triangle
-    from .plotting import plot_pseudo_forces
+    from .figures.field import plot_pseudo_forces
 
     table = LookupTable(Triangle(args.base, args.height), m=args.points, offset=args.offset)
     plot_pseudo_forces(args.out, table)
@@ -431,8 +431,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .runtime.rig import run
-    from .runtime.simulate import default_run_dir
+    from .experiments.simulate import default_run_dir, run
 
     if args.config and args.unpaced:
         raise InputError("--unpaced is for the simulated rig only: the real rig runs at 25 Hz")
@@ -479,8 +478,8 @@ def _fmt_params(res: dict, names: list[str]) -> str:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     from .control.identify import IdentificationError
-    from .runtime.identification import identify_log, iterate_identification
-    from .runtime.simulate import default_run_dir
+    from .experiments.identification import identify_log, iterate_identification
+    from .experiments.simulate import default_run_dir
 
     if args.iterate:
         if args.log:
@@ -492,7 +491,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                      progress=None if args.json else (lambda msg: print(msg, flush=True)))
         res["out"] = str(out)
         if args.plot:
-            from .runtime.figures import plot_identification
+            from .figures.runs import plot_identification
 
             plot_identification(res, out / "identification.png")
             res["figure"] = str(out / "identification.png")
@@ -525,11 +524,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_tune_kalman(args: argparse.Namespace) -> int:
-    from .runtime.identification import tune_kalman_log
+    from .experiments.identification import tune_kalman_log
 
     out, curves = tune_kalman_log(args.log, args.rest)
     if args.plot:
-        from .runtime.figures import plot_innovation_autocovariance
+        from .figures.runs import plot_innovation_autocovariance
 
         plot_innovation_autocovariance(curves, args.plot, title=f"innovations of {args.log}")
         out["figure"] = str(args.plot)
@@ -546,8 +545,8 @@ def cmd_tune_kalman(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .runtime.figures import animate_run, plot_tracking
-    from .runtime.simulate import default_run_dir
+    from .experiments.simulate import default_run_dir
+    from .figures.runs import animate_run, plot_tracking
 
     ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
                             duration=args.duration, seed=args.seed, backend=args.backend, out=None,
@@ -567,7 +566,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_spheres(args: argparse.Namespace) -> int:
-    from .bench import bench_spheres
+    from .experiments.bench import bench_spheres
 
     ctrl = {}
     for item in args.controller or []:
@@ -636,8 +635,8 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_assembly(args: argparse.Namespace) -> int:
-    from .bench import bench_assembly
     from .control.assembly import load_formation
+    from .experiments.bench import bench_assembly
 
     load_formation(args.formation)  # a bad file fails here, once
     res = bench_assembly(args.formation, seeds=range(args.seeds), duration=args.duration, deadline=args.deadline,
@@ -656,7 +655,7 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
-    from .bench import bench_mpc
+    from .experiments.bench import bench_mpc
 
     res = bench_mpc(instances=args.instances, steps=args.steps)
     if args.json:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acouman.control.assembly import AssemblySupervisor, Formation, PlannerConfig, load_formation
+from acouman.control.assembly import AssemblySupervisor, PlannerConfig, load_formation
 from acouman.control.triangles import Triangle
 from acouman.errors import ConfigError
 from acouman.geometry import outward_normals, separation, separation_axis, touching_edges
@@ -251,7 +251,7 @@ def _integrate(contacts, q, steps, push=np.zeros(3)):
 
 
 def test_contact_keeps_triangles_apart_and_adhesion_holds_them():
-    from acouman.runtime.contact import TriangleContacts
+    from acouman.simrig.contact import TriangleContacts
 
     c = TriangleContacts(Triangle().vertices)
     # pushed against a free neighbour: no overlap beyond 0.1 mm, and they weld when flush
@@ -266,7 +266,7 @@ def test_contact_keeps_triangles_apart_and_adhesion_holds_them():
     assert np.linalg.norm(rel[:2]) == pytest.approx(np.linalg.norm(rel0[:2]), abs=1e-4)
     assert c.broken == 0
     # without adhesion the same pull separates them
-    from acouman.runtime.contact import ContactConfig
+    from acouman.simrig.contact import ContactConfig
 
     free = TriangleContacts(Triangle().vertices, ContactConfig(adhesion=0.0, bond_stiffness=0.0))
     q3, _ = _integrate(free, q.copy(), 1500, push=np.array([0.02, 0.0, 0.0]))
@@ -274,7 +274,7 @@ def test_contact_keeps_triangles_apart_and_adhesion_holds_them():
 
 
 def test_capillary_attraction_aligns_facing_edges():
-    from acouman.runtime.contact import TriangleContacts
+    from acouman.simrig.contact import TriangleContacts
 
     c = TriangleContacts(Triangle().vertices)
     q0 = np.array([[H / 3 + 0.0007, 0.0, 0.04], [-H / 3, 0.0, math.pi]])  # 2.3 degrees off, a corner 0.1 mm away
@@ -326,7 +326,7 @@ def test_cli_assembly_plot_and_bad_file(tmp_path):
 
 @pytest.mark.parametrize("angle", [0.0, 0.5, 1.0, 2.0])
 def test_a_fast_impact_leaves_almost_no_overlap(angle):
-    from acouman.runtime.contact import TriangleContacts
+    from acouman.simrig.contact import TriangleContacts
 
     tri = Triangle()
     c = TriangleContacts(tri.vertices)
@@ -349,7 +349,8 @@ def test_a_fast_impact_leaves_almost_no_overlap(angle):
 def test_orientation_weight_can_be_scaled_per_planner():
     """MPCPlanner.scale_orientation_weight: relative to the weights it was made with, for the
     numpy cost (the weights) and the compiled one (its Q_r scale input) alike."""
-    from acouman.control.planar import MPC_WEIGHTS, MPCPlanner
+    from acouman.control.planar import MPCPlanner
+    from acouman.problems.mpc import MPC_WEIGHTS
 
     p = MPCPlanner(weights=MPC_WEIGHTS, backend="numpy")
     p.scale_orientation_weight(0.3)
@@ -358,7 +359,7 @@ def test_orientation_weight_can_be_scaled_per_planner():
     assert np.allclose(p.weights.Qr, MPC_WEIGHTS.Qr) and p.qr_scale == pytest.approx(1.0)
     with pytest.raises(ConfigError):
         p.scale_orientation_weight(0.0)
-    from acouman.runtime.assembly import AssemblyRunConfig
+    from acouman.experiments.assembly import AssemblyRunConfig
 
     with pytest.raises(ConfigError, match="qr_scale_assembled"):
         AssemblyRunConfig(qr_scale_assembled=-1.0)

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from acouman import codegen as cg
-from acouman.array import TransducerArray
 from acouman.codegen.driver import parse_driver_output, write_driver_input
 from acouman.problems import BUILTIN_CRITERIA, Criterion, FieldProblem, TargetSpec, criterion, unregister
 from acouman.solvers import solve_lm
@@ -234,9 +233,16 @@ def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
 
 def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
     from acouman.codegen.mpc import load_mpc
-    from acouman.control.mpc import MPCWeights, agp, condensed_qp, prediction_matrices
-    from acouman.control.planar import MPC_WEIGHTS, TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
     from acouman.control.triangles import LookupTable
+    from acouman.problems.mpc import (
+        MPC_WEIGHTS,
+        TRIANGLE_ROTATION,
+        TRIANGLE_TRANSLATION,
+        MPCWeights,
+        condensed_qp,
+        prediction_matrices,
+    )
+    from acouman.solvers.agp import agp
 
     c = load_mpc()
     tab, w = LookupTable(), MPC_WEIGHTS
@@ -252,7 +258,6 @@ def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
         assert abs(J - J_np) <= 1e-10 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() <= 1e-10 * 1700
         assert np.all(P >= 0) and np.all(P <= 1700)
         # and against its own CasADi source
-        from acouman.codegen.mpc import mpc_function
 
         ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
         assert np.abs(P - ref_P).max() <= 1e-10 * 1700 and abs(J - ref_J[0]) <= 1e-10 * max(abs(ref_J[0]), 1e-12)
@@ -277,7 +282,7 @@ def _mpc_symbolic():
 
 
 def test_compiled_mpc_float_build(built, tmp_path, rng):
-    from acouman.codegen.mpc import CompiledMPC, build_mpc
+    from acouman.codegen.mpc import build_mpc
 
     lib = build_mpc(built, "float")
     import ctypes
@@ -299,7 +304,8 @@ def test_compiled_mpc_float_build(built, tmp_path, rng):
 
 
 def test_mpc_planner_on_the_compiled_cost(use_build):
-    from acouman.control.planar import MPC_WEIGHTS, MPCPlanner
+    from acouman.control.planar import MPCPlanner
+    from acouman.problems.mpc import MPC_WEIGHTS
 
     x0 = np.zeros(6)
     Xr = np.tile([0.0, 0.010, 0.0, 0.0, 0.0, 0.0], (MPC_WEIGHTS.hp, 1))

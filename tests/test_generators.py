@@ -1,6 +1,5 @@
 """The generators' protocol, the driver over real pseudo-terminal serial ports, the emulator."""
 
-import time
 
 import numpy as np
 import pytest

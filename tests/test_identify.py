@@ -13,7 +13,7 @@ from acouman.control.identify import (
     identify_axis,
     innovation_whiteness,
 )
-from acouman.control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
+from acouman.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 
 
 def test_van_loan_equals_numerical_integration():
@@ -81,7 +81,7 @@ def test_whiteness_measure():
 
 def test_cli_identify_on_a_sphere_log(tmp_path, capsys):
     from acouman.cli import main
-    from acouman.runtime.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.simulate import load_run_config, simulate_spheres
 
     simulate_spheres(load_run_config(None, objects=2, trajectory="infinity", duration=20.0, mode="gradient"), tmp_path)
     code = main(["identify", str(tmp_path / "log.npz"), "--model", "sphere-gradient", "--json"])
@@ -120,7 +120,7 @@ def test_kalman_tuning_finds_the_true_process_noise_scale():
 
 def test_cli_tune_kalman(tmp_path, capsys):
     from acouman.cli import main
-    from acouman.runtime.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.simulate import load_run_config, simulate_spheres
 
     simulate_spheres(load_run_config(None, objects=1, trajectory="hold", duration=8.0), tmp_path)
     code = main(["tune", "kalman", str(tmp_path / "log.npz"), "--rest", str(tmp_path / "log.npz"), "--json"])
@@ -135,7 +135,7 @@ MODEL_ACTUATOR = {"actuator": "model"}
 def _sphere_run(tmp_path, mode, duration=30.0, seed=0, **plant):
     from dataclasses import replace
 
-    from acouman.runtime.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.simulate import load_run_config, simulate_spheres
 
     cfg = load_run_config(None, objects=3, trajectory="infinity", duration=duration, mode=mode, seed=seed)
     cfg = replace(cfg, plant=replace(cfg.plant, **plant))
@@ -161,7 +161,7 @@ def test_triangle_identification_recovers_both_subsystems(tmp_path, capsys):
     """One triangle under LQR on reference steps, idealised actuator: d_t, g_t, d_r, g_r of the
     plant (the thesis's 5.36) within 5 % (measured: within 1.3 %)."""
     from acouman.cli import main
-    from acouman.runtime.simulate import TriangleRunConfig, simulate_triangles
+    from acouman.experiments.simulate import TriangleRunConfig, simulate_triangles
 
     s = simulate_triangles(TriangleRunConfig(controller="lqr", trajectory="steps", duration=50.0, actuator="model"),
                            tmp_path)
@@ -198,8 +198,8 @@ def test_parameters_identified_on_the_field_rig_track_better(tmp_path):
     another rig: the point of identifying."""
     from dataclasses import replace
 
-    from acouman.control.models import SIM_RIG_AMPLITUDE
-    from acouman.runtime.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.models import SIM_RIG_AMPLITUDE
 
     base = load_run_config(None, objects=3, trajectory="infinity", duration=30.0, mode="amplitude")
     thesis = simulate_spheres(base, tmp_path / "thesis")
@@ -239,7 +239,7 @@ def test_kalman_tuning_of_a_triangle_run_with_figure(tmp_path, capsys):
     """Both triangle subsystems tuned, with the thesis's V by default, and the innovation
     autocovariance plotted (figure 5.5)."""
     from acouman.cli import main
-    from acouman.runtime.simulate import TriangleRunConfig, simulate_triangles
+    from acouman.experiments.simulate import TriangleRunConfig, simulate_triangles
 
     s = simulate_triangles(TriangleRunConfig(controller="lqr", trajectory="orbit", duration=20.0), tmp_path)
     png = tmp_path / "innovations.png"

@@ -4,18 +4,19 @@ cross-validation of accelerated gradient projection against OSQP, CVXPY and qpso
 import numpy as np
 import pytest
 
-from acouman.control.mpc import DP_MAX, agp, condensed_qp, condensed_qp_dense, prediction_matrices, pso_indices
-from acouman.control.planar import (
+from acouman.control.planar import MPCPlanner, orbit, qp_instances, select_lqr, select_lqr_reference
+from acouman.control.triangles import LookupTable, Triangle, pseudo_force
+from acouman.problems.mpc import (
+    DP_MAX,
     MPC_WEIGHTS,
     TRIANGLE_ROTATION,
     TRIANGLE_TRANSLATION,
-    MPCPlanner,
-    orbit,
-    qp_instances,
-    select_lqr,
-    select_lqr_reference,
+    condensed_qp,
+    condensed_qp_dense,
+    prediction_matrices,
 )
-from acouman.control.triangles import LookupTable, Triangle, pseudo_force
+from acouman.solvers.agp import agp
+from acouman.solvers.pso import pso_indices
 
 N_INSTANCES = 200
 

@@ -17,7 +17,6 @@ from acouman.errors import (
 from acouman.problems import (
     BUILTIN_CRITERIA,
     FieldProblem,
-    OptionSpec,
     TargetSpec,
     criteria,
     criterion,
@@ -189,9 +188,8 @@ def test_example_criterion_file_registers_and_solves(array16):
 
 def test_gradient_criterion_keeps_the_amplitude_under_the_ceiling(array16):
     """Bare (3.8) reaches about 3.7 kPa on the case of figure 3.3; the ceiling keeps it safe."""
-    from acouman.solvers import solve_lm
-
     from acouman.field import focus_phases
+    from acouman.solvers import solve_lm
 
     pt, g = [[0, 0, 0.075]], [[-7e8, -7e8]]
     start = focus_phases(array16, [[-0.0014, -0.0014, 0.075]])  # a full-power focus beside the point

@@ -1,7 +1,6 @@
 """The rig runtime: pacing, configuration, the simulated rig behind emulated generators, the
 channel-mapping procedure, signals."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -11,8 +10,9 @@ import numpy as np
 import pytest
 
 from acouman.errors import ConfigError
+from acouman.experiments.simulate import run
 from acouman.runtime.log import load_log
-from acouman.runtime.rig import Ticker, channel_map_steps, load_rig_config, make_trigger, run
+from acouman.runtime.rig import Ticker, channel_map_steps, load_rig_config, make_trigger
 
 
 def test_ticker_counts_overruns_and_keeps_the_grid():
@@ -112,7 +112,7 @@ def test_dead_generator_port_in_a_config_is_one_line(tmp_path, capsys):
 
 def test_simulate_through_emulated_and_external_ports(tmp_path, capsys):
     from acouman.cli import main
-    from acouman.runtime.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.simulate import load_run_config, simulate_spheres
 
     s = simulate_spheres(load_run_config(None, objects=2, trajectory="hold", duration=2.0, generators="emulated"),
                          tmp_path / "emu")
@@ -154,7 +154,7 @@ def test_cli_rig_map_against_the_emulator(tmp_path, capsys):
 def test_emulated_generators_are_the_default_and_change_nothing(tmp_path):
     """Every simulated run crosses the emulated boards by default; the plant feels what they
     acknowledged, which is what was sent: the run is the same as without the serial path."""
-    from acouman.runtime.simulate import TriangleRunConfig, load_run_config, simulate_triangles
+    from acouman.experiments.simulate import TriangleRunConfig, load_run_config, simulate_triangles
 
     assert load_run_config(None).generators == "emulated" and TriangleRunConfig().generators == "emulated"
     runs = {}

@@ -11,18 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acouman import TransducerArray
 from acouman.errors import ConfigError
+from acouman.experiments.simulate import load_run_config, simulate_spheres, summarise
 from acouman.runtime.log import RunLog, load_log
-from acouman.runtime.sim import (
-    CameraConfig,
-    PlantConfig,
-    SimulatedCamera,
-    SpherePlant,
-    footprint_gradient,
-    waterline_radius,
-)
-from acouman.runtime.simulate import load_run_config, simulate_spheres, summarise
+from acouman.simrig.cameras import CameraConfig, SimulatedCamera
+from acouman.simrig.plants import PlantConfig, SpherePlant, footprint_gradient, waterline_radius
 
 LOG_KEYS = {"t", "phases", "points", "amplitudes", "reference", "measured", "true", "transducers", "config"}
 

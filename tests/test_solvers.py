@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from acouman.errors import InputError
 from acouman.field import field_values, local_maximum
 from acouman.phases import degrees_to_phases, quantise_phases
 from acouman.problems import BUILTIN_CRITERIA, FieldProblem
@@ -15,7 +16,6 @@ from acouman.solvers import (
     solve_least_squares,
     solve_lm,
 )
-from acouman.errors import InputError
 
 from .conftest import TOL, random_plane_points
 from .test_problems import targets_for

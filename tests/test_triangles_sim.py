@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from acouman import TransducerArray
 from acouman.control.triangles import Triangle
+from acouman.experiments.simulate import TriangleRunConfig, simulate_triangles
 from acouman.runtime.log import load_log
-from acouman.runtime.sim import TriangleCamera, triangle_wrench
-from acouman.runtime.simulate import TriangleRunConfig, simulate_triangles
+from acouman.simrig.cameras import TriangleCamera
+from acouman.simrig.plants import triangle_wrench
 
 
 def test_boundary_wrench_equals_the_area_integral(array16, rng):
@@ -91,8 +91,8 @@ def test_subaperture_foci_are_clean_and_capped():
     from acouman.control.triangles import LookupTable
     from acouman.errors import AmplitudeCapError
     from acouman.problems import FieldProblem
-    from acouman.runtime.sim import triangle_wrench
     from acouman.shaping import subaperture_foci
+    from acouman.simrig.plants import triangle_wrench
     from acouman.solvers import solve_lm
 
     arr = TransducerArray.acouman16()

@@ -5,14 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from acouman.runtime.vision import (
-    Calibration,
-    calibrate_from_plate,
-    detect,
-    plate_world_points,
-    render_frame,
-    render_plate,
-)
+from acouman.runtime.vision import Calibration, calibrate_from_plate, detect, plate_world_points
+from acouman.simrig.render import render_frame, render_plate
 
 
 def stock_calibration(tilt=0.0):
@@ -89,8 +83,8 @@ def test_cli_calibrate(tmp_path, capsys):
 
 
 def test_simulated_run_through_the_vision_path(tmp_path):
+    from acouman.experiments.simulate import load_run_config, simulate_spheres
     from acouman.runtime.log import load_log
-    from acouman.runtime.simulate import load_run_config, simulate_spheres
 
     s = simulate_spheres(load_run_config(None, objects=2, trajectory="hold", duration=6.0, camera_kind="render"),
                          tmp_path)

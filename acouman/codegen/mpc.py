@@ -55,8 +55,13 @@ int acouman_mpc_eval_batch(int n, const casadi_real* nu, const casadi_real* x0, 
 def mpc_function(agp_iterations: int = 35, power_iterations: int = 30) -> ca.Function:
     """``acouman_mpc_cost(nu[hc x 3], x0[6], Xr[hp x 6], qr) -> (P[hc], J)`` for the thesis's
     models and weights (5.36, 5.38), the orientation weight multiplied by ``qr``."""
-    from ..control.mpc import DP_MAX, prediction_matrices
-    from ..control.planar import MPC_WEIGHTS, TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
+    from ..problems.mpc import (
+        DP_MAX,
+        MPC_WEIGHTS,
+        TRIANGLE_ROTATION,
+        TRIANGLE_TRANSLATION,
+        prediction_matrices,
+    )
 
     w = MPC_WEIGHTS
     hp, hc = w.hp, w.hc

@@ -1,9 +1,9 @@
 """Control: models, discretisation, LQR, Kalman predictor, saturation, collision avoidance,
 the sphere controller and reference trajectories."""
 
+from ..models import CONTROL_PERIOD, DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 from .kalman import DelayedKalmanPredictor, steady_state_gain
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
-from .models import CONTROL_PERIOD, DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 from .spheres import FieldTargets, SphereController, SphereControllerConfig, repulsion, saturate_2d
 from .trajectories import TRAJECTORIES, Trajectory, double_link, hold, infinity, switching
 

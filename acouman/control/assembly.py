@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..geometry import outward_normals, separation, signed_distance, touching_edges
-from .models import CONTROL_PERIOD
+from ..models import CONTROL_PERIOD
 from .triangles import Triangle
 
 __all__ = ["Formation", "Contact", "load_formation", "PlannerConfig", "AssemblySupervisor", "PlannedReference",
@@ -263,7 +263,7 @@ def load_formation(path: str | Path, waiting_distance: float | None = None) -> F
         Naming the file and the problem: unknown keys, missing or non-numeric values,
         overlapping goals, unreachable goals.
     """
-    from ..runtime.tomlfile import read_toml
+    from ..config import read_toml
 
     p = Path(path)
     d = read_toml(p, "formation file")

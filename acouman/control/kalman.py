@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ConfigError
-from .models import AxisModel
+from ..models import AxisModel
 
 __all__ = ["augmented", "steady_state_gain", "DelayedKalmanPredictor", "THESIS_W_AMPLITUDE", "THESIS_W_GRADIENT",
            "THESIS_V"]

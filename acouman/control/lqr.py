@@ -6,7 +6,7 @@ import control
 import numpy as np
 
 from ..errors import ConfigError
-from .models import AxisModel
+from ..models import AxisModel
 
 __all__ = ["THESIS_Q", "dlqr_gain", "r_for_no_saturation", "step_peak_input"]
 

@@ -10,31 +10,32 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..geometry import signed_distance
-from .models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
-from .mpc import DP_MAX, MPCWeights, agp, condensed_qp, prediction_matrices, pso_indices
-from .triangles import LookupTable, rotation
+from ..models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
+from ..problems.mpc import (
+    DP_MAX,
+    MPC_WEIGHTS,
+    TRIANGLE_ROTATION,
+    TRIANGLE_SIM_RIG_ROTATION,
+    TRIANGLE_SIM_RIG_TRANSLATION,
+    TRIANGLE_TRANSLATION,
+    MPCWeights,
+    condensed_qp,
+    prediction_matrices,
+)
+from ..solvers.agp import agp
+from ..solvers.pso import pso_indices
 from .trajectories import Trajectory
+from .triangles import LookupTable, rotation
 
-__all__ = ["TRIANGLE_TRANSLATION", "TRIANGLE_ROTATION", "TRIANGLE_PARAMETERS", "LQR_WEIGHTS", "MPC_WEIGHTS", "select_lqr", "steps",
-           "select_lqr_reference", "orbit", "qp_instances", "MPCPlanner"]
+__all__ = ["TRIANGLE_PARAMETERS", "LQR_WEIGHTS", "select_lqr", "steps", "select_lqr_reference", "orbit",
+           "qp_instances", "MPCPlanner", "TriangleController", "TriangleControllerConfig"]
 
-# (5.36) in the thesis's units (mm, kPa): dt = 0.814, gt = 5.99 mm/s^2 per kPa of f dP;
-# dr = 1.16, gr = 0.0243 rad/s^2 per kPa mm of tau dP. In SI: gt = 5.99e-6 m/s^2 per Pa,
-# gr = 0.0243 rad/s^2 per Pa m.
-TRIANGLE_TRANSLATION = AxisModel(0.814, 5.99e-6, name="triangle-translation")
-TRIANGLE_ROTATION = AxisModel(1.16, 0.0243, name="triangle-rotation")
-# The same identified on acouman's simulated rig (field physics, sub-aperture foci) by the
-# thesis's procedure, `acouman identify --iterate --model triangle` (docs/identification.md).
-TRIANGLE_SIM_RIG_TRANSLATION = AxisModel(0.797, 3.85e-6, name="triangle-translation (simulated rig)")
-TRIANGLE_SIM_RIG_ROTATION = AxisModel(1.201, 0.0191, name="triangle-rotation (simulated rig)")
 #: parameter sets for the triangle controller: name -> (translation, rotation)
 TRIANGLE_PARAMETERS = {"thesis": (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION),
                        "simulated-rig": (TRIANGLE_SIM_RIG_TRANSLATION, TRIANGLE_SIM_RIG_ROTATION)}
 
 #: (5.37): Qt = diag(1, 10) (mm/s, mm), Rt = 40 (kPa^2); Qr = diag(1, 10) (rad/s, rad), Rr = 8e-5.
 LQR_WEIGHTS = {"Qt": np.diag([1.0, 10.0]) * 1e6, "Rt": 40.0 * 1e-6, "Qr": np.diag([1.0, 10.0]), "Rr": 8e-5 * 1e-6}
-#: (5.38): Qt = diag(1, 10), Qr = 100 diag(1, 10), R = 1 (kPa^2), hc = 5, hp = 10.
-MPC_WEIGHTS = MPCWeights(Qt=np.diag([1.0, 10.0]) * 1e6, Qr=100 * np.diag([1.0, 10.0]), R=1e-6, hp=10, hc=5)
 
 
 def select_lqr(values: np.ndarray, u_body: np.ndarray, u_theta: float, w_tau: float,

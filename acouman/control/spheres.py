@@ -10,9 +10,9 @@ import numpy as np
 
 from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z, GRADIENT_CAP
 from ..errors import ConfigError
+from ..models import DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 from .kalman import THESIS_V, THESIS_W_AMPLITUDE, THESIS_W_GRADIENT, DelayedKalmanPredictor
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
-from .models import CONTROL_PERIOD, DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 
 __all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController", "FieldTargets"]
 

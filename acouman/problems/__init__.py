@@ -2,7 +2,7 @@
 
 Declaring a criterion (see ``examples/custom_criterion.py``)::
 
-    from acouman.problems import criterion, TargetSpec
+    from . import criterion, TargetSpec
 
     @criterion("my_criterion", features=("p",), targets=[TargetSpec("amplitude", "Pa", "amplitude")])
     def my_criterion(f, t, o):
@@ -13,6 +13,8 @@ It then works with every solver, the CLI (``--criteria FILE``), the benchmark an
 
 from __future__ import annotations
 
+from . import builtin as _builtin  # noqa: F401  (registers the built-in criteria)
+from .field_problem import FieldProblem, load_criteria_file
 from .registry import (
     Complex,
     Criterion,
@@ -25,8 +27,6 @@ from .registry import (
     register,
     unregister,
 )
-from . import builtin as _builtin  # noqa: F401  (registers the built-in criteria)
-from .field_problem import FieldProblem, load_criteria_file
 
 BUILTIN_CRITERIA: tuple[str, ...] = ("amplitude", "local_max", "gradient", "true_max")
 

@@ -9,7 +9,7 @@ generator walks, so the two backends compute the same operations in the same ord
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable
 
 import casadi as ca
 

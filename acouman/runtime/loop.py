@@ -13,7 +13,8 @@ import numpy as np
 from ..array import AMPLITUDE_CAP
 from ..control.spheres import SphereController
 from ..control.trajectories import Trajectory
-from ..phases import degrees_to_phases, duties as duty_values, quantise_phases
+from ..phases import degrees_to_phases, quantise_phases
+from ..phases import duties as duty_values
 from ..shaping import FieldShaper
 from .log import RunLog
 

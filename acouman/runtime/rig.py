@@ -15,11 +15,10 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from ..config import read_toml
 from ..errors import ConfigError
-from ..phases import degrees_to_phases
-from .tomlfile import read_toml
 
-__all__ = ["Ticker", "RigConfig", "load_rig_config", "GpiodTrigger", "make_trigger", "EmulatedRig", "RigEdges",
+__all__ = ["Ticker", "RigConfig", "load_rig_config", "GpiodTrigger", "make_trigger", "RigEdges",
            "channel_map_steps"]
 
 
@@ -142,111 +141,6 @@ def load_rig_config(path: str | Path) -> RigConfig:
                      lost_after=int(run.get("lost_after", 10)))
 
 
-class EmulatedRig:
-    """The simulated rig behind emulated generators: phases go over pseudo-terminal serial
-    ports to four emulated boards, and the plant feels what the boards then drive."""
-
-    def __init__(self, plant, camera, boards: int = 4, faults=None, attempts: int = 3) -> None:
-        from .emulator import GeneratorEmulator
-        from .generators import GeneratorBus
-
-        self.plant, self.camera = plant, camera
-        self.emulator = GeneratorEmulator(boards, chained=True, faults=faults)
-        self.bus = GeneratorBus(self.emulator.paths, trigger=self.emulator.trigger, attempts=attempts,
-                                n_transducers=plant.array.n)
-        self.bus.discover()
-        self.bus.off()  # outputs off at start
-        self.failed_periods = 0
-
-    def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.pose)
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        rep = self.bus.send(phases_deg, duties)
-        if not rep.ok:
-            self.failed_periods += 1
-        return rep.ok
-
-    def _driven(self) -> tuple[np.ndarray, np.ndarray]:
-        out = self.emulator.outputs()
-        ph = np.concatenate([o[0] for o in out])[: self.plant.array.n]
-        du = np.concatenate([o[1] for o in out])[: self.plant.array.n]
-        return ph, du
-
-    def command(self, u: np.ndarray) -> None:
-        self.plant.command(u)
-
-    def advance(self, period: float) -> None:
-        ph, du = self._driven()
-        self.plant.step_driven(degrees_to_phases(ph), du, period)
-
-    def truth(self) -> np.ndarray:
-        return self.plant.pose.copy()
-
-    def off(self) -> None:
-        try:
-            self.bus.off()
-            self.final_outputs_off = self.outputs_off()
-        finally:
-            self.bus.close()
-            self.emulator.close()
-
-    def outputs_off(self) -> bool:
-        return all(sum(o[1]) == 0 for o in self.emulator.outputs())
-
-
-class ProcessEmulatedRig:
-    """The simulated rig behind emulated generators running in their own process (standalone
-    mode, no trigger line): every period crosses real pseudo-terminal serial ports, without the
-    emulator's threads competing with the loop for the interpreter. The plant feels the phases
-    the boards acknowledged; the boards are switched off at the end and their final outputs
-    checked."""
-
-    def __init__(self, plant, camera, boards: int = 4, attempts: int = 3, faults: dict | None = None) -> None:
-        from .emulator import EmulatorProcess
-        from .generators import GeneratorBus
-
-        self.plant, self.camera = plant, camera
-        self._proc = EmulatorProcess(boards, faults)
-        paths = self._proc.paths
-        self.bus = GeneratorBus(paths, trigger=None, attempts=attempts, n_transducers=plant.array.n)
-        self.bus.discover()
-        self.bus.off()
-        self.applied = np.zeros(plant.array.n)
-        self.duties = np.zeros(plant.array.n, dtype=int)
-        self.failed_periods = 0
-        self.final_outputs_off = False
-
-    def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.pose)
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        rep = self.bus.send(phases_deg, duties)
-        if rep.ok:
-            self.applied = degrees_to_phases(phases_deg)
-            self.duties = np.asarray(duties).copy()
-        else:
-            self.failed_periods += 1
-        return rep.ok
-
-    def command(self, u: np.ndarray) -> None:
-        self.plant.command(u)
-
-    def advance(self, period: float) -> None:
-        self.plant.step_driven(self.applied, self.duties, period)
-
-    def truth(self) -> np.ndarray:
-        return self.plant.pose.copy()
-
-    def off(self) -> None:
-        try:
-            self.bus.off()
-        finally:
-            self.bus.close()
-            outs = self._proc.stop()
-            self.final_outputs_off = outs is not None and all(sum(o[1]) == 0 for o in outs)
-
-
 class RigEdges:
     """The real rig: positions from the service (pixels -> world by the calibration), phases to
     the generator boards, real-time pacing."""
@@ -295,78 +189,3 @@ def channel_map_steps(n_transducers: int, bus) -> Iterator[int]:
         bus.off()
 
 
-def run(config: str | Path | None, duration: float, out_dir: str | Path, seed: int = 0, paced: bool = True,
-        progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """``acouman run``: the sphere loop on the real rig (``config``) or, without one, on the
-    simulated rig behind emulated generators; paced at 25 Hz by a :class:`Ticker`."""
-    import json
-
-    from ..array import TransducerArray
-    from ..control.spheres import SphereController, SphereControllerConfig
-    from ..control.models import CONTROL_PERIOD
-    from ..shaping import FieldShaper
-    from .log import RunLog, sigterm_as_interrupt
-    from .loop import SphereLoop
-    from .sim import SimulatedCamera, SpherePlant
-    from .simulate import make_trajectory, start_positions, summarise
-
-    array = TransducerArray.acouman16()
-    rng = np.random.default_rng(seed)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if config is None:
-        n, mode, trajectory = 3, "amplitude", "infinity"
-        traj = make_trajectory(trajectory, n)
-        edges = EmulatedRig(SpherePlant(array, start_positions(traj, rng)), SimulatedCamera(n, rng=rng))
-        where = "simulated rig behind emulated generators"
-    else:
-        from .generators import GeneratorBus, latency_warning
-        from .positions import HttpPositionReader, ShmPositionReader
-        from .vision import Calibration
-
-        cfg = load_rig_config(config)
-        n, mode = cfg.objects, cfg.mode
-        traj = make_trajectory(cfg.trajectory, n, cfg.period)
-        if cfg.calibration is None:
-            raise ConfigError("[positions] calibration: a calibration file is needed (acouman calibrate)")
-        cal = Calibration.load(cfg.calibration)
-        reader = ShmPositionReader(n) if cfg.positions == "shm" else HttpPositionReader(n, cfg.positions)
-        warnings = [w for w in (latency_warning(p) for p in cfg.ports) if w]
-        for w in warnings:
-            print(f"warning: {w}")
-        from .generators import BoardMap
-
-        bmap = BoardMap.load(cfg.board_map, array.n, len(cfg.ports)) if cfg.board_map else None
-        bus = GeneratorBus(cfg.ports, trigger=make_trigger(cfg.trigger), attempts=cfg.attempts, timeout=cfg.timeout,
-                           n_transducers=array.n, board_map=bmap)
-        try:
-            bus.off()
-            bus.discover()
-        except Exception:
-            bus.close()
-            raise
-        edges = RigEdges(cfg, reader, cal, bus)
-        where = f"rig on {', '.join(cfg.ports)}"
-    controller = SphereController(n, SphereControllerConfig(mode=mode))
-    shaper = FieldShaper(array, {"amplitude": "true_max", "gradient": "gradient"})
-    log = RunLog(out / "log.npz", {"transducers": array.positions},
-                 {"run": {"mode": mode, "objects": n, "duration": duration, "where": where, "config": str(config)},
-                  "trajectory": {"name": traj.name, **traj.params}, "controller": controller.describe()})
-    loop = SphereLoop(controller, shaper, traj, edges, log, CONTROL_PERIOD)
-    ticker = Ticker(CONTROL_PERIOD) if paced else None
-
-    def tick(k: int) -> None:
-        if ticker is not None:
-            ticker.wait()
-        if progress is not None:
-            progress(k)
-
-    with sigterm_as_interrupt():
-        loop.run(int(round(duration / CONTROL_PERIOD)), tick)
-    summary = summarise(out / "log.npz", array) if config is None else {"periods": loop.k}
-    summary.update(loop.stats.percentiles())
-    summary.update({"where": where, "overruns": loop.stats.overruns + (ticker.overruns if ticker else 0),
-                    "failed_periods": getattr(edges, "failed_periods", 0), "log": str(out / "log.npz"),
-                    "outputs_off_at_exit": bool(getattr(edges, "final_outputs_off", True))})
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
-    return summary

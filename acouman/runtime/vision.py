@@ -20,8 +20,7 @@ import numpy as np
 
 from ..errors import AcoumanError, ConfigError
 
-__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "render_plate",
-           "render_frame", "detect", "Detection"]
+__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "detect", "Detection"]
 
 
 class VisionError(AcoumanError):
@@ -104,54 +103,6 @@ def calibrate_from_plate(image: np.ndarray, dots: int = 8, pitch: float = 0.010,
     return Calibration(H, correction)
 
 
-def _canvas_homography(world_to_image: np.ndarray, scale: float, half: float) -> np.ndarray:
-    # canonical canvas pixel (i, j) -> world (x, y) = (i / scale - half, half - j / scale)
-    C = np.array([[1 / scale, 0, -half], [0, -1 / scale, half], [0, 0, 1]])
-    return world_to_image @ C
-
-
-def render_plate(calibration: Calibration, size: int = 480, dots: int = 8, pitch: float = 0.010,
-                 dot_radius: float = 0.002) -> np.ndarray:
-    """A camera image of the dot plate (BGR) as ``calibration`` sees it."""
-    half, scale = 0.06, 20000.0  # canvas: 120 mm at 50 um per pixel
-    n = int(2 * half * scale)
-    canvas = np.full((n, n), 230, np.uint8)
-    for x, y in plate_world_points(dots, pitch):
-        cv2.circle(canvas, (int(round((x + half) * scale * 16)), int(round((half - y) * scale * 16))),
-                   int(dot_radius * scale * 16), 20, -1, cv2.LINE_AA, shift=4)
-    W2I = np.linalg.inv(calibration.H)
-    img = cv2.warpPerspective(canvas, _canvas_homography(W2I, scale, half), (size, size),
-                              flags=cv2.INTER_AREA, borderValue=230)
-    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-
-
-def render_frame(calibration: Calibration, balls: np.ndarray | None = None, triangles: np.ndarray | None = None,
-                 triangle=None, ball_radius: float = 0.005, size: int = 480, scale: float = 16000.0) -> np.ndarray:
-    """A camera frame (BGR) of red objects on a dark background: balls at (n, 2) world
-    positions, triangles at (n, 3) poses, in the object plane of ``calibration``."""
-    from ..control.triangles import Triangle
-
-    half = 0.07  # the canvas: 140 mm at 1/scale m per pixel, then warped into the camera
-    n = int(2 * half * scale)
-    canvas = np.zeros((n, n, 3), np.uint8)
-    canvas[:] = (25, 20, 20)
-    red = (30, 30, 220)
-
-    def px(p):
-        return [int(round((p[0] / calibration.correction + half) * scale * 16)),
-                int(round((half - p[1] / calibration.correction) * scale * 16))]
-
-    for b in (balls if balls is not None else []):
-        cv2.circle(canvas, tuple(px(b)), int(ball_radius / calibration.correction * scale * 16), red, -1,
-                   cv2.LINE_AA, shift=4)
-    tri = triangle or Triangle()
-    for q in (triangles if triangles is not None else []):
-        V = tri.world_vertices(*q)
-        cv2.fillPoly(canvas, [np.array([px(v) for v in V], np.int32)], red, cv2.LINE_AA, shift=4)
-    W2I = np.linalg.inv(calibration.H)
-    return cv2.warpPerspective(canvas, _canvas_homography(W2I, scale, half), (size, size), flags=cv2.INTER_AREA)
-
-
 @dataclass
 class Detection:
     x: float
@@ -211,36 +162,3 @@ def detect_all(image: np.ndarray, n: int, coef: tuple[float, float, float] = (1.
     return cents[order] if order else np.zeros((0, 2))
 
 
-class RenderedCamera:
-    """The simulated camera through the vision path: frames of the balls as they were
-    ``delay`` periods ago are rendered, the objects detected by :func:`detect_all`, converted
-    to world coordinates and matched to the balls by nearest previous position."""
-
-    def __init__(self, n: int, calibration: Calibration | None = None, delay: int = 2,
-                 ball_radius: float = 0.005) -> None:
-        s = 0.12 / 480
-        self.calibration = calibration or Calibration(np.array([[-s, 0.0, 0.06], [0.0, -s, 0.06], [0.0, 0.0, 1.0]]))
-        self.n, self.delay, self.radius = n, delay, ball_radius
-        self._buffer: list[np.ndarray] = []
-        self._last = np.full((n, 2), np.nan)
-
-    def observe(self, true_positions: np.ndarray) -> np.ndarray:
-        from scipy.optimize import linear_sum_assignment
-
-        self._buffer.append(np.array(true_positions, float).reshape(self.n, 2))
-        if len(self._buffer) <= self.delay:
-            return np.full((self.n, 2), np.nan)
-        seen = self._buffer.pop(0)
-        frame = render_frame(self.calibration, balls=seen, ball_radius=self.radius, scale=6000.0)
-        px = detect_all(frame, self.n)
-        world = np.array([self.calibration.to_world(u, v) for u, v in px]).reshape(-1, 2)
-        out = np.full((self.n, 2), np.nan)
-        if len(world):
-            ref = np.where(np.isfinite(self._last), self._last, seen)  # first frame: nearest to the truth
-            cost = np.linalg.norm(ref[:, None, :] - world[None, :, :], axis=2)
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols):
-                if cost[r, c] < 0.02:
-                    out[r] = world[c]
-        self._last = np.where(np.isfinite(out), out, self._last)
-        return out

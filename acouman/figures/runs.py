@@ -4,13 +4,12 @@ gradient comparison (4.7a-b), and an animation of balls and field."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from ..array import TransducerArray
 from ..field import propagators
-from .log import load_log
+from ..runtime.log import load_log
 
 __all__ = ["plot_tracking", "plot_comparison", "animate_run", "plot_triangle_comparison", "plot_assembly", "animate_assembly",
            "plot_identification", "plot_innovation_autocovariance"]

@@ -13,7 +13,7 @@ from functools import cached_property
 import control
 import numpy as np
 
-from ..errors import ConfigError
+from .errors import ConfigError
 
 __all__ = [
     "AxisModel",

@@ -13,79 +13,21 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import AMPLITUDE_CAP, TransducerArray
-from ..control.models import CONTROL_PERIOD, SPHERE_AMPLITUDE, SPHERE_GRADIENT, SPHERE_PARAMETERS
+from ..config import read_toml
 from ..control.spheres import SphereController, SphereControllerConfig
 from ..control.trajectories import Trajectory, double_link, hold, infinity, switching
 from ..errors import ConfigError
 from ..field import propagators
+from ..models import CONTROL_PERIOD, SPHERE_AMPLITUDE, SPHERE_GRADIENT, SPHERE_PARAMETERS
+from ..runtime.log import RunLog, load_log, sigterm_as_interrupt
+from ..runtime.loop import SphereLoop
+from ..runtime.rig import RigEdges, Ticker, load_rig_config, make_trigger
 from ..shaping import FieldShaper
-from .log import RunLog, load_log, sigterm_as_interrupt
-from .tomlfile import read_toml
-from .loop import SphereLoop
-from .sim import CameraConfig, PlantConfig, SimulatedCamera, SpherePlant
+from ..simrig.cameras import CameraConfig, SimulatedCamera
+from ..simrig.edges import GENERATOR_KINDS, EmulatedRig, simulated_edges
+from ..simrig.plants import PlantConfig, SpherePlant
 
-__all__ = ["SimulatedRig", "SphereRunConfig", "simulate_spheres", "summarise", "load_run_config", "make_trajectory"]
-
-
-class SimulatedRig:
-    """The edges of the loop in simulation: a camera on a plant that feels the applied field."""
-
-    def __init__(self, plant: SpherePlant, camera: SimulatedCamera) -> None:
-        self.plant = plant
-        self.camera = camera
-        self.applied = np.zeros(plant.array.n)
-        self.duties = np.zeros(plant.array.n, dtype=int)  # power-up: every output off
-        self.switched_off = False
-
-    def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.pose)
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        self.applied = np.radians(np.asarray(phases_deg, float))
-        self.duties = np.asarray(duties).copy()
-        self.switched_off = False
-        return True
-
-    def command(self, u: np.ndarray) -> None:
-        self.plant.command(u)
-
-    def advance(self, period: float) -> None:
-        self.plant.step_driven(self.applied, self.duties, period)
-
-    def truth(self) -> np.ndarray:
-        return self.plant.pose.copy()
-
-    def off(self) -> None:
-        self.duties = np.zeros_like(self.duties)
-        self.switched_off = True
-
-
-class PortsRig(SimulatedRig):
-    """The simulated plant and camera with the phases also sent to external generator ports
-    (real boards on a bench, or another emulator) in standalone mode; the plant feels the
-    phases as sent and the log records whether the boards acknowledged."""
-
-    def __init__(self, plant: SpherePlant, camera: SimulatedCamera, ports: list[str]) -> None:
-        from .generators import GeneratorBus
-
-        super().__init__(plant, camera)
-        self.bus = GeneratorBus(ports, trigger=None, n_transducers=plant.array.n)
-        try:
-            self.bus.off()
-        except Exception:
-            self.bus.close()
-            raise
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        super().apply(phases_deg, duties)
-        return self.bus.send(phases_deg, duties).ok
-
-    def off(self) -> None:
-        super().off()
-        try:
-            self.bus.off()
-        finally:
-            self.bus.close()
+__all__ = [ "SphereRunConfig", "simulate_spheres", "summarise", "load_run_config", "make_trajectory"]
 
 
 @contextmanager
@@ -104,27 +46,6 @@ def driven(rig, log: RunLog, complete: Callable[[], bool]):
             log.static["outputs_off_at_exit"] = np.array(True)
         finally:
             log.flush(complete=complete())
-
-
-GENERATOR_KINDS = ("emulated", "direct", "ports")
-
-
-def simulated_edges(kind: str, plant, camera, ports: list[str] | None = None):
-    """The edges of a simulated run: ``emulated`` (the default: the phases cross real
-    pseudo-terminal serial ports to four emulated boards in their own process, and the plant
-    feels what they acknowledged), ``direct`` (the plant takes the phases as sent, no serial
-    path: faster), or ``ports`` (also drive external ports, boards in standalone mode)."""
-    if kind == "direct":
-        return SimulatedRig(plant, camera)
-    if kind == "emulated":
-        from .rig import ProcessEmulatedRig
-
-        return ProcessEmulatedRig(plant, camera)
-    if kind == "ports":
-        if not ports:
-            raise ConfigError("generators = ports needs generator_ports")
-        return PortsRig(plant, camera, list(ports))
-    raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}, got {kind!r}")
 
 
 def make_trajectory(name: str, n: int, period: float | None = None) -> Trajectory:  # noqa: D401
@@ -235,7 +156,7 @@ def simulate_spheres(cfg: SphereRunConfig, out_dir: str | Path, array: Transduce
         plant_cfg = replace(plant_cfg, model_gain=(SPHERE_AMPLITUDE if cfg.mode == "amplitude" else SPHERE_GRADIENT).g)
     plant = SpherePlant(array, start_positions(traj, rng), plant_cfg)
     if cfg.camera_kind == "render":
-        from .vision import RenderedCamera
+        from ..simrig.cameras import RenderedCamera
 
         camera = RenderedCamera(cfg.objects, delay=cfg.camera.delay, ball_radius=cfg.plant.radius)
     else:
@@ -399,7 +320,8 @@ def simulate_triangles(cfg: TriangleRunConfig, out_dir: str | Path, array: Trans
     )
     from ..control.trajectories import Trajectory
     from ..phases import degrees_to_phases
-    from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
+    from ..simrig.cameras import TriangleCamera
+    from ..simrig.plants import TrianglePlant, TrianglePlantConfig
 
     array = array or TransducerArray.acouman16()
     rng = np.random.default_rng(cfg.seed)
@@ -511,3 +433,83 @@ def summarise_triangles(log_path: str | Path, settle: float = 5.0) -> dict[str, 
                                 for i in range(K)],
         "max_commanded_amplitude_pa": float(np.nanmax(a["amplitudes"])) if np.isfinite(a["amplitudes"]).any() else None,
     }
+
+
+def run(config: str | Path | None, duration: float, out_dir: str | Path, seed: int = 0, paced: bool = True,
+        progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """``acouman run``: the sphere loop on the real rig (``config``) or, without one, on the
+    simulated rig behind emulated generators; paced at 25 Hz by a :class:`Ticker`."""
+    import json
+
+    from ..array import TransducerArray
+    from ..control.spheres import SphereController, SphereControllerConfig
+    from ..models import CONTROL_PERIOD
+    from ..runtime.log import RunLog, sigterm_as_interrupt
+    from ..runtime.loop import SphereLoop
+    from ..shaping import FieldShaper
+    from ..simrig.cameras import SimulatedCamera
+    from ..simrig.plants import SpherePlant
+    from .simulate import make_trajectory, start_positions, summarise
+
+    array = TransducerArray.acouman16()
+    rng = np.random.default_rng(seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if config is None:
+        n, mode, trajectory = 3, "amplitude", "infinity"
+        traj = make_trajectory(trajectory, n)
+        edges = EmulatedRig(SpherePlant(array, start_positions(traj, rng)), SimulatedCamera(n, rng=rng))
+        where = "simulated rig behind emulated generators"
+    else:
+        from ..runtime.generators import GeneratorBus, latency_warning
+        from ..runtime.positions import HttpPositionReader, ShmPositionReader
+        from ..runtime.vision import Calibration
+
+        cfg = load_rig_config(config)
+        n, mode = cfg.objects, cfg.mode
+        traj = make_trajectory(cfg.trajectory, n, cfg.period)
+        if cfg.calibration is None:
+            raise ConfigError("[positions] calibration: a calibration file is needed (acouman calibrate)")
+        cal = Calibration.load(cfg.calibration)
+        reader = ShmPositionReader(n) if cfg.positions == "shm" else HttpPositionReader(n, cfg.positions)
+        warnings = [w for w in (latency_warning(p) for p in cfg.ports) if w]
+        for w in warnings:
+            print(f"warning: {w}")
+        from ..runtime.generators import BoardMap
+
+        bmap = BoardMap.load(cfg.board_map, array.n, len(cfg.ports)) if cfg.board_map else None
+        bus = GeneratorBus(cfg.ports, trigger=make_trigger(cfg.trigger), attempts=cfg.attempts, timeout=cfg.timeout,
+                           n_transducers=array.n, board_map=bmap)
+        try:
+            bus.off()
+            bus.discover()
+        except Exception:
+            bus.close()
+            raise
+        edges = RigEdges(cfg, reader, cal, bus)
+        where = f"rig on {', '.join(cfg.ports)}"
+    controller = SphereController(n, SphereControllerConfig(mode=mode))
+    shaper = FieldShaper(array, {"amplitude": "true_max", "gradient": "gradient"})
+    log = RunLog(out / "log.npz", {"transducers": array.positions},
+                 {"run": {"mode": mode, "objects": n, "duration": duration, "where": where, "config": str(config)},
+                  "trajectory": {"name": traj.name, **traj.params}, "controller": controller.describe()})
+    loop = SphereLoop(controller, shaper, traj, edges, log, CONTROL_PERIOD)
+    ticker = Ticker(CONTROL_PERIOD) if paced else None
+
+    def tick(k: int) -> None:
+        if ticker is not None:
+            ticker.wait()
+        if progress is not None:
+            progress(k)
+
+    with sigterm_as_interrupt():
+        loop.run(int(round(duration / CONTROL_PERIOD)), tick)
+    summary = summarise(out / "log.npz", array) if config is None else {"periods": loop.k}
+    summary.update(loop.stats.percentiles())
+    summary.update({"where": where, "overruns": loop.stats.overruns + (ticker.overruns if ticker else 0),
+                    "failed_periods": getattr(edges, "failed_periods", 0), "log": str(out / "log.npz"),
+                    "outputs_off_at_exit": bool(getattr(edges, "final_outputs_off", True))})
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    return summary
+
+

@@ -19,12 +19,12 @@ import numpy as np
 
 from ..array import TransducerArray
 from ..control.assembly import AssemblySupervisor, Formation, PlannerConfig, _wrap
-from ..control.models import CONTROL_PERIOD
 from ..errors import ConfigError
 from ..geometry import separation
+from ..models import CONTROL_PERIOD
+from ..runtime.log import RunLog, load_log
 from ..shaping import FieldShaper
-from .contact import ContactConfig
-from .log import RunLog, load_log
+from ..simrig.contact import ContactConfig
 
 __all__ = ["AssemblyRunConfig", "simulate_assembly", "summarise_assembly", "start_poses"]
 
@@ -107,8 +107,10 @@ def simulate_assembly(formation: Formation, cfg: AssemblyRunConfig, out_dir: str
     """Assemble ``formation`` on the simulated rig; write ``log.npz`` and ``summary.json``."""
     from ..control.planar import TriangleController, TriangleControllerConfig
     from ..phases import degrees_to_phases
-    from .simulate import driven, shape_foci, simulated_edges
-    from .sim import TriangleCamera, TrianglePlant, TrianglePlantConfig
+    from ..simrig.cameras import TriangleCamera
+    from ..simrig.edges import simulated_edges
+    from ..simrig.plants import TrianglePlant, TrianglePlantConfig
+    from .simulate import driven, shape_foci
 
     array = array or TransducerArray.acouman16()
     rng = np.random.default_rng(cfg.seed)

@@ -25,8 +25,8 @@ from ..control.identify import (
     tune_kalman,
     variance_at_rest,
 )
-from ..control.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
-from .log import load_log
+from ..models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
+from ..runtime.log import load_log
 
 __all__ = ["MODELS", "identify_log", "iterate_identification", "known_parameters", "tune_kalman_log"]
 
@@ -35,7 +35,7 @@ MODELS = ("sphere-amplitude", "sphere-gradient", "triangle")
 
 
 def _thesis(model: str) -> dict[str, AxisModel]:
-    from ..control.planar import TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
+    from ..problems.mpc import TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
 
     if model == "sphere-amplitude":
         return {"axis": SPHERE_AMPLITUDE}
@@ -123,12 +123,8 @@ def tune_kalman_log(log: str | Path, rest: str | Path | None = None) -> tuple[di
         Per subsystem, the normalised innovation autocovariance of the chosen q and its
         neighbours (figures 4.5, 5.5).
     """
-    from ..control.planar import (
-        TRIANGLE_ROTATION,
-        TRIANGLE_TRANSLATION,
-        TRIANGLE_V_ROTATION,
-        TRIANGLE_V_TRANSLATION,
-    )
+    from ..control.planar import TRIANGLE_V_ROTATION, TRIANGLE_V_TRANSLATION
+    from ..problems.mpc import TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
 
     def model_of(d: dict | None, base: AxisModel) -> AxisModel:
         return base.with_params(d.get("d"), d.get("g")) if isinstance(d, dict) else base

@@ -7,8 +7,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .array import TransducerArray
-from .field import local_maximum, propagators
+from ..array import TransducerArray
+from ..field import local_maximum, propagators
 
 __all__ = ["plot_field", "plot_benchmark"]
 
@@ -152,7 +152,7 @@ def plot_benchmark(cases: Sequence[dict[str, Any]], out: str | Path) -> None:
 def plot_pseudo_forces(out: str | Path, table=None, stride: int = 6) -> None:
     """Figure 5.2: the three pseudo-force models around the triangle; markers show the
     pseudo-torque (circle positive, cross negative, size growing with magnitude)."""
-    from .control.triangles import LookupTable, Triangle, pseudo_force
+    from ..control.triangles import LookupTable, Triangle, pseudo_force
 
     plt = _pyplot()
     tri = (table.triangle if table is not None else Triangle())

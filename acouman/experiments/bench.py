@@ -9,9 +9,9 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z, TransducerArray
-from .problems import FieldProblem, criteria, get_criterion
-from .solvers import solve_bfgs, solve_gspat, solve_lm
+from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z, TransducerArray
+from ..problems import FieldProblem, criteria, get_criterion
+from ..solvers import solve_bfgs, solve_gspat, solve_lm
 
 __all__ = ["FIELD_SOLVERS", "random_targets", "bench_field", "machine_info", "lm_flops_per_iteration"]
 
@@ -135,7 +135,7 @@ def bench_field(
         solvers such as GS-PAT), ``speedups`` (ratios of medians per criterion and point
         count) and ``compiled_efficiency`` (FLOP rate of the compiled LM).
     """
-    from .codegen import CodegenError, load
+    from ..codegen import CodegenError, load
 
     array = array or TransducerArray.acouman16()
     names = list(criteria_names) if criteria_names else list(criteria())
@@ -143,7 +143,7 @@ def bench_field(
     solvers = list(solvers) if solvers is not None else list(DEFAULT_FIELD_SOLVERS)
     unknown = [s for s in solvers if s not in FIELD_SOLVERS]
     if unknown:
-        from .errors import InputError
+        from ..errors import InputError
 
         raise InputError(f"unknown benchmark solvers {unknown}; choose from {list(FIELD_SOLVERS)}")
     skipped: list[str] = []
@@ -241,7 +241,7 @@ def bench_field(
 def _compiled_efficiency(array: TransducerArray, criterion: str = "local_max", n_points: int = 4) -> dict[str, Any]:
     """Time per iteration of the compiled LM (slope over 0..6 iterations), its FLOP rate, and
     the single-core dgemm rate of this CPU for comparison."""
-    from .codegen import load
+    from ..codegen import load
 
     c = get_criterion(criterion)
     cc = load().get(criterion)
@@ -279,7 +279,7 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
     import tempfile
     from pathlib import Path
 
-    from .runtime.simulate import load_run_config, simulate_spheres
+    from .simulate import load_run_config, simulate_spheres
 
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-spheres-"))
     runs = []
@@ -313,10 +313,10 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
     from qpsolvers import solve_qp
     from scipy import sparse
 
-    from .control.mpc import DP_MAX, agp
-    from .control.planar import MPCPlanner, orbit, qp_instances
-
-    from .codegen import CodegenError
+    from ..codegen import CodegenError
+    from ..control.planar import MPCPlanner, orbit, qp_instances
+    from ..problems.mpc import DP_MAX
+    from ..solvers.agp import agp
 
     traj = orbit(1)
     backends = {"numpy": MPCPlanner(seed=seed)}
@@ -371,7 +371,7 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
 
 
 def _mpc_steps(planner, traj, steps: int, seed: int) -> tuple[float, float, int]:
-    from .control.planar import MPC_WEIGHTS
+    from ..problems.mpc import MPC_WEIGHTS
 
     rng = np.random.default_rng(seed)
     times, qps = [], []
@@ -395,8 +395,8 @@ def _assembly_run(job: tuple) -> dict[str, Any]:
     formation_path, seed, duration, root, overrides = job
     from pathlib import Path
 
-    from .control.assembly import load_formation
-    from .runtime.assembly import AssemblyRunConfig, simulate_assembly
+    from ..control.assembly import load_formation
+    from .assembly import AssemblyRunConfig, simulate_assembly
 
     f = load_formation(formation_path)
     s = simulate_assembly(f, AssemblyRunConfig(seed=seed, duration=duration, **overrides), Path(root) / f"seed-{seed}")

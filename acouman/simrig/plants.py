@@ -16,12 +16,12 @@ from functools import lru_cache
 import numpy as np
 
 from ..array import DEFAULT_OBJECT_PLANE_Z, TransducerArray
-from ..control.models import CONTROL_PERIOD, SPHERE_GRADIENT
 from ..errors import ConfigError
 from ..field import propagators
+from ..models import CONTROL_PERIOD, SPHERE_GRADIENT
 from .contact import ContactConfig, TriangleContacts
 
-__all__ = ["PlantConfig", "SpherePlant", "CameraConfig", "SimulatedCamera", "waterline_radius",
+__all__ = ["PlantConfig", "SpherePlant", "waterline_radius",
            "calibrate_force_gain"]
 
 
@@ -129,8 +129,8 @@ def footprint_gradient(array: TransducerArray, phases: np.ndarray, positions: np
 
 @lru_cache(maxsize=16)
 def _calibrated_gain(array_key: tuple, radius: float, z: float, rim_points: int, samples: int) -> float:
-    from ..solvers import solve_lm
     from ..problems import FieldProblem
+    from ..solvers import solve_lm
 
     array = _ARRAYS[array_key]
     rng = np.random.default_rng(4242)
@@ -320,45 +320,6 @@ class SpherePlant(_Driven):
                 break
 
 
-@dataclass
-class CameraConfig:
-    """The simulated camera: delay in periods, noise variance (m^2) per axis, miss probability."""
-
-    delay: int = 2
-    noise_variance: float = 1.17e-6
-    miss_probability: float = 0.02
-
-    def __post_init__(self) -> None:
-        if self.delay < 0:
-            raise ConfigError("camera delay must be >= 0 periods")
-        if self.noise_variance < 0:
-            raise ConfigError("camera noise variance must be >= 0")
-        if not 0 <= self.miss_probability < 1:
-            raise ConfigError("miss_probability must be in [0, 1)")
-
-
-class SimulatedCamera:
-    """Reports the true positions of ``delay`` periods ago with noise; NaN for a miss."""
-
-    def __init__(self, n: int, config: CameraConfig | None = None, rng: np.random.Generator | None = None) -> None:
-        self.config = config or CameraConfig()
-        self.rng = rng or np.random.default_rng()
-        self.n = n
-        self._buffer: list[np.ndarray] = []
-
-    def observe(self, true_positions: np.ndarray) -> np.ndarray:
-        """Take this period's true positions; return the measurement available now (n, 2)."""
-        cfg = self.config
-        self._buffer.append(np.array(true_positions, float).reshape(self.n, 2))
-        if len(self._buffer) <= cfg.delay:
-            return np.full((self.n, 2), np.nan)
-        seen = self._buffer.pop(0)
-        y = seen + self.rng.normal(0.0, math.sqrt(cfg.noise_variance), seen.shape)
-        miss = self.rng.random(self.n) < cfg.miss_probability
-        y[miss] = np.nan
-        return y
-
-
 # ------------------------------------------------------------------------------- triangles
 @dataclass
 class TrianglePlantConfig:
@@ -521,9 +482,9 @@ class TrianglePlant(_Driven):
 
 @lru_cache(maxsize=8)
 def _triangle_gains(array_key: tuple, base: float, height: float, z: float, edge_points: int) -> tuple[float, float]:
-    from ..control.planar import TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
     from ..control.triangles import LookupTable, Triangle
     from ..problems import FieldProblem
+    from ..problems.mpc import TRIANGLE_ROTATION, TRIANGLE_TRANSLATION
     from ..solvers import solve_lm
 
     array = _ARRAYS[array_key]
@@ -556,22 +517,3 @@ def calibrate_triangle_gains(array: TransducerArray, tri, z: float = DEFAULT_OBJ
     return _triangle_gains(key, float(tri.base), float(tri.height), float(z), int(edge_points))
 
 
-class TriangleCamera:
-    """Delayed, noisy poses of triangles: position variance ``Vt`` (m^2), angle variance
-    ``Vr`` (rad^2), misses with ``miss_probability``; angles reported in [0, 2 pi)."""
-
-    def __init__(self, n: int, delay: int = 2, Vt: float = 0.873e-6, Vr: float = 0.001,
-                 miss_probability: float = 0.02, rng: np.random.Generator | None = None) -> None:
-        self.n, self.delay, self.Vt, self.Vr, self.miss = n, delay, Vt, Vr, miss_probability
-        self.rng = rng or np.random.default_rng()
-        self._buffer: list[np.ndarray] = []
-
-    def observe(self, poses: np.ndarray) -> np.ndarray:
-        self._buffer.append(np.array(poses, float).reshape(self.n, 3))
-        if len(self._buffer) <= self.delay:
-            return np.full((self.n, 3), np.nan)
-        q = self._buffer.pop(0).copy()
-        q[:, :2] += self.rng.normal(0, math.sqrt(self.Vt), (self.n, 2))
-        q[:, 2] = np.mod(q[:, 2] + self.rng.normal(0, math.sqrt(self.Vr), self.n), 2 * np.pi)
-        q[self.rng.random(self.n) < self.miss] = np.nan
-        return q

@@ -1,0 +1,1 @@
+"""Figures: field slices and benchmark plots, run logs as tracking plots and animations."""
