@@ -11,6 +11,11 @@ __all__ = [
     "UnknownCriterionError",
     "CriterionDefinitionError",
     "SolverError",
+    "GeneratorError",
+    "VisionError",
+    "PositionSourceError",
+    "IdentificationError",
+    "CodegenError",
 ]
 
 
@@ -50,3 +55,23 @@ class CriterionDefinitionError(AcoumanError):
 
 class SolverError(AcoumanError):
     """A solver failed in a way that is not an ordinary non-convergence."""
+
+
+class GeneratorError(AcoumanError):
+    """A generator port cannot be opened or a board does not answer."""
+
+
+class VisionError(AcoumanError):
+    """An image cannot be calibrated from or an object cannot be found in it."""
+
+
+class PositionSourceError(AcoumanError):
+    """The position service cannot be reached or returned malformed data."""
+
+
+class IdentificationError(AcoumanError):
+    """The data cannot identify the model: too short, no excitation, missing arrays."""
+
+
+class CodegenError(AcoumanError):
+    """A stage of code generation failed: inconsistent problem, compiler error, stale build."""

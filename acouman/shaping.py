@@ -2,17 +2,84 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+import time
+from dataclasses import dataclass
+from typing import Any, Literal, Mapping
 
 import numpy as np
 
 from .array import AMPLITUDE_CAP, TransducerArray
-from .errors import AmplitudeCapError, InputError
+from .config import MODES, SHAPING
+from .errors import AcoumanError, AmplitudeCapError, ConfigError, InputError
 from .field import DirectivityModel, as_points, propagators
+from .phases import DUTY_OFF, DUTY_ON, quantise_phases
+from .phases import duties as duty_values
 from .problems import FieldProblem
 from .solvers import FieldSolution, solve
 
-__all__ = ["shape_field", "FieldShaper", "subaperture_foci"]
+__all__ = ["shape_field", "FieldShaper", "FieldTargets", "ShapingResult", "subaperture_foci"]
+
+
+
+
+@dataclass
+class FieldTargets:
+    """What the controller asks of the field this period.
+
+    Attributes
+    ----------
+    mode : {"amplitude", "gradient"}
+        High-pressure points of given amplitudes, or required gradients of |P|^2.
+    objects : (k,) int
+        The object each point belongs to.
+    points : (k, 3)
+        Control points, m.
+    amplitudes : (k,) or None
+        Pa, in amplitude mode.
+    gradients : (k, 2) or None
+        Pa^2/m, in gradient mode.
+    u : (n, m)
+        The controller's inputs of every object this period (0 for inactive objects): the
+        simulated rig's idealised actuator takes them, and the log keeps them.
+    strategy : {"lm", "subaperture"}
+        How the field is to be made; the sub-aperture strategy takes amplitude targets only.
+    """
+
+    mode: Literal["amplitude", "gradient"]
+    objects: np.ndarray
+    points: np.ndarray
+    amplitudes: np.ndarray | None
+    gradients: np.ndarray | None
+    u: np.ndarray
+    strategy: str = "lm"
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("amplitude", "gradient"):
+            raise ConfigError(f"field targets: mode must be amplitude or gradient, got {self.mode!r}")
+        if self.strategy not in SHAPING:
+            raise ConfigError(f"field targets: strategy must be one of {', '.join(SHAPING)}, got {self.strategy!r}")
+        if self.strategy == "subaperture" and self.mode != "amplitude":
+            raise ConfigError("field targets: sub-aperture foci take amplitude targets only")
+
+    @property
+    def values(self) -> np.ndarray:
+        """The targets of the mode: amplitudes (k,) or gradients (k, 2)."""
+        v = self.amplitudes if self.mode == "amplitude" else self.gradients
+        return np.zeros((0,) if self.mode == "amplitude" else (0, 2)) if v is None else v
+
+    def per_object(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points (n, 3), amplitudes (n,) and gradients (n, 2) by object, NaN where an object
+        has no point or the mode has no such target: the rows of the run log."""
+        points = np.full((n, 3), np.nan)
+        amps = np.full(n, np.nan)
+        grads = np.full((n, 2), np.nan)
+        if len(self.objects):
+            points[self.objects] = self.points
+            if self.mode == "amplitude":
+                amps[self.objects] = self.values
+            else:
+                grads[self.objects] = self.values
+        return points, amps, grads
 
 
 def shape_field(
@@ -64,11 +131,60 @@ def shape_field(
     return solve(problem, solver, phases0, **solver_options)
 
 
-class FieldShaper:
-    """Per-period field shaping for a controller: one warm-started solve of all objects' targets.
+@dataclass
+class ShapingResult:
+    """One period's field, whichever strategy made it.
 
-    Keeps the last good phases: a solve that fails (bad input, non-convergence) leaves them in
-    place for the period, and the outcome says so.
+    Attributes
+    ----------
+    strategy : str
+        ``lm``, ``subaperture``, or ``idle`` (no points: the last phases kept).
+    phases : (N,) rad
+        The phases as found (before rounding).
+    phases_deg : (N,) int
+        Whole degrees of delay, as sent to the generators.
+    duties : (N,) int
+        Duty registers to send (180 on, 0 off).
+    ok : bool
+        Whether the field was made as asked; on a failed solve the last good phases are kept.
+    status, message : str
+        The solver's outcome, and a one-line note when the period kept its last phases.
+    iterations : int
+    time_s : float
+        Wall time of the shaping, s.
+    backend : str
+        ``c``, ``numpy``... for LM; ``numpy`` for sub-apertures; ``none`` when idle or failed.
+    achieved : (k,) or None
+        |P| at the points with the phases and duties, Pa, where the strategy computes it.
+    solution : FieldSolution or None
+        The LM solution, where there is one.
+    """
+
+    strategy: str
+    phases: np.ndarray
+    phases_deg: np.ndarray
+    duties: np.ndarray
+    ok: bool
+    status: str
+    iterations: int
+    message: str
+    time_s: float
+    backend: str = "none"
+    achieved: np.ndarray | None = None
+    solution: FieldSolution | None = None
+
+
+class FieldShaper:
+    """Per-period field shaping for a controller: the targets of every object in one field.
+
+    The ``lm`` strategy makes one warm-started solve of all the targets with every enabled
+    transducer on; it keeps the last good phases when a solve fails (bad input,
+    non-convergence), and the result says so; a solve that fails before any has succeeded
+    switches every output off. A period without points keeps the last phases with every
+    enabled output on (phases 0 before the first solve: an unfocused field of at most about
+    815 Pa in the object plane of the 16 x 16 array). The ``subaperture`` strategy gives each point its own transducers
+    (:func:`subaperture_foci`). Amplitude targets above the cap are clipped to it on every
+    path, whatever happens upstream.
 
     Parameters
     ----------
@@ -81,6 +197,8 @@ class FieldShaper:
         LM stopping tolerance.
     max_iterations : int
         LM iteration budget per period.
+    accept_residual : float
+        A solve that stops short of the tolerance is still used below this residual.
     start : {"blur", "detune"}
         Cold start of the first solve (see :class:`acouman.problems.FieldProblem`).
     """
@@ -92,7 +210,9 @@ class FieldShaper:
 
         self.array = array
         self.criteria = dict(criteria or {"amplitude": "local_max", "gradient": "gradient"})
-        for name in self.criteria.values():
+        for mode, name in self.criteria.items():
+            if mode not in MODES:
+                raise ConfigError(f"field shaping: unknown mode {mode!r}; use {' or '.join(MODES)}")
             get_criterion(name)
         self.backend = backend
         self.tolerance = tolerance
@@ -101,29 +221,56 @@ class FieldShaper:
         self.start = start
         self.phases = np.zeros(array.n)
         self.has_solution = False
+        self._on = duty_values(array.enabled)
+        self._off = np.zeros(array.n, dtype=np.int64)
 
-    def solve(self, mode: str, points: np.ndarray, targets: np.ndarray) -> dict[str, Any]:
-        """Solve for this period; returns ``phases`` (rad) and ``ok``, ``status``, ``iterations``,
-        ``backend``, ``message``. With no points the last phases are kept (``ok`` True)."""
-        from .errors import AcoumanError
+    def shape(self, targets: FieldTargets) -> ShapingResult:
+        """The field for a controller's targets, by the strategy they ask for."""
+        if targets.strategy == "subaperture":
+            return self.subaperture(targets.points, targets.values)
+        return self.solve(targets.mode, targets.points, targets.values)
 
-        if len(points) == 0:
-            return {"phases": self.phases.copy(), "ok": True, "status": "idle", "iterations": 0,
-                    "backend": "none", "message": "", "solution": None}
+    def _result(self, strategy: str, phases: np.ndarray, duties: np.ndarray, t0: float, **kw: Any) -> ShapingResult:
+        return ShapingResult(strategy, phases, quantise_phases(phases), duties, time_s=time.perf_counter() - t0, **kw)
+
+    def solve(self, mode: str, points: np.ndarray, targets: np.ndarray) -> ShapingResult:
+        """One warm-started LM solve of every point. With no points the last phases are kept
+        (``ok`` True, strategy ``idle``)."""
+        t0 = time.perf_counter()
+        if mode not in self.criteria:
+            raise ConfigError(f"field shaping: no criterion for mode {mode!r}; this shaper has "
+                              f"{', '.join(self.criteria)}")
+        if len(points) == 0:  # the last phases stay, every enabled output on (phases 0 before any solve)
+            return self._result("idle", self.phases.copy(), self._on, t0, ok=True, status="idle", iterations=0, message="")
+        on = self._on if self.has_solution else self._off
+        if mode == "amplitude":
+            targets = np.minimum(targets, AMPLITUDE_CAP)
         try:
             problem = FieldProblem(self.criteria[mode], self.array, points, targets, start=self.start)
             sol = solve(problem, "lm", self.phases if self.has_solution else None,
                         tolerance=self.tolerance, max_iterations=self.max_iterations, backend=self.backend)
         except AcoumanError as exc:
-            return {"phases": self.phases.copy(), "ok": False, "status": "failed", "iterations": 0,
-                    "backend": "none", "message": str(exc), "solution": None}
+            return self._result("lm", self.phases.copy(), on, t0, ok=False, status="failed", iterations=0,
+                                message=str(exc))
         ok = bool(np.all(np.isfinite(sol.phases))) and (sol.success or sol.max_residual <= self.accept_residual)
         if ok:
             self.phases = sol.phases.copy()
             self.has_solution = True
         msg = "" if ok else f"solve {sol.status}, max residual {sol.max_residual:.2g}: kept the last phases"
-        return {"phases": self.phases.copy(), "ok": ok, "status": sol.status, "iterations": sol.iterations,
-                "backend": sol.backend, "message": msg, "solution": sol}
+        return self._result("lm", self.phases.copy(), self._on if self.has_solution else self._off, t0, ok=ok,
+                            status=sol.status, iterations=sol.iterations, message=msg, backend=sol.backend,
+                            achieved=sol.amplitudes if ok else None, solution=sol)
+
+    def subaperture(self, points: np.ndarray, amplitudes: np.ndarray) -> ShapingResult:
+        """High-pressure points from sub-apertures (:func:`subaperture_foci`); with no points
+        every output is off."""
+        t0 = time.perf_counter()
+        if len(points) == 0:
+            return self._result("subaperture", np.zeros(self.array.n), self._off, t0, ok=True, status="idle",
+                                iterations=0, message="", backend="numpy", achieved=np.zeros(0))
+        ph, on, achieved = subaperture_foci(self.array, points, np.minimum(amplitudes, AMPLITUDE_CAP))
+        return self._result("subaperture", ph, np.where(on, DUTY_ON, DUTY_OFF).astype(np.int64), t0, ok=True,
+                            status="subaperture", iterations=0, message="", backend="numpy", achieved=achieved)
 
 
 def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray

@@ -359,7 +359,7 @@ def test_orientation_weight_can_be_scaled_per_planner():
     assert np.allclose(p.weights.Qr, MPC_WEIGHTS.Qr) and p.qr_scale == pytest.approx(1.0)
     with pytest.raises(ConfigError):
         p.scale_orientation_weight(0.0)
-    from acouman.experiments.assembly import AssemblyRunConfig
+    from acouman.experiments.tasks import AssemblyRunConfig
 
     with pytest.raises(ConfigError, match="qr_scale_assembled"):
         AssemblyRunConfig(qr_scale_assembled=-1.0)

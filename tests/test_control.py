@@ -6,8 +6,6 @@ import scipy.linalg
 import scipy.signal
 
 from acouman.control import (
-    SPHERE_AMPLITUDE,
-    SPHERE_GRADIENT,
     DelayedKalmanPredictor,
     SphereController,
     SphereControllerConfig,
@@ -24,6 +22,7 @@ from acouman.control import (
 from acouman.control.kalman import THESIS_V, THESIS_W_AMPLITUDE
 from acouman.control.lqr import step_peak_input
 from acouman.errors import ConfigError
+from acouman.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
 
 
 def test_thesis_parameters_in_si_units():
@@ -109,7 +108,7 @@ def test_controller_targets_amplitude_mode():
     c = SphereController(2, SphereControllerConfig(mode="amplitude", repulsion=0.0))
     y = np.array([[0.0, 0.0], [0.03, 0.0]])
     for _ in range(3):
-        t = c.step(y, y + [[0.005, 0.0], [0.0, 0.0]], np.zeros((2, 2)))
+        t = c.control(y, y + [[0.005, 0.0], [0.0, 0.0]], np.zeros((2, 2)))
     assert t.mode == "amplitude" and t.points.shape == (2, 3)
     assert np.all(t.amplitudes <= 2500) and np.all(t.amplitudes >= 800)
     # ball 0 must move +x: its high-pressure point sits on its -x side (4.14-4.15)
@@ -121,11 +120,11 @@ def test_controller_releases_a_lost_ball():
     c = SphereController(2, SphereControllerConfig(lost_after=3))
     y = np.array([[0.0, 0.0], [0.03, 0.0]])
     for _ in range(3):
-        c.step(y, y, np.zeros((2, 2)))
+        c.control(y, y, np.zeros((2, 2)))
     lost = y.copy()
     lost[1] = np.nan
     for _ in range(3):
-        t = c.step(lost, y, np.zeros((2, 2)))
+        t = c.control(lost, y, np.zeros((2, 2)))
     assert t.objects.tolist() == [0] and np.all(t.u[1] == 0)
 
 

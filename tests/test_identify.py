@@ -81,9 +81,9 @@ def test_whiteness_measure():
 
 def test_cli_identify_on_a_sphere_log(tmp_path, capsys):
     from acouman.cli import main
-    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.runs import load_run_config, simulate
 
-    simulate_spheres(load_run_config(None, objects=2, trajectory="infinity", duration=20.0, mode="gradient"), tmp_path)
+    simulate(load_run_config(None, objects=2, trajectory="infinity", duration=20.0, mode="gradient"), tmp_path)
     code = main(["identify", str(tmp_path / "log.npz"), "--model", "sphere-gradient", "--json"])
     d = json.loads(capsys.readouterr().out)
     assert code == 0 and d["d"] > 0 and d["g"] < 0 and d["windows"] >= 4
@@ -120,9 +120,9 @@ def test_kalman_tuning_finds_the_true_process_noise_scale():
 
 def test_cli_tune_kalman(tmp_path, capsys):
     from acouman.cli import main
-    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.runs import load_run_config, simulate
 
-    simulate_spheres(load_run_config(None, objects=1, trajectory="hold", duration=8.0), tmp_path)
+    simulate(load_run_config(None, objects=1, trajectory="hold", duration=8.0), tmp_path)
     code = main(["tune", "kalman", str(tmp_path / "log.npz"), "--rest", str(tmp_path / "log.npz"), "--json"])
     d = json.loads(capsys.readouterr().out)
     assert code == 0 and len(d["W"]) == 2 and d["V"] > 0 and 0 <= d["whiteness"] < 1
@@ -135,11 +135,11 @@ MODEL_ACTUATOR = {"actuator": "model"}
 def _sphere_run(tmp_path, mode, duration=30.0, seed=0, **plant):
     from dataclasses import replace
 
-    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.runs import load_run_config, simulate
 
     cfg = load_run_config(None, objects=3, trajectory="infinity", duration=duration, mode=mode, seed=seed)
     cfg = replace(cfg, plant=replace(cfg.plant, **plant))
-    return simulate_spheres(cfg, tmp_path)["log"]
+    return simulate(cfg, tmp_path)["log"]
 
 
 @pytest.mark.parametrize("mode", ["gradient", "amplitude"])
@@ -161,9 +161,10 @@ def test_triangle_identification_recovers_both_subsystems(tmp_path, capsys):
     """One triangle under LQR on reference steps, idealised actuator: d_t, g_t, d_r, g_r of the
     plant (the thesis's 5.36) within 5 % (measured: within 1.3 %)."""
     from acouman.cli import main
-    from acouman.experiments.simulate import TriangleRunConfig, simulate_triangles
+    from acouman.experiments.runs import simulate
+    from acouman.experiments.tasks import TriangleRunConfig
 
-    s = simulate_triangles(TriangleRunConfig(controller="lqr", trajectory="steps", duration=50.0, actuator="model"),
+    s = simulate(TriangleRunConfig(controller="lqr", trajectory="steps", duration=50.0, actuator="model"),
                            tmp_path)
     assert main(["identify", s["log"], "--model", "triangle", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
@@ -198,12 +199,12 @@ def test_parameters_identified_on_the_field_rig_track_better(tmp_path):
     another rig: the point of identifying."""
     from dataclasses import replace
 
-    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.runs import load_run_config, simulate
     from acouman.models import SIM_RIG_AMPLITUDE
 
     base = load_run_config(None, objects=3, trajectory="infinity", duration=30.0, mode="amplitude")
-    thesis = simulate_spheres(base, tmp_path / "thesis")
-    ident = simulate_spheres(replace(base, controller={"parameters": "simulated-rig"}), tmp_path / "ident")
+    thesis = simulate(replace(base, controller={"parameters": "thesis"}), tmp_path / "thesis")
+    ident = simulate(replace(base, controller={"parameters": "simulated-rig"}), tmp_path / "ident")
     from acouman.runtime.log import load_log
 
     used = load_log(ident["log"])[1]["controller"]["model"]
@@ -239,9 +240,10 @@ def test_kalman_tuning_of_a_triangle_run_with_figure(tmp_path, capsys):
     """Both triangle subsystems tuned, with the thesis's V by default, and the innovation
     autocovariance plotted (figure 5.5)."""
     from acouman.cli import main
-    from acouman.experiments.simulate import TriangleRunConfig, simulate_triangles
+    from acouman.experiments.runs import simulate
+    from acouman.experiments.tasks import TriangleRunConfig
 
-    s = simulate_triangles(TriangleRunConfig(controller="lqr", trajectory="orbit", duration=20.0), tmp_path)
+    s = simulate(TriangleRunConfig(controller="lqr", trajectory="orbit", duration=20.0), tmp_path)
     png = tmp_path / "innovations.png"
     assert main(["tune", "kalman", s["log"], "--plot", str(png), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)

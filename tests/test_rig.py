@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from acouman.errors import ConfigError
-from acouman.experiments.simulate import run
 from acouman.runtime.log import load_log
-from acouman.runtime.rig import Ticker, channel_map_steps, load_rig_config, make_trigger
+from acouman.runtime.rig import channel_map_steps, load_rig_config
+from acouman.runtime.ticker import Ticker
+from acouman.runtime.trigger import make_trigger
 
 
 def test_ticker_counts_overruns_and_keeps_the_grid():
@@ -36,7 +37,7 @@ def test_ticker_counts_overruns_and_keeps_the_grid():
 
 
 @pytest.mark.parametrize("text, message", [
-    ("[generators]\ntrigger = 'none'\n", "ports is required"),
+    ("[generators]\ntrigger = 'none'\n", r"\[generators\] ports"),
     ("[generators]\nports = ['/dev/x']\nbogus = 1\n", "unknown key"),
     ("[nope]\n", "unknown table"),
     ("[generators]\nports = ['/dev/x']\n[positions]\nsource = 'camera'\n", "shm"),
@@ -57,9 +58,15 @@ def test_trigger_specs():
         make_trigger("gpiod:/dev/gpiochip99:17")
 
 
-def test_simulated_rig_through_the_serial_path(tmp_path):
-    s = run(None, 3.0, tmp_path, paced=False)
-    a, _ = load_log(tmp_path / "log.npz")
+def test_acouman_run_without_a_config_is_the_simulated_rig_through_the_serial_path(tmp_path, capsys):
+    import json
+
+    from acouman.cli import main
+
+    assert main(["run", "--unpaced", "--duration", "3", "--out", str(tmp_path), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    a, config = load_log(tmp_path / "log.npz")
+    assert config["task"] == "spheres" and "emulated" in s["where"]
     assert a["generator_ok"].all() and len(a["t"]) == 75
     assert s["outputs_off_at_exit"] and s["failed_periods"] == 0
 
@@ -112,9 +119,9 @@ def test_dead_generator_port_in_a_config_is_one_line(tmp_path, capsys):
 
 def test_simulate_through_emulated_and_external_ports(tmp_path, capsys):
     from acouman.cli import main
-    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.runs import load_run_config, simulate
 
-    s = simulate_spheres(load_run_config(None, objects=2, trajectory="hold", duration=2.0, generators="emulated"),
+    simulate(load_run_config(None, objects=2, trajectory="hold", duration=2.0, generators="emulated"),
                          tmp_path / "emu")
     a, _ = load_log(tmp_path / "emu" / "log.npz")
     assert a["generator_ok"].all() and bool(a["outputs_off_at_exit"])
@@ -154,12 +161,13 @@ def test_cli_rig_map_against_the_emulator(tmp_path, capsys):
 def test_emulated_generators_are_the_default_and_change_nothing(tmp_path):
     """Every simulated run crosses the emulated boards by default; the plant feels what they
     acknowledged, which is what was sent: the run is the same as without the serial path."""
-    from acouman.experiments.simulate import TriangleRunConfig, load_run_config, simulate_triangles
+    from acouman.experiments.runs import load_run_config, simulate
+    from acouman.experiments.tasks import TriangleRunConfig
 
     assert load_run_config(None).generators == "emulated" and TriangleRunConfig().generators == "emulated"
     runs = {}
     for g in ("emulated", "direct"):
-        s = simulate_triangles(TriangleRunConfig(controller="lqr", duration=3.0, generators=g), tmp_path / g)
+        s = simulate(TriangleRunConfig(controller="lqr", duration=3.0, generators=g), tmp_path / g)
         runs[g], _ = load_log(s["log"])
     assert runs["emulated"]["generator_ok"].all() and bool(runs["emulated"]["outputs_off_at_exit"])
     assert np.array_equal(runs["emulated"]["true"], runs["direct"]["true"])

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from acouman.errors import ConfigError
-from acouman.experiments.simulate import load_run_config, simulate_spheres, summarise
+from acouman.experiments.runs import load_run_config, simulate
+from acouman.experiments.summaries import summarise_spheres as summarise
 from acouman.runtime.log import RunLog, load_log
 from acouman.simrig.cameras import CameraConfig, SimulatedCamera
 from acouman.simrig.plants import PlantConfig, SpherePlant, footprint_gradient, waterline_radius
@@ -82,7 +83,7 @@ def _short(tmp_path, **kw):
     args = dict(objects=2, trajectory="hold", duration=6.0, mode="amplitude", seed=1)
     args.update(kw)
     cfg = load_run_config(None, **args)
-    return simulate_spheres(cfg, tmp_path)
+    return simulate(cfg, tmp_path)
 
 
 def test_a_short_run_holds_and_logs_everything(tmp_path, array16):
@@ -120,7 +121,7 @@ def test_an_interrupted_run_leaves_a_complete_log(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        simulate_spheres(cfg, tmp_path, progress=progress)
+        simulate(cfg, tmp_path, progress=progress)
     a, _ = load_log(tmp_path / "log.npz")
     assert len(a["t"]) == 40 and not bool(a["complete"]) and bool(a["outputs_off_at_exit"])
 
@@ -162,9 +163,7 @@ def test_bad_config_files(tmp_path, text, message):
     f.write_text(text)
     with pytest.raises(ConfigError, match=message):
         cfg = load_run_config(f)
-        from acouman.control import SphereControllerConfig
-
-        SphereControllerConfig(**cfg.controller)
+        cfg.controller.config(cfg.mode, "simulated")  # [controller] values are checked where the controller is built
 
 
 def test_cli_simulate_json_and_bad_config(tmp_path, capsys):

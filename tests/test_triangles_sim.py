@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from acouman.control.triangles import Triangle
-from acouman.experiments.simulate import TriangleRunConfig, simulate_triangles
+from acouman.experiments.runs import simulate
+from acouman.experiments.tasks import TriangleRunConfig
 from acouman.runtime.log import load_log
 from acouman.simrig.cameras import TriangleCamera
 from acouman.simrig.plants import triangle_wrench
@@ -40,7 +41,7 @@ def test_triangle_camera_wraps_angles_and_delays():
 
 @pytest.mark.parametrize("controller", ["lqr", "mpc"])
 def test_closed_loop_holds_a_triangle(tmp_path, controller):
-    s = simulate_triangles(TriangleRunConfig(controller=controller, trajectory="hold", duration=12.0, seed=1),
+    s = simulate(TriangleRunConfig(controller=controller, trajectory="hold", duration=12.0, seed=1),
                            tmp_path)
     assert s["rms_position_mm"][0] < 4.0 and s["rms_orientation_deg"][0] < 6.0
     assert s["max_commanded_amplitude_pa"] <= 2500.0

@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from acouman.runtime.vision import Calibration, calibrate_from_plate, detect, plate_world_points
+from acouman.runtime.vision import Calibration, VisionError, calibrate_from_plate, detect, detect_poses, plate_world_points
 from acouman.simrig.render import render_frame, render_plate
+
+#: detect_poses on lossless rendered 480 x 480 frames (0.25 mm per pixel, perspective, tilt up
+#: to 0.3 rad), measured over 1350 triangles of 20 x 25 and 30 x 35 mm, 1-4 per frame: centroid
+#: within 0.32 px of the image of the true centroid (95 % within 0.17 px), orientation within
+#: 1.1 degrees (95 % within 0.8 degrees).
+POSE_PIXEL_TOL = 0.5  # px
+POSE_ANGLE_TOL_DEG = 2.0  # degrees, modulo 2 pi
 
 
 def stock_calibration(tilt=0.0):
@@ -83,10 +90,10 @@ def test_cli_calibrate(tmp_path, capsys):
 
 
 def test_simulated_run_through_the_vision_path(tmp_path):
-    from acouman.experiments.simulate import load_run_config, simulate_spheres
+    from acouman.experiments.runs import load_run_config, simulate
     from acouman.runtime.log import load_log
 
-    s = simulate_spheres(load_run_config(None, objects=2, trajectory="hold", duration=6.0, camera_kind="render"),
+    s = simulate(load_run_config(None, objects=2, trajectory="hold", duration=6.0, camera_kind="render"),
                          tmp_path)
     a, _ = load_log(tmp_path / "log.npz")
     seen = np.isfinite(a["measured"][:, :, 0])
@@ -94,3 +101,79 @@ def test_simulated_run_through_the_vision_path(tmp_path):
     err = np.linalg.norm(a["measured"][2:] - a["true"][:-2], axis=2)[seen[2:]]
     assert np.percentile(err, 95) < 0.3e-3  # the detector reads the rendered balls to 0.3 mm
     assert max(s["rms_error_mm"]) < 3.0
+
+
+def angle_error(a: float, b: float) -> float:
+    """|a - b| modulo 2 pi, in [0, pi]."""
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+def random_poses(rng, n, triangle, half=0.06, gap=0.002):
+    """``n`` poses of ``triangle`` wholly in the 120 mm view at any tilt (centroids in a disc) and
+    ``gap`` apart at least (centroids further apart than two circumradii plus the gap)."""
+    r = float(np.max(np.linalg.norm(triangle.vertices, axis=1)))
+    lim = half - r - 0.002
+    poses: list[np.ndarray] = []
+    while len(poses) < n:
+        rho, phi = lim * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+        q = np.array([rho * math.cos(phi), rho * math.sin(phi), rng.uniform(0, 2 * math.pi)])
+        if all(np.linalg.norm(q[:2] - p[:2]) > 2 * r + gap for p in poses):
+            poses.append(q)
+        elif len(poses) > 1 and rng.uniform() < 0.05:
+            poses = []  # a dead end: start over
+    return np.array(poses)
+
+
+@pytest.mark.parametrize("size", [(0.020, 0.025), (0.030, 0.035)])
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_detect_poses_on_rendered_triangles(size, n):
+    from scipy.optimize import linear_sum_assignment
+
+    from acouman.control.triangles import Triangle
+
+    tri = Triangle(*size)
+    rng = np.random.default_rng(100 * n + int(size[0] * 1000))
+    for _ in range(4 if n < 4 or size[0] < 0.025 else 1):
+        cal = stock_calibration(rng.uniform(-0.3, 0.3))
+        poses = random_poses(rng, n, tri)
+        found = detect_poses(render_frame(cal, triangles=poses, triangle=tri), n)
+        assert found.shape == (n, 3) and np.isfinite(found).all()
+        truth_px = np.array([cal.to_image(x, y) for x, y, _ in poses])
+        dist = np.linalg.norm(truth_px[:, None, :] - found[None, :, :2], axis=2)
+        rows, cols = linear_sum_assignment(dist)
+        for r, c in zip(rows, cols):
+            assert dist[r, c] <= POSE_PIXEL_TOL
+            u, v, th = found[c]
+            assert 0 <= th < 2 * math.pi
+            assert math.degrees(angle_error(cal.angle_to_world(u, v, th), poses[r, 2])) <= POSE_ANGLE_TOL_DEG
+
+
+def test_detect_poses_matches_detect_on_one_triangle():
+    """One object: the same moments, so the same centroid and orientation as detect."""
+    from acouman.control.triangles import Triangle
+
+    cal = stock_calibration(0.02)
+    for pose in [(0.01, -0.02, 0.4), (-0.025, 0.015, 3.9)]:
+        frame = render_frame(cal, triangles=np.array([pose]), triangle=Triangle(0.020, 0.025))
+        d = detect(frame, window=112)
+        (x, y, th), = detect_poses(frame, 1)
+        assert (x, y, th) == pytest.approx((d.x, d.y, d.theta), abs=1e-9)
+
+
+def test_detect_poses_order_padding_and_balls():
+    """The largest first, NaN rows after the last found, NaN orientations when not asked for."""
+    from acouman.control.triangles import Triangle
+
+    cal = stock_calibration(0.02)
+    ball, pose = (0.03, 0.03), (-0.02, -0.01, 1.0)
+    frame = render_frame(cal, balls=np.array([ball]), triangles=np.array([pose]), triangle=Triangle(0.020, 0.025))
+    found = detect_poses(frame, 3)
+    assert np.isfinite(found[:2]).all() and np.isnan(found[2]).all()
+    assert np.linalg.norm(found[0, :2] - cal.to_image(*pose[:2])) <= POSE_PIXEL_TOL  # the triangle is larger
+    assert np.linalg.norm(found[1, :2] - cal.to_image(*ball)) <= POSE_PIXEL_TOL
+    plain = detect_poses(frame, 2, orientation=False)
+    assert np.allclose(plain[:, :2], found[:2, :2]) and np.isnan(plain[:, 2]).all()
+    assert np.isnan(detect_poses(render_frame(cal), 2)).all()
+    assert detect_poses(frame, 0).shape == (0, 3)
+    with pytest.raises(VisionError, match="BGR"):
+        detect_poses(frame[:, :, 0], 1)

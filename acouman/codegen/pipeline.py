@@ -20,7 +20,7 @@ from typing import Any, Iterable, Literal, Sequence
 
 import casadi as ca
 
-from ..errors import AcoumanError
+from ..errors import CodegenError
 from ..problems import Criterion, criteria, get_criterion
 from . import templates
 
@@ -43,10 +43,6 @@ log = logging.getLogger("acouman.codegen")
 
 Target = Literal["native", "aarch64"]
 Precision = Literal["double", "float"]
-
-
-class CodegenError(AcoumanError):
-    """A stage of code generation failed: inconsistent problem, compiler error, stale build."""
 
 
 @dataclass(frozen=True)

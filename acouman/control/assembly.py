@@ -15,10 +15,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from ..config import from_table, read_toml, setting
 from ..errors import ConfigError
 from ..geometry import outward_normals, separation, signed_distance, touching_edges
 from ..models import CONTROL_PERIOD
@@ -235,9 +236,45 @@ class Formation:
                 "inside": [self.names[i] for i in range(self.n) if self.inside(i)]}
 
 
-_FORMATION_KEYS = {"name", "waiting_distance", "tolerance", "half_width", "triangle", "goal"}
-_GOAL_KEYS = {"name", "x", "y", "theta", "theta_deg"}
-_TRIANGLE_KEYS = {"base", "height"}
+@dataclass
+class _GoalTable:
+    """One ``[[goal]]`` of a formation file."""
+
+    x: float = setting(unit="m")
+    y: float = setting(unit="m")
+    theta: float | None = setting(None, unit="rad")
+    theta_deg: float | None = setting(None, unit="degrees")
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.theta is None) == (self.theta_deg is None):
+            raise ConfigError("give exactly one of theta (rad) and theta_deg")
+
+    def pose(self) -> list[float]:
+        """``[x, y, theta]``, m and rad."""
+        return [self.x, self.y, self.theta if self.theta is not None else math.radians(self.theta_deg)]
+
+
+@dataclass
+class _FormationFile:
+    """The top level of a formation file."""
+
+    goal: list[_GoalTable] = field(default_factory=list)
+    triangle: Triangle = field(default_factory=Triangle)
+    name: str | None = None
+    waiting_distance: float | None = setting(None, unit="m")
+    tolerance: float | None = setting(None, unit="m")
+    half_width: float | None = setting(None, unit="m")
+
+    def __post_init__(self) -> None:
+        if not self.goal:
+            raise ConfigError("no [[goal]] tables (one per object)")
+        names = self.names()
+        if len(set(names)) != len(names):
+            raise ConfigError("goal names must be unique")
+
+    def names(self) -> list[str]:
+        return [g.name if g.name is not None else f"T{k}" for k, g in enumerate(self.goal, 1)]
 
 
 def load_formation(path: str | Path, waiting_distance: float | None = None) -> Formation:
@@ -248,6 +285,7 @@ def load_formation(path: str | Path, waiting_distance: float | None = None) -> F
         name = "four-triangles"
         waiting_distance = 0.012     # m, optional
         tolerance = 0.0005           # m, optional
+        half_width = 0.050           # m, optional
         [triangle]                   # optional: base and height, m
         base = 0.030
         height = 0.035
@@ -257,67 +295,29 @@ def load_formation(path: str | Path, waiting_distance: float | None = None) -> F
         y = 0.0
         theta = 3.141593             # rad (or theta_deg = 180)
 
+    Parameters
+    ----------
+    path
+        The file.
+    waiting_distance
+        Overrides the file's ``waiting_distance``, m.
+
     Raises
     ------
     ConfigError
         Naming the file and the problem: unknown keys, missing or non-numeric values,
         overlapping goals, unreachable goals.
     """
-    from ..config import read_toml
-
     p = Path(path)
-    d = read_toml(p, "formation file")
     where = str(p)
-
-    def num(tab: dict, key: str, ctx: str) -> float:
-        v = tab[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"{where}: {ctx}{key} must be a finite number, got {v!r}")
-        return float(v)
-
-    unknown = set(d) - _FORMATION_KEYS
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; "
-                          f"allowed: {', '.join(sorted(_FORMATION_KEYS))}")
-    tri = Triangle()
-    if "triangle" in d:
-        t = d["triangle"]
-        if not isinstance(t, dict):
-            raise ConfigError(f"{where}: [triangle] must be a table")
-        bad = set(t) - _TRIANGLE_KEYS
-        if bad:
-            raise ConfigError(f"{where}: unknown key(s) in [triangle]: {', '.join(sorted(bad))}")
-        tri = Triangle(num(t, "base", "triangle.") if "base" in t else tri.base,
-                       num(t, "height", "triangle.") if "height" in t else tri.height)
-    goals_in = d.get("goal")
-    if not isinstance(goals_in, list) or not goals_in:
-        raise ConfigError(f"{where}: no [[goal]] tables (one per object)")
-    goals, names = [], []
-    for k, g in enumerate(goals_in, 1):
-        if not isinstance(g, dict):
-            raise ConfigError(f"{where}: goal {k} must be a table")
-        bad = set(g) - _GOAL_KEYS
-        if bad:
-            raise ConfigError(f"{where}: goal {k}: unknown key(s) {', '.join(sorted(bad))}; "
-                              f"allowed: {', '.join(sorted(_GOAL_KEYS))}")
-        for key in ("x", "y"):
-            if key not in g:
-                raise ConfigError(f"{where}: goal {k}: missing {key} (m)")
-        if ("theta" in g) == ("theta_deg" in g):
-            raise ConfigError(f"{where}: goal {k}: give exactly one of theta (rad) and theta_deg")
-        th = num(g, "theta", f"goal {k}: ") if "theta" in g else math.radians(num(g, "theta_deg", f"goal {k}: "))
-        goals.append([num(g, "x", f"goal {k}: "), num(g, "y", f"goal {k}: "), th])
-        names.append(str(g.get("name", f"T{k}")))
-    if len(set(names)) != len(names):
-        raise ConfigError(f"{where}: goal names must be unique")
-    kw: dict[str, Any] = {}
-    for key in ("waiting_distance", "tolerance", "half_width"):
-        if key in d:
-            kw[key] = num(d, key, "")
+    spec = from_table(_FormationFile, read_toml(p, "formation file"), where)
+    kw: dict[str, Any] = {key: getattr(spec, key) for key in ("waiting_distance", "tolerance", "half_width")
+                          if getattr(spec, key) is not None}
     if waiting_distance is not None:
         kw["waiting_distance"] = waiting_distance
     try:
-        return Formation(np.array(goals), tri, name=str(d.get("name", p.stem)), names=names, **kw)
+        return Formation(np.array([g.pose() for g in spec.goal]), spec.triangle,
+                         name=spec.name if spec.name is not None else p.stem, names=spec.names(), **kw)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
@@ -375,7 +375,7 @@ class PlannerConfig:
     cv: float = 0.8
     ca: float = 0.2
     cr: float = 4.0e-8
-    repulsion: str = "outlines"
+    repulsion: Literal["outlines", "centroids"] = "outlines"
     repulsion_range: float = 0.015
     goal_repulsion: float = 0.004
     turning_angle: float = math.radians(15.0)
@@ -385,7 +385,7 @@ class PlannerConfig:
     reach_waiting: float = 0.003
     reach_orientation: float = math.radians(6.0)
     dwell: int = 3
-    wait_for: str = "neighbours"
+    wait_for: Literal["neighbours", "all"] = "neighbours"
     staging_distance: float = 0.020
     swirl: float = 1.0
 

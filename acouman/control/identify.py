@@ -27,15 +27,11 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..errors import AcoumanError
+from ..errors import IdentificationError
 from ..models import CONTROL_PERIOD, AxisModel
 
 __all__ = ["IdentificationError", "AxisFit", "identify_axis", "sphere_data_from_log", "triangle_data_from_log", "subsystem_series", "discrete_process_noise",
            "innovation_whiteness", "normalised_autocovariance", "tune_kalman", "variance_at_rest"]
-
-
-class IdentificationError(AcoumanError):
-    """The data cannot identify the model: too short, no excitation, missing arrays."""
 
 
 @dataclass

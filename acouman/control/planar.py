@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..array import DEFAULT_OBJECT_PLANE_Z
+from ..config import SHAPING
 from ..errors import ConfigError
 from ..geometry import signed_distance
 from ..models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
@@ -24,6 +26,7 @@ from ..problems.mpc import (
 )
 from ..solvers.agp import agp
 from ..solvers.pso import pso_indices
+from .targets import FieldTargets
 from .trajectories import Trajectory
 from .triangles import LookupTable, rotation
 
@@ -284,6 +287,9 @@ class TriangleControllerConfig:
     ``clearance`` (m): with several objects, table points closer than this to another
     object (its estimated outline) are not used, since a focus there pushes that object too
     (0 disables).
+    ``shaping`` says how the field for the high-pressure points is made (``subaperture``:
+    each point from its own transducers; ``lm``: one field-shaping solve), and ``z`` (m) is
+    the height of the object plane.
     """
 
     controller: str = "mpc"
@@ -299,8 +305,12 @@ class TriangleControllerConfig:
     clearance: float = 0.004
     translation: AxisModel = TRIANGLE_TRANSLATION
     rotation: AxisModel = TRIANGLE_ROTATION
+    shaping: str = "subaperture"
+    z: float = DEFAULT_OBJECT_PLANE_Z
 
     def __post_init__(self) -> None:
+        if self.shaping not in SHAPING:
+            raise ConfigError(f"shaping must be one of {', '.join(SHAPING)}, got {self.shaping!r}")
         if not self.clearance >= 0:
             raise ConfigError("clearance must be non-negative")
         if self.mpc_backend not in ("auto", "numpy", "c"):
@@ -315,6 +325,8 @@ class TriangleControllerConfig:
 
 class TriangleController:
     """Estimator (three delayed Kalman predictors) and LQR or MPC for ``n`` triangles."""
+
+    pose_dims = 3
 
     def __init__(self, n: int, table: LookupTable | None = None, config: TriangleControllerConfig | None = None,
                  trajectory: Trajectory | None = None) -> None:
@@ -355,6 +367,7 @@ class TriangleController:
                                     seed=cfg.seed + i, backend=backend, translation=mt, rotation=mr)
                          for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
+        self.reference = np.full((n, 3), np.nan)
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
@@ -380,11 +393,20 @@ class TriangleController:
                         "backend": self.mpc_backend,
                         "iterations": c.iterations, "agp_iterations": c.agp_iterations}}
 
-    def step(self, measured: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Measured poses (n, 3; NaN rows missed) -> (object indices, points (k, 2), amplitudes (k,),
-        inputs (n, 3) for the predictors): :meth:`update` then :meth:`control`."""
+    def step(self, measured: np.ndarray, t: float) -> FieldTargets:
+        """Measured poses (n, 3; NaN rows missed) at loop time ``t`` -> the period's field
+        targets: :meth:`update`, then :meth:`control` for the trajectory's references."""
         self.update(measured)
-        return self.control(t)
+        return self.targets(*self.control(t))
+
+    def record(self) -> dict[str, np.ndarray]:
+        """No task-specific log values."""
+        return {}
+
+    def targets(self, objs: np.ndarray, pts: np.ndarray, amps: np.ndarray, u: np.ndarray) -> FieldTargets:
+        """The outcome of :meth:`control` as field targets in the object plane."""
+        p3 = np.column_stack([pts, np.full(len(objs), self.config.z)]) if len(objs) else np.zeros((0, 3))
+        return FieldTargets("amplitude", objs, p3, amps, None, u, strategy=self.config.shaping)
 
     def update(self, measured: np.ndarray) -> np.ndarray:
         """Feed one period's measured poses to the predictors; the predicted poses (n, 3)."""
@@ -405,6 +427,7 @@ class TriangleController:
         active = np.isfinite(est).all(axis=1) & (self.trans.missed < self.config.lost_after)
         ref = self.trajectory(t)
         vref = self.trajectory.velocity(t)
+        self.reference = np.asarray(ref, float).copy()
         u = np.zeros((self.n, 3))
         objs, pts, amps = [], [], []
         for i in np.flatnonzero(active):

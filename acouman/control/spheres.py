@@ -13,8 +13,10 @@ from ..errors import ConfigError
 from ..models import DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 from .kalman import THESIS_V, THESIS_W_AMPLITUDE, THESIS_W_GRADIENT, DelayedKalmanPredictor
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
+from .targets import FieldTargets
+from .trajectories import Trajectory
 
-__all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController", "FieldTargets"]
+__all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController"]
 
 Mode = Literal["amplitude", "gradient"]
 
@@ -112,28 +114,16 @@ class SphereControllerConfig:
         return AMPLITUDE_CAP - DEAD_ZONE if self.mode == "amplitude" else GRADIENT_CAP
 
 
-@dataclass
-class FieldTargets:
-    """What the controller asks of the field this period.
-
-    ``points`` (m, one row per active ball) and either ``amplitudes`` (Pa, amplitude mode) or
-    ``gradients`` (Pa^2/m, gradient mode); ``objects`` maps rows to ball indices.
-    """
-
-    mode: str
-    points: np.ndarray
-    amplitudes: np.ndarray | None
-    gradients: np.ndarray | None
-    objects: np.ndarray
-    u: np.ndarray  # (n, 2) the saturated inputs of every ball (0 for inactive)
-
-
 class SphereController:
     """LQR + delayed Kalman predictor + collision avoidance for ``n`` balls."""
 
-    def __init__(self, n_objects: int, config: SphereControllerConfig | None = None) -> None:
+    pose_dims = 2
+
+    def __init__(self, n_objects: int, config: SphereControllerConfig | None = None,
+                 trajectory: Trajectory | None = None) -> None:
         self.config = cfg = config or SphereControllerConfig()
         self.n = int(n_objects)
+        self.trajectory = trajectory
         if self.n < 1:
             raise ConfigError("at least one object is needed")
         R = cfg.R if cfg.R is not None else r_for_no_saturation(cfg.model, cfg.u_max, 0.010, cfg.Q)
@@ -141,7 +131,9 @@ class SphereController:
         self.K = dlqr_gain(cfg.model, cfg.Q, self.R)
         self.predictor = DelayedKalmanPredictor(cfg.model, cfg.W, cfg.V, self.n, cfg.delay, cfg.disturbance)
         self._direction = np.tile([1.0, 0.0], (self.n, 1))
-        self.estimate = np.full((self.n, 2, 2), np.nan)
+        self.state = np.full((self.n, 2, 2), np.nan)
+        self.estimate = np.full((self.n, 2), np.nan)
+        self.reference = np.full((self.n, 2), np.nan)
 
     def describe(self) -> dict:
         c = self.config
@@ -150,14 +142,28 @@ class SphereController:
                 "offset": c.offset, "repulsion": c.repulsion, "u_max": c.u_max,
                 "feedforward": c.feedforward, "disturbance": c.disturbance}
 
-    def step(self, measured: np.ndarray, reference: np.ndarray, reference_velocity: np.ndarray,
-             reference_acceleration: np.ndarray | None = None) -> FieldTargets:
+    def record(self) -> dict[str, np.ndarray]:
+        """No task-specific log values."""
+        return {}
+
+    def step(self, measured: np.ndarray, t: float) -> FieldTargets:
+        """One period at loop time ``t``: the measurement (n, 2; NaN where missed, ``delay``
+        periods old) and the trajectory's reference, velocity and acceleration at ``t``."""
+        if self.trajectory is None:
+            raise ConfigError("the sphere controller needs a trajectory for step(); use control() with references")
+        tr = self.trajectory
+        return self.control(measured, tr(t), tr.velocity(t), tr.acceleration(t))
+
+    def control(self, measured: np.ndarray, reference: np.ndarray, reference_velocity: np.ndarray,
+                reference_acceleration: np.ndarray | None = None) -> FieldTargets:
         """One period: measurement (n, 2, NaN where missed, ``delay`` periods old), references
         (n, 2), their velocities and accelerations (n, 2) -> field targets. Records the input
         for the predictor."""
         cfg = self.config
         est = self.predictor.update(measured)  # (n, 2 axes, [v, x])
-        self.estimate = est
+        self.state = est
+        self.estimate = est[:, :, 1].copy()
+        self.reference = np.asarray(reference, float).copy()
         active = np.isfinite(est[:, 0, 1]) & (self.predictor.missed < cfg.lost_after)
         xr = np.stack([np.asarray(reference_velocity, float), np.asarray(reference, float)], axis=-1)
         err = est[:, :, :2] - xr  # (n, 2, 2)
@@ -177,10 +183,10 @@ class SphereController:
         z = np.full(idx.size, cfg.z)
         if cfg.mode == "gradient":
             pts = np.column_stack([pos[idx], z])
-            return FieldTargets("gradient", pts, None, u[idx].copy(), idx, u)
+            return FieldTargets("gradient", idx, pts, None, u[idx].copy(), u)
         mag = np.linalg.norm(u, axis=1)
         moving = mag > 1e-9
         self._direction[moving] = -u[moving] / mag[moving, None]  # (4.15): the point sits opposite u
         pts = np.column_stack([pos[idx] + cfg.offset * self._direction[idx], z])
         amps = np.minimum(mag[idx] + DEAD_ZONE, AMPLITUDE_CAP)  # (4.16)
-        return FieldTargets("amplitude", pts, amps, None, idx, u)
+        return FieldTargets("amplitude", idx, pts, amps, None, u)

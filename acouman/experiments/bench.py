@@ -279,7 +279,9 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
     import tempfile
     from pathlib import Path
 
-    from .simulate import load_run_config, simulate_spheres
+    from ..config import from_table
+    from .runs import load_run_config, simulate
+    from .tasks import SphereControllerSettings
 
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-spheres-"))
     runs = []
@@ -289,8 +291,8 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
                                   duration=duration, seed=seed,
                                   criterion=criterion if mode == "amplitude" else None)
             if controller:
-                cfg.controller = dict(controller)
-            s = simulate_spheres(cfg, root / f"{mode}-{seed}")
+                cfg.controller = from_table(SphereControllerSettings, controller, "--controller")
+            s = simulate(cfg, root / f"{mode}-{seed}")
             runs.append({"mode": mode, "seed": seed, "rms_error_mm": s["rms_error_mm"],
                          "max_error_mm": s["max_error_mm"], "min_distance_mm": s["min_distance_mm"],
                          "realtime_factor": s["realtime_factor"], "compute_ms_p50": s["compute_ms_p50"],
@@ -396,10 +398,11 @@ def _assembly_run(job: tuple) -> dict[str, Any]:
     from pathlib import Path
 
     from ..control.assembly import load_formation
-    from .assembly import AssemblyRunConfig, simulate_assembly
+    from .runs import simulate
+    from .tasks import AssemblyRunConfig
 
     f = load_formation(formation_path)
-    s = simulate_assembly(f, AssemblyRunConfig(seed=seed, duration=duration, **overrides), Path(root) / f"seed-{seed}")
+    s = simulate(AssemblyRunConfig(seed=seed, duration=duration, **overrides), Path(root) / f"seed-{seed}", formation=f)
     return {k: s[k] for k in ("seed", "assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "order",
                               "assignment", "switched_at_s", "max_overlap_mm", "bonds_broken", "compute_ms_p50",
                               "compute_ms_p99", "overruns", "realtime_factor", "log")}

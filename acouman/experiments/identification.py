@@ -164,21 +164,22 @@ def _run(model: str, params: dict[str, tuple[float, float]], duration: float, ac
          out_dir: Path) -> dict[str, Any]:
     """One closed-loop experiment on the simulated rig with controllers designed for ``params``."""
     if model == "triangle":
-        from .simulate import TriangleRunConfig, simulate_triangles
+        from .runs import simulate
+        from .tasks import TriangleRunConfig
 
         cfg = TriangleRunConfig(controller="lqr", trajectory="steps", duration=duration, seed=seed,
                                 actuator=actuator, translation=params["translation"], rotation=params["rotation"])
-        s = simulate_triangles(cfg, out_dir)
+        s = simulate(cfg, out_dir)
         return {"log": s["log"], "rms_position_mm": s["rms_position_mm"], "rms_orientation_deg": s["rms_orientation_deg"]}
     from dataclasses import replace
 
-    from .simulate import load_run_config, simulate_spheres
+    from .runs import load_run_config, simulate
 
     mode = "amplitude" if model == "sphere-amplitude" else "gradient"
     cfg = load_run_config(None, objects=3, trajectory="infinity", mode=mode, duration=duration, seed=seed)
     d, g = params["axis"]
-    cfg = replace(cfg, plant=replace(cfg.plant, actuator=actuator), controller={**cfg.controller, "d": d, "g": g})
-    s = simulate_spheres(cfg, out_dir)
+    cfg = replace(cfg, plant=replace(cfg.plant, actuator=actuator), controller=replace(cfg.controller, d=d, g=g))
+    s = simulate(cfg, out_dir)
     return {"log": s["log"], "rms_error_mm": s["rms_error_mm"]}
 
 

@@ -86,7 +86,7 @@ class FieldProblem:
         self.targets = self._targets(targets)
         self.options = self.criterion.option_values(dict(options or {}))
         self.model = model
-        K, nf, N = self.n_points, self.criterion.n_features, array.n
+        K, nf = self.n_points, self.criterion.n_features
         order = max(1, max(_FEATURE_ORDER[f] for f in self.criterion.features))
         # once: validation, features, results (P, dP/dx, dP/dy); only the derivatives used
         prop = propagators(array, self.points, order, model, features=(*self.criterion.features, "px", "py"))

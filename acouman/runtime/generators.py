@@ -17,16 +17,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import AcoumanError, ConfigError
+from ..errors import ConfigError, GeneratorError
 from . import protocol as P
 
 __all__ = ["GeneratorError", "GeneratorBus", "BoardMap", "PeriodReport"]
 
 log = logging.getLogger("acouman.generators")
-
-
-class GeneratorError(AcoumanError):
-    """A generator port cannot be opened or a board does not answer."""
 
 
 @dataclass(frozen=True)

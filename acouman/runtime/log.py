@@ -1,5 +1,16 @@
-"""Run logs: one self-describing ``.npz`` per run, rewritten atomically during the run so that
-an interrupted run leaves a complete log up to the interruption."""
+"""Run logs: one self-describing ``.npz`` per run in one schema for every task, rewritten
+atomically during the run so that an interrupted run leaves a complete log up to the
+interruption; :func:`load_log` is the one reader.
+
+Every period records ``t`` (s), ``phases`` (rad, as sent), ``phases_deg`` (whole degrees),
+``duties``, ``points`` (n, 3), ``amplitudes`` (n,), ``gradients`` (n, 2), ``reference``,
+``measured``, ``true`` and ``estimate`` (n, 2 for balls, n, 3 x y theta for planar objects;
+``true`` NaN on a real rig), ``poses`` (n, 3: the measured poses with their angle, NaN where
+the source gives none), ``u`` (the controller's inputs), ``compute_s``, ``solve_ok``,
+``solve_iterations``, ``generator_ok``, and a task's own values (assembly: ``goal``,
+``slot``, ``stage``). Once per run: ``transducers``, ``config`` (JSON, with ``task``),
+``schema_version``, ``periods``, ``complete`` and ``outputs_off_at_exit`` (as measured).
+"""
 
 from __future__ import annotations
 
@@ -7,13 +18,19 @@ import json
 import os
 import signal
 import time
+import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["RunLog", "load_log", "sigterm_as_interrupt"]
+from ..errors import InputError
+
+__all__ = ["RunLog", "load_log", "sigterm_as_interrupt", "SCHEMA_VERSION"]
+
+#: Version of the log layout above; :func:`load_log` refuses logs of another.
+SCHEMA_VERSION = 1
 
 
 class RunLog:
@@ -67,6 +84,7 @@ class RunLog:
         arrays["config"] = np.array(json.dumps(self.config, default=_jsonable))
         arrays["complete"] = np.array(self.complete)
         arrays["periods"] = np.array(len(self))
+        arrays["schema_version"] = np.array(SCHEMA_VERSION)
         tmp = self.path.with_name(self.path.name + ".tmp.npz")
         np.savez_compressed(tmp, **arrays)
         os.replace(tmp, self.path)
@@ -85,10 +103,30 @@ def _jsonable(obj: Any) -> Any:
 
 
 def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Arrays of a run log and its configuration."""
-    with np.load(path, allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files}
-    config = json.loads(str(arrays.pop("config")))
+    """Arrays of a run log and its configuration, for every task.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, not a run log, or of another schema version.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"run log {str(p)!r} does not exist")
+    try:
+        with np.load(p, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{p}: not a readable run log ({type(exc).__name__}: {exc})") from None
+    if "config" not in arrays or "t" not in arrays:
+        raise InputError(f"{p}: not a run log (no config or t)")
+    version = int(arrays.pop("schema_version", 0))
+    if version != SCHEMA_VERSION:
+        raise InputError(f"{p}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
+    try:
+        config = json.loads(str(arrays.pop("config")))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{p}: the log's configuration is not JSON: {exc}") from None
     return arrays, config
 
 

@@ -1,144 +1,166 @@
-"""The control loop shared by the rig and the simulated rig: measure, estimate, control, shape
-the field, quantise, send, log. Only the edges (where positions come from, where phases go,
-how time passes) differ between the two."""
+"""The control loop of every task, on the rig as on the simulated rig: measure, estimate,
+control, shape the field, quantise, send, log, advance. Only the edges differ."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 
-from ..array import AMPLITUDE_CAP
-from ..control.spheres import SphereController
-from ..control.trajectories import Trajectory
-from ..phases import degrees_to_phases, quantise_phases
-from ..phases import duties as duty_values
+from ..control.targets import Controller
+from ..models import CONTROL_PERIOD
+from ..phases import degrees_to_phases
 from ..shaping import FieldShaper
-from .log import RunLog
+from .edges import Edges
+from .log import RunLog, sigterm_as_interrupt
+from .ticker import Ticker
 
-__all__ = ["Edges", "SphereLoop", "LoopStats"]
-
-
-class Edges(Protocol):
-    """What a loop needs from the world."""
-
-    def measure(self) -> np.ndarray:
-        """Positions (n, 2) as the sensor reports them now (NaN for a missed object)."""
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        """Send phases and duties; True when every generator acknowledged and was triggered."""
-
-    def advance(self, period: float) -> None:
-        """Let one period pass (the simulated rig integrates its plant)."""
-
-    def truth(self) -> np.ndarray | None:
-        """True positions (n, 2) where known (simulation), else None."""
-
-    def off(self) -> None:
-        """Switch every output off (duty 0)."""
+__all__ = ["Loop", "LoopResult"]
 
 
 @dataclass
-class LoopStats:
-    """Per-period compute times and deadline accounting."""
+class LoopResult:
+    """What a run of the loop did, as measured.
 
-    period: float
-    compute_s: list[float] = field(default_factory=list)
-    overruns: int = 0
+    ``overruns`` counts the periods whose compute took longer than the period, plus, when
+    paced, the deadlines the ticker found already past. ``failed_periods`` are periods that
+    some generator board did not acknowledge, ``solve_failures`` those that kept their last
+    phases. ``outputs_off`` is what :meth:`Edges.off` measured at the end.
+    """
 
-    def add(self, seconds: float) -> None:
-        self.compute_s.append(seconds)
-        if seconds > self.period:
-            self.overruns += 1
+    periods: int
+    planned: int
+    complete: bool
+    compute_s: np.ndarray
+    overruns: int
+    failed_periods: int
+    solve_failures: int
+    outputs_off: bool
+    wall_s: float
+    messages: list[str] = field(default_factory=list)
 
-    def percentiles(self) -> dict[str, float]:
-        c = np.array(self.compute_s) * 1e3
-        if c.size == 0:
-            return {"compute_ms_p50": float("nan"), "compute_ms_p99": float("nan"), "compute_ms_max": float("nan")}
-        return {"compute_ms_p50": float(np.percentile(c, 50)), "compute_ms_p99": float(np.percentile(c, 99)),
-                "compute_ms_max": float(c.max())}
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated (or rig) seconds per wall-clock second."""
+        return self.periods * CONTROL_PERIOD / self.wall_s if self.wall_s > 0 else float("nan")
+
+    def summary(self) -> dict:
+        """Compute-time percentiles and counts for a run's summary."""
+        c = self.compute_s * 1e3
+        pct = (lambda q: float(np.percentile(c, q))) if c.size else (lambda q: None)
+        return {"periods": self.periods, "complete": self.complete, "compute_ms_p50": pct(50),
+                "compute_ms_p99": pct(99), "compute_ms_max": float(c.max()) if c.size else None,
+                "overruns": self.overruns, "failed_periods": self.failed_periods,
+                "solve_failures": self.solve_failures, "outputs_off_at_exit": self.outputs_off,
+                "realtime_factor": self.realtime_factor, "wall_time_s": self.wall_s,
+                "messages": self.messages[:20], "n_messages": len(self.messages)}
 
 
-class SphereLoop:
-    """Closed-loop manipulation of floating spheres, one period per :meth:`step`."""
+class Loop:
+    """One fixed-rate loop for every task.
 
-    def __init__(self, controller: SphereController, shaper: FieldShaper, reference: Trajectory, edges: Edges,
-                 log: RunLog, period: float) -> None:
-        self.controller = controller
-        self.shaper = shaper
-        self.reference = reference
-        self.edges = edges
-        self.log = log
+    Parameters
+    ----------
+    controller : Controller
+        Spheres, triangles or assembly: measured poses in, :class:`~acouman.shaping.FieldTargets` out.
+    shaper : FieldShaper
+        Makes the field the targets ask for (LM or sub-apertures).
+    edges : Edges
+        The rig's or the simulated rig's.
+    log : RunLog
+        Every period is recorded here, in one schema for every task.
+    period : float
+        s (40 ms).
+    ticker : Ticker, optional
+        Paces the loop in real time; None runs as fast as it can (the simulated rig).
+    """
+
+    def __init__(self, controller: Controller, shaper: FieldShaper, edges: Edges, log: RunLog,
+                 period: float = CONTROL_PERIOD, ticker: Ticker | None = None) -> None:
+        self.controller, self.shaper, self.edges, self.log = controller, shaper, edges, log
         self.period = period
-        self.stats = LoopStats(period)
+        self.ticker = ticker
         self.k = 0
-        n = controller.n
-        self._duties = duty_values(shaper.array.enabled)
-        self._nan_points = np.full((n, 3), np.nan)
+        self.compute_s: list[float] = []
+        self.overruns = 0
+        self.failed_periods = 0
+        self.solve_failures = 0
         self.messages: list[str] = []
-        # simulated edges also take the input itself (their idealised actuator uses it)
-        self._command = getattr(edges, "command", None)
+        #: what the last :meth:`run` did; set on every exit, an interrupted one included
+        self.result: LoopResult | None = None
+        n = controller.n
+        self._nan_truth = np.full((n, controller.pose_dims), np.nan)
 
     def step(self) -> None:
         """One control period."""
-        n = self.controller.n
+        c = self.controller
         t = self.k * self.period
         t0 = time.perf_counter()
         measured = self.edges.measure()
-        ref = self.reference(t)
-        vref = self.reference.velocity(t)
-        aref = self.reference.acceleration(t)
-        targets = self.controller.step(measured, ref, vref, aref)
-        if self._command is not None:
-            self._command(targets.u)
-        if targets.mode == "amplitude":
-            vals = np.minimum(targets.amplitudes, AMPLITUDE_CAP)  # the cap holds whatever happens upstream
-            out = self.shaper.solve("amplitude", targets.points, vals)
-        else:
-            vals = targets.gradients
-            out = self.shaper.solve("gradient", targets.points, vals)
-        deg = quantise_phases(out["phases"])
+        targets = c.step(measured, t)
+        self.edges.command(targets.u)
+        res = self.shaper.shape(targets)
         compute = time.perf_counter() - t0
-        acked = self.edges.apply(deg, self._duties)
-        self.stats.add(compute)
-        if out["message"]:
-            self.messages.append(f"t={t:.2f}s: {out['message']}")
+        acked = self.edges.apply(res.phases_deg, res.duties)
+        self.compute_s.append(compute)
+        if compute > self.period:
+            self.overruns += 1
+        if not acked:
+            self.failed_periods += 1
+        if not res.ok:
+            self.solve_failures += 1
+        if res.message:
+            self.messages.append(f"t={t:.2f}s: {res.message}")
         truth = self.edges.truth()
-        points = self._nan_points.copy()
-        points[targets.objects] = targets.points
-        amps = np.full(n, np.nan)
-        grads = np.full((n, 2), np.nan)
-        if targets.mode == "amplitude":
-            amps[targets.objects] = vals
-        else:
-            grads[targets.objects] = vals
+        points, amps, grads = targets.per_object(c.n)
+        poses = np.full((c.n, 3), np.nan)
+        poses[:, : measured.shape[1]] = measured
         self.log.record(
-            t=t, phases=degrees_to_phases(deg), phases_deg=deg.astype(np.int16), points=points, amplitudes=amps,
-            gradients=grads, reference=ref, measured=measured,
-            true=truth if truth is not None else np.full((n, 2), np.nan),
-            estimate=self.controller.estimate[:, :, 1], u=targets.u, compute_s=compute,
-            solve_ok=out["ok"], solve_iterations=out["iterations"], generator_ok=acked,
-        )
+            t=t, phases=degrees_to_phases(res.phases_deg), phases_deg=res.phases_deg.astype(np.int16),
+            duties=res.duties.astype(np.int16), points=points, amplitudes=amps, gradients=grads,
+            reference=c.reference, measured=measured, poses=poses,
+            true=self._nan_truth if truth is None else truth, estimate=c.estimate, u=targets.u,
+            compute_s=compute, solve_ok=res.ok, solve_iterations=res.iterations, generator_ok=acked,
+            **c.record())
         self.edges.advance(self.period)
         self.k += 1
 
-    def run(self, periods: int, progress: Callable[[int], None] | None = None) -> None:
-        """Run ``periods`` periods; outputs are switched off and the log written on every exit."""
+    def run(self, periods: int, progress: Callable[[int], None] | None = None,
+            until: Callable[[], bool] | None = None) -> LoopResult:
+        """Run up to ``periods`` periods (fewer when ``until()`` turns true after a period).
+
+        SIGTERM acts as Ctrl-C; on every exit the outputs are switched off through the edges,
+        the measured outcome is logged as ``outputs_off_at_exit``, and the log is written.
+        """
         from threadpoolctl import threadpool_limits
 
+        stopped = False
+        outputs_off = False
+        t_wall = time.perf_counter()
         try:
             # The loop's matrices are small (at most 256 x 48): a second BLAS thread only adds
             # synchronisation (measured 20 % slower here), and on the rig the core is shared.
-            with threadpool_limits(limits=1, user_api="blas"):
+            with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
                 for _ in range(periods):
                     self.step()
                     if progress is not None:
                         progress(1)
+                    if until is not None and until():
+                        stopped = True
+                        break
+                    if self.ticker is not None:
+                        self.ticker.wait()
         finally:
             try:
-                self.edges.off()
-                self.log.static["outputs_off_at_exit"] = np.array(True)
+                outputs_off = bool(self.edges.off())
             finally:
-                self.log.flush(complete=self.k >= periods)
+                complete = stopped or self.k >= periods
+                self.log.static["outputs_off_at_exit"] = np.array(outputs_off)
+                self.log.flush(complete=complete)
+                overruns = self.overruns + (self.ticker.overruns if self.ticker is not None else 0)
+                self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s), overruns,
+                                         self.failed_periods, self.solve_failures, outputs_off,
+                                         time.perf_counter() - t_wall, self.messages)
+        return self.result

@@ -1,179 +1,184 @@
-"""The rig runtime: configuration, the real-time ticker, the edges of the real rig, the
-simulated rig behind emulated generators, the trigger, and the channel-mapping procedure.
+"""The real rig: its configuration (``rig.toml``), its edges of the loop (poses from the position
+service through the camera calibration, phases to the generator boards), and the
+channel-mapping procedure.
 
-``acouman run --config rig.toml`` drives the real rig; ``acouman run`` alone runs the
-simulated rig through the generator emulator on pseudo-terminals, so that every period
-crosses the real serial path.
+``acouman run --config rig.toml`` drives the real rig with the same loop as the simulated rig.
 """
 
 from __future__ import annotations
 
-import time
+import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
 from ..config import read_toml
 from ..errors import ConfigError
 
-__all__ = ["Ticker", "RigConfig", "load_rig_config", "GpiodTrigger", "make_trigger", "RigEdges",
-           "channel_map_steps"]
+_log = logging.getLogger("acouman.rig")
 
-
-class Ticker:
-    """Fixed-rate pacing on a grid of deadlines ``t0 + k * period``.
-
-    A period that ends past its deadline is counted as an overrun and the grid is kept (the
-    next deadline is the next grid point in the future): the rate is never silently stretched.
-    """
-
-    def __init__(self, period: float, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
-        self.period, self.clock, self.sleep = period, clock, sleep
-        self.t0 = clock()
-        self.k = 0
-        self.overruns = 0
-        self.late: list[float] = []
-
-    def wait(self) -> None:
-        self.k += 1
-        deadline = self.t0 + self.k * self.period
-        now = self.clock()
-        if now > deadline:
-            self.overruns += 1
-            self.late.append(now - deadline)
-            self.k = int((now - self.t0) // self.period) + 1
-            deadline = self.t0 + self.k * self.period
-        self.sleep(max(0.0, deadline - self.clock()))
-
-
-class GpiodTrigger:
-    """The shared TRIGGER line on a Raspberry Pi GPIO, through libgpiod (the ``gpiod`` package):
-    a low pulse of ``pulse`` seconds (the boards' G15 pin is pulled up)."""
-
-    def __init__(self, chip: str, line: int, pulse: float = 5e-6) -> None:
-        try:
-            import gpiod  # noqa: F401
-        except ImportError:
-            raise ConfigError("trigger 'gpiod' needs the gpiod package (pip install gpiod) and a GPIO chip") from None
-        import gpiod
-        from gpiod.line import Direction, Value
-
-        self._value = Value
-        try:
-            self._request = gpiod.request_lines(
-                chip, consumer="acouman-trigger",
-                config={line: gpiod.LineSettings(direction=Direction.OUTPUT, output_value=Value.ACTIVE)})
-        except OSError as exc:
-            raise ConfigError(f"cannot claim GPIO line {line} on {chip}: {exc}") from None
-        self.line, self.pulse = line, pulse
-
-    def __call__(self) -> None:
-        self._request.set_value(self.line, self._value.INACTIVE)
-        time.sleep(self.pulse)
-        self._request.set_value(self.line, self._value.ACTIVE)
-
-
-def make_trigger(spec: str) -> Callable[[], None] | None:
-    """``none`` (standalone boards) or ``gpiod:/dev/gpiochip0:17``."""
-    if spec == "none":
-        return None
-    if spec.startswith("gpiod:"):
-        try:
-            _, chip, line = spec.split(":")
-            return GpiodTrigger(chip, int(line))
-        except ValueError:
-            raise ConfigError(f"trigger {spec!r}: expected gpiod:CHIP:LINE, e.g. gpiod:/dev/gpiochip0:17") from None
-    raise ConfigError(f"trigger {spec!r}: use 'none' or gpiod:CHIP:LINE")
+__all__ = ["GeneratorsConfig", "PositionsConfig", "RigConfig", "load_rig_config", "RigEdges", "channel_map_steps"]
 
 
 @dataclass
-class RigConfig:
-    """A rig, validated once at start. TOML tables: [generators], [positions], [run]."""
+class GeneratorsConfig:
+    """``[generators]``: the boards' serial ports (board 0 first), the trigger (``none`` for
+    standalone boards, or ``gpiod:CHIP:LINE``), tries per frame, the reply timeout (s) and an
+    optional board map file."""
 
-    ports: list[str]
+    ports: list[str] = field(default_factory=list)
     trigger: str = "none"
     attempts: int = 3
     timeout: float = 0.010
     board_map: str | None = None
-    positions: str = "shm"
-    calibration: str | None = None
-    objects: int = 1
-    mode: str = "amplitude"
-    trajectory: str = "hold"
-    period: float | None = None
-    lost_after: int = 10
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if len(self.ports) < 1:
+        if not self.ports:
             raise ConfigError("[generators] ports: give at least one serial port")
         if self.attempts < 1:
             raise ConfigError("[generators] attempts must be at least 1")
-        if not self.positions.startswith(("shm", "http")):
-            raise ConfigError("[positions] source must be 'shm' or 'http://HOST:PORT/centers'")
-        if self.mode not in ("amplitude", "gradient"):
-            raise ConfigError("[run] mode must be amplitude or gradient")
+        if not (math.isfinite(self.timeout) and 0 < self.timeout <= 1.0):
+            raise ConfigError(f"[generators] timeout must be in (0, 1] s, got {self.timeout}")
+
+
+@dataclass
+class PositionsConfig:
+    """``[positions]``: where poses come from (``shm``, ``http://HOST:PORT/centers``, or the
+    built-in detector on ``camera:DEVICE``) and the camera calibration file."""
+
+    source: str = "shm"
+    calibration: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.source.startswith(("shm", "http", "camera:")):
+            raise ConfigError("[positions] source must be 'shm', 'http://HOST:PORT/centers' or 'camera:DEVICE'")
+
+
+@dataclass
+class RigConfig:
+    """A rig, validated once at start: ``[generators]``, ``[positions]``, and the tables of the
+    run (``[run]`` with ``task``, ``[controller]`` with the rig's identified parameters) that
+    :func:`acouman.experiments.runs.run_on_rig` reads into the task's own configuration."""
+
+    generators: GeneratorsConfig
+    positions: PositionsConfig = field(default_factory=PositionsConfig)
+    run: dict[str, Any] = field(default_factory=dict)
+    controller: dict[str, Any] = field(default_factory=dict)
+    path: str = "rig.toml"
+
+    @property
+    def ports(self) -> list[str]:
+        return self.generators.ports
 
 
 def load_rig_config(path: str | Path) -> RigConfig:
+    """Read and validate ``rig.toml``; a :class:`ConfigError` naming the file, table and key."""
+    from ..config import from_table
+
     p = Path(path)
     d = read_toml(p, "rig config")
-    known = {"generators": {"ports", "trigger", "attempts", "timeout", "board_map"},
-             "positions": {"source", "calibration"},
-             "run": {"objects", "mode", "trajectory", "period", "lost_after"}}
-    for table, keys in d.items():
+    known = ("generators", "positions", "run", "controller")
+    for table, value in d.items():
         if table not in known:
             raise ConfigError(f"{p}: unknown table [{table}]; use {', '.join(known)}")
-        bad = set(keys) - known[table]
-        if bad:
-            raise ConfigError(f"{p}: [{table}] unknown key(s) {', '.join(sorted(bad))}")
-    g, pos, run = d.get("generators", {}), d.get("positions", {}), d.get("run", {})
-    if "ports" not in g:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{p}: [{table}] must be a table, got {type(value).__name__}")
+    if "generators" not in d:
         raise ConfigError(f"{p}: [generators] ports is required")
-    return RigConfig(ports=list(g["ports"]), trigger=g.get("trigger", "none"), attempts=int(g.get("attempts", 3)),
-                     timeout=float(g.get("timeout", 0.010)), board_map=g.get("board_map"),
-                     positions=pos.get("source", "shm"), calibration=pos.get("calibration"),
-                     objects=int(run.get("objects", 1)), mode=run.get("mode", "amplitude"),
-                     trajectory=run.get("trajectory", "hold"), period=run.get("period"),
-                     lost_after=int(run.get("lost_after", 10)))
+    gens = from_table(GeneratorsConfig, d["generators"], f"{p}: [generators]")
+    pos = from_table(PositionsConfig, d.get("positions", {}), f"{p}: [positions]")
+    return RigConfig(gens, pos, dict(d.get("run", {})), dict(d.get("controller", {})), str(p))
 
 
 class RigEdges:
-    """The real rig: positions from the service (pixels -> world by the calibration), phases to
-    the generator boards, real-time pacing."""
+    """The real rig's edges: poses from the position service (pixels to world by the
+    calibration; angles too, for planar objects), phases to the generator boards; time passes
+    by itself (the loop's ticker paces it).
 
-    def __init__(self, cfg: RigConfig, reader, calibration, bus) -> None:
-        self.cfg, self.reader, self.calibration, self.bus = cfg, reader, calibration, bus
-        self.failed_periods = 0
+    Parameters
+    ----------
+    reader
+        A position source with ``read() -> (n, 3)`` pixels and radians (NaN rows missed).
+    calibration : Calibration
+    bus : GeneratorBus
+        Discovered, every output off.
+    pose_dims : int
+        2 for balls (x, y), 3 for planar objects (x, y, theta).
+    """
+
+    def __init__(self, reader: Any, calibration: Any, bus: Any, pose_dims: int = 2) -> None:
+        self.reader, self.calibration, self.bus = reader, calibration, bus
+        self.pose_dims = pose_dims
+
+    @classmethod
+    def open(cls, cfg: RigConfig, objects: int, pose_dims: int, n_transducers: int) -> "RigEdges":
+        """The rig of ``cfg``: the calibration read, the position source opened, the boards
+        opened, switched off and discovered; whatever was opened is closed again on failure.
+        Port latency warnings are logged."""
+        from .generators import BoardMap, GeneratorBus, latency_warning
+        from .positions import make_position_source
+        from .trigger import make_trigger
+        from .vision import Calibration
+
+        if cfg.positions.calibration is None:
+            raise ConfigError(f"{cfg.path}: [positions] calibration: a calibration file is needed (acouman calibrate)")
+        cal = Calibration.load(cfg.positions.calibration)
+        g = cfg.generators
+        trigger = make_trigger(g.trigger)
+        bmap = BoardMap.load(g.board_map, n_transducers, len(g.ports)) if g.board_map else None
+        for w in (latency_warning(port) for port in g.ports):
+            if w:
+                _log.warning(w)
+        reader = make_position_source(cfg.positions.source, objects)
+        try:
+            bus = GeneratorBus(g.ports, trigger=trigger, attempts=g.attempts, timeout=g.timeout,
+                               n_transducers=n_transducers, board_map=bmap)
+        except Exception:
+            getattr(reader, "close", lambda: None)()
+            raise
+        try:
+            bus.off()
+            bus.discover()
+        except Exception:
+            bus.close()
+            getattr(reader, "close", lambda: None)()
+            raise
+        return cls(reader, cal, bus, pose_dims)
 
     def measure(self) -> np.ndarray:
-        raw = self.reader.read()[:, :2]
-        out = np.full((raw.shape[0], 2), np.nan)
-        for i, (u, v) in enumerate(raw):
+        raw = self.reader.read()
+        out = np.full((raw.shape[0], self.pose_dims), np.nan)
+        for i, (u, v, th) in enumerate(raw[:, :3]):
             if np.isfinite(u) and np.isfinite(v):
-                out[i] = self.calibration.to_world(u, v)
+                out[i, :2] = self.calibration.to_world(u, v)
+                if self.pose_dims == 3 and np.isfinite(th):
+                    out[i, 2] = self.calibration.angle_to_world(u, v, th)
         return out
 
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        rep = self.bus.send(phases_deg, duties)
-        if not rep.ok:
-            self.failed_periods += 1
-        return rep.ok
+    def command(self, u: np.ndarray) -> None:
+        """The real rig has no idealised actuator: the inputs only go to the log."""
 
-    def advance(self, period: float) -> None:  # pacing is the ticker's
-        pass
+    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
+        return self.bus.send(phases_deg, duties).ok
 
     def truth(self) -> None:
         return None
 
-    def off(self) -> None:
+    def advance(self, period: float) -> None:
+        """Time passes by itself on the rig; the ticker paces the loop."""
+
+    def off(self) -> bool:
+        """Duty 0 to every board; True only when every board acknowledged it on every channel."""
         try:
-            self.bus.off()
+            return bool(self.bus.off())
         finally:
             self.bus.close()
+            close = getattr(self.reader, "close", None)
+            if close is not None:
+                close()
 
 
 def channel_map_steps(n_transducers: int, bus) -> Iterator[int]:
@@ -187,5 +192,3 @@ def channel_map_steps(n_transducers: int, bus) -> Iterator[int]:
             yield i
     finally:
         bus.off()
-
-

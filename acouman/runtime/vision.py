@@ -18,13 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import AcoumanError, ConfigError
+from ..errors import ConfigError, VisionError
 
-__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "detect", "Detection"]
-
-
-class VisionError(AcoumanError):
-    """An image cannot be calibrated from or an object cannot be found in it."""
+__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "detect", "Detection",
+           "detect_all", "detect_poses"]
 
 
 def plate_world_points(dots: int = 8, pitch: float = 0.010) -> np.ndarray:
@@ -105,10 +102,36 @@ def calibrate_from_plate(image: np.ndarray, dots: int = 8, pitch: float = 0.010,
 
 @dataclass
 class Detection:
+    """One object found by :func:`detect`: centroid ``x`` (column) and ``y`` (row) in pixels,
+    orientation ``theta`` in radians in image coordinates (NaN when not asked for), and the
+    number of pixels above the threshold."""
+
     x: float
     y: float
     theta: float
     pixels: int
+
+
+def _projection(image: np.ndarray, coef: tuple[float, float, float]) -> np.ndarray:
+    """``f = coef . (r, g, b)`` per pixel of a BGR image, as float32 (rows, columns)."""
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise VisionError(f"expected a BGR image (rows, columns, 3), got shape {image.shape}")
+    img = image.astype(np.float32)
+    return coef[0] * img[:, :, 2] + coef[1] * img[:, :, 1] + coef[2] * img[:, :, 0]
+
+
+def _orientation(m: dict[str, float]) -> float:
+    """The orientation in [0, 2 pi), image coordinates, of a binary region from its moments
+    (``cv2.moments``): the axis ``0.5 atan2(2 mu11, mu20 - mu02)`` of the second-order
+    central moments, turned by pi where the third-order moment of the region's projection on
+    that axis says the long tail (a triangle's apex) lies the other way."""
+    th = 0.5 * math.atan2(2 * m["mu11"], m["mu20"] - m["mu02"])
+    c, s = math.cos(th), math.sin(th)
+    # third moment of the projection on the axis (c, s): positive when the tail is along +axis
+    m3 = c**3 * m["mu30"] + 3 * c * c * s * m["mu21"] + 3 * c * s * s * m["mu12"] + s**3 * m["mu03"]
+    if m3 < 0:
+        th += math.pi
+    return th % (2 * math.pi)
 
 
 def detect(image: np.ndarray, coef: tuple[float, float, float] = (1.0, -0.5, -0.5), threshold: float = 60.0,
@@ -122,8 +145,7 @@ def detect(image: np.ndarray, coef: tuple[float, float, float] = (1.0, -0.5, -0.
     axis says the long tail (the apex) lies the other way. Angles in image coordinates, in
     [0, 2 pi).
     """
-    img = image.astype(np.float32)
-    f = coef[0] * img[:, :, 2] + coef[1] * img[:, :, 1] + coef[2] * img[:, :, 0]
+    f = _projection(image, coef)
     coarse = f[::8, ::8] > threshold
     if not coarse.any():
         return None
@@ -137,28 +159,77 @@ def detect(image: np.ndarray, coef: tuple[float, float, float] = (1.0, -0.5, -0.
         return None
     m = cv2.moments(sub.astype(np.uint8), binaryImage=True)
     x, y = x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
-    theta = float("nan")
-    if orientation:
-        th = 0.5 * math.atan2(2 * m["mu11"], m["mu20"] - m["mu02"])
-        c, s = math.cos(th), math.sin(th)
-        # third moment of the projection on the axis (c, s): positive when the tail is along +axis
-        m3 = c**3 * m["mu30"] + 3 * c * c * s * m["mu21"] + 3 * c * s * s * m["mu12"] + s**3 * m["mu03"]
-        if m3 < 0:
-            th += math.pi
-        theta = th % (2 * math.pi)
+    theta = _orientation(m) if orientation else float("nan")
     return Detection(float(x), float(y), theta, int(m["m00"]))
+
+
+def _components(f: np.ndarray, n: int, threshold: float, min_pixels: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Connected components of ``f > threshold``: labels, stats and the labels of the (up to)
+    ``n`` largest with at least ``min_pixels`` pixels, largest first."""
+    mask = (f > threshold).astype(np.uint8)
+    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
+    order = [int(i) for i in np.argsort(stats[1:, cv2.CC_STAT_AREA], kind="stable")[::-1] + 1
+             if stats[i, cv2.CC_STAT_AREA] >= min_pixels][:n]
+    return labels, np.column_stack([stats, cents]), order
 
 
 def detect_all(image: np.ndarray, n: int, coef: tuple[float, float, float] = (1.0, -0.5, -0.5),
                threshold: float = 60.0, min_pixels: int = 20) -> np.ndarray:
     """Centroids (k, 2) in pixels of up to ``n`` separate objects above the threshold, the
     largest first (a ball touching another merges with it and counts once)."""
-    img = image.astype(np.float32)
-    f = coef[0] * img[:, :, 2] + coef[1] * img[:, :, 1] + coef[2] * img[:, :, 0]
-    mask = (f > threshold).astype(np.uint8)
-    k, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
-    order = [i for i in np.argsort(stats[1:, cv2.CC_STAT_AREA])[::-1] + 1
-             if stats[i, cv2.CC_STAT_AREA] >= min_pixels][:n]
-    return cents[order] if order else np.zeros((0, 2))
+    _, stats, order = _components(_projection(image, coef), n, threshold, min_pixels)
+    return stats[order, 5:7] if order else np.zeros((0, 2))
 
 
+def detect_poses(image: np.ndarray, n: int, coef: tuple[float, float, float] = (1.0, -0.5, -0.5),
+                 threshold: float = 60.0, min_pixels: int = 20, orientation: bool = True) -> np.ndarray:
+    """Poses of up to ``n`` separate objects in ``image``, each from its own image moments.
+
+    The pixels with ``f = coef . (r, g, b)`` above ``threshold`` are split into connected
+    components (8-connected, as :func:`detect_all`); for each of the ``n`` largest with at
+    least ``min_pixels`` pixels, its centroid and, from the moments of that component alone,
+    its orientation exactly as :func:`detect` finds it (second-order central moments, the
+    third-order moment choosing the apex side). Objects touching one another merge into one
+    component and are reported once.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        A BGR frame (rows, columns, 3), as ``cv2.VideoCapture`` and ``cv2.imread`` give it.
+    n : int
+        Number of objects wanted (>= 0).
+    coef : tuple of float
+        Weights of red, green and blue in the colour projection.
+    threshold : float
+        Projection above which a pixel belongs to an object.
+    min_pixels : int
+        Smallest component counted as an object (noise and specks are smaller).
+    orientation : bool
+        Whether to compute the orientation (a ball's is meaningless: leave it NaN).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3): ``x`` (column) and ``y`` (row) of the centroid in pixels and the orientation
+        in radians in image coordinates, in [0, 2 pi); the largest object first, rows of NaN
+        after the last object found; the orientation column NaN when ``orientation`` is False.
+
+    Raises
+    ------
+    VisionError
+        When ``image`` is not a BGR image.
+    """
+    if n < 0:
+        raise VisionError(f"the number of objects must be >= 0, got {n}")
+    out = np.full((n, 3), np.nan)
+    if n == 0:
+        return out
+    labels, stats, order = _components(_projection(image, coef), n, threshold, min_pixels)
+    for row, i in enumerate(order):
+        x0, y0, w, h = (int(v) for v in stats[i, :4])
+        m = cv2.moments((labels[y0:y0 + h, x0:x0 + w] == i).astype(np.uint8), binaryImage=True)
+        out[row, 0] = x0 + m["m10"] / m["m00"]
+        out[row, 1] = y0 + m["m01"] / m["m00"]
+        if orientation:
+            out[row, 2] = _orientation(m)
+    return out

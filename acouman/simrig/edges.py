@@ -1,56 +1,112 @@
-"""The simulated rig's edges of the loop: the plant and camera, behind emulated generator boards or not."""
+"""The simulated rig's edges of the loop: a camera on a plant that feels the field of the phases
+it is driven with, behind emulated generator boards (the default), directly, or behind
+external generator ports.
+
+Every class implements :class:`acouman.runtime.edges.Edges`, so the loop that runs the real
+rig runs the simulated one unchanged.
+"""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from ..config import GENERATOR_KINDS
 from ..errors import ConfigError
 from ..phases import degrees_to_phases
-from .cameras import SimulatedCamera
-from .plants import SpherePlant
+from ..runtime.emulator import EmulatorProcess
+from ..runtime.generators import GeneratorBus
+
+__all__ = ["GENERATOR_KINDS", "DirectEdges", "EmulatedEdges", "PortsEdges", "simulated_edges"]
 
 
-class SimulatedRig:
-    """The edges of the loop in simulation: a camera on a plant that feels the applied field."""
+class _PlantEdges:
+    """Measure through the camera, drive the plant with what the boards took, report the truth."""
 
-    def __init__(self, plant: SpherePlant, camera: SimulatedCamera) -> None:
+    def __init__(self, plant: Any, camera: Any) -> None:
         self.plant = plant
         self.camera = camera
         self.applied = np.zeros(plant.array.n)
-        self.duties = np.zeros(plant.array.n, dtype=int)  # power-up: every output off
-        self.switched_off = False
+        self.duties = np.zeros(plant.array.n, dtype=np.int64)  # power-up: every output off
 
     def measure(self) -> np.ndarray:
         return self.camera.observe(self.plant.pose)
 
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        self.applied = np.radians(np.asarray(phases_deg, float))
-        self.duties = np.asarray(duties).copy()
-        self.switched_off = False
-        return True
-
     def command(self, u: np.ndarray) -> None:
+        """The plant's idealised actuator (``actuator = "model"``) takes the inputs themselves."""
         self.plant.command(u)
 
-    def advance(self, period: float) -> None:
-        self.plant.step_driven(self.applied, self.duties, period)
+    def _take(self, phases_deg: np.ndarray, duties: np.ndarray) -> None:
+        self.applied = degrees_to_phases(phases_deg)
+        self.duties = np.asarray(duties).copy()
 
     def truth(self) -> np.ndarray:
         return self.plant.pose.copy()
 
-    def off(self) -> None:
+    def advance(self, period: float) -> None:
+        self.plant.step_driven(self.applied, self.duties, period)
+
+
+class DirectEdges(_PlantEdges):
+    """No serial path: the plant takes the phases and duties as sent (the fastest)."""
+
+    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
+        self._take(phases_deg, duties)
+        return True
+
+    def off(self) -> bool:
+        """The plant's duties set to 0; measured as the plant's own duties."""
         self.duties = np.zeros_like(self.duties)
-        self.switched_off = True
+        return bool(np.all(self.duties == 0))
 
 
-class PortsRig(SimulatedRig):
-    """The simulated plant and camera with the phases also sent to external generator ports
-    (real boards on a bench, or another emulator) in standalone mode; the plant feels the
-    phases as sent and the log records whether the boards acknowledged."""
+class EmulatedEdges(_PlantEdges):
+    """The phases cross real pseudo-terminal serial ports to emulated boards running in their
+    own process (standalone mode, no trigger line); the plant feels the phases the boards
+    acknowledged. At the end the boards are switched off and their final outputs read back."""
 
-    def __init__(self, plant: SpherePlant, camera: SimulatedCamera, ports: list[str]) -> None:
-        from ..runtime.generators import GeneratorBus
+    def __init__(self, plant: Any, camera: Any, boards: int = 4, attempts: int = 3,
+                 faults: dict | None = None) -> None:
+        super().__init__(plant, camera)
+        self._proc = EmulatorProcess(boards, faults)
+        try:
+            self.bus = GeneratorBus(self._proc.paths, trigger=None, attempts=attempts, n_transducers=plant.array.n)
+            self.bus.discover()
+            self.bus.off()
+        except Exception:
+            self._proc.stop()
+            raise
+        #: the boards' final (phases, duties) as they reported them, after :meth:`off`
+        self.final_outputs: list | None = None
 
+    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
+        ok = self.bus.send(phases_deg, duties).ok
+        if ok:
+            self._take(phases_deg, duties)
+        return ok
+
+    def off(self) -> bool:
+        """Duty 0 to every board; True when every board acknowledged it and the boards' own
+        final outputs have every duty at 0."""
+        acked = False
+        try:
+            acked = self.bus.off()
+        finally:
+            self.bus.close()
+            self.final_outputs = self._proc.stop()
+        if acked:
+            self.duties = np.zeros_like(self.duties)
+        outs = self.final_outputs
+        return bool(acked and outs is not None and all(sum(o[1]) == 0 for o in outs))
+
+
+class PortsEdges(_PlantEdges):
+    """The simulated plant and camera, with the phases also sent to external generator ports
+    (boards on a bench, or another emulator) in standalone mode; the plant feels the phases as
+    sent, and the log records whether the boards acknowledged."""
+
+    def __init__(self, plant: Any, camera: Any, ports: list[str]) -> None:
         super().__init__(plant, camera)
         self.bus = GeneratorBus(ports, trigger=None, n_transducers=plant.array.n)
         try:
@@ -60,140 +116,28 @@ class PortsRig(SimulatedRig):
             raise
 
     def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        super().apply(phases_deg, duties)
+        self._take(phases_deg, duties)
         return self.bus.send(phases_deg, duties).ok
 
-    def off(self) -> None:
-        super().off()
+    def off(self) -> bool:
+        """Duty 0 to every board; True when every board acknowledged it."""
+        self.duties = np.zeros_like(self.duties)
         try:
-            self.bus.off()
+            return bool(self.bus.off())
         finally:
             self.bus.close()
 
 
-GENERATOR_KINDS = ("emulated", "direct", "ports")
-
-
-def simulated_edges(kind: str, plant, camera, ports: list[str] | None = None):
-    """The edges of a simulated run: ``emulated`` (the default: the phases cross real
-    pseudo-terminal serial ports to four emulated boards in their own process, and the plant
-    feels what they acknowledged), ``direct`` (the plant takes the phases as sent, no serial
-    path: faster), or ``ports`` (also drive external ports, boards in standalone mode)."""
+def simulated_edges(kind: str, plant: Any, camera: Any, ports: list[str] | None = None) -> _PlantEdges:
+    """The edges of a simulated run: ``emulated`` (the default: four emulated boards on
+    pseudo-terminals in their own process), ``direct`` (no serial path) or ``ports`` (also
+    drive external ports, boards in standalone mode)."""
     if kind == "direct":
-        return SimulatedRig(plant, camera)
+        return DirectEdges(plant, camera)
     if kind == "emulated":
-        from .edges import ProcessEmulatedRig
-
-        return ProcessEmulatedRig(plant, camera)
+        return EmulatedEdges(plant, camera)
     if kind == "ports":
         if not ports:
             raise ConfigError("generators = ports needs generator_ports")
-        return PortsRig(plant, camera, list(ports))
+        return PortsEdges(plant, camera, list(ports))
     raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}, got {kind!r}")
-
-
-class EmulatedRig:
-    """The simulated rig behind emulated generators: phases go over pseudo-terminal serial
-    ports to four emulated boards, and the plant feels what the boards then drive."""
-
-    def __init__(self, plant, camera, boards: int = 4, faults=None, attempts: int = 3) -> None:
-        from ..runtime.emulator import GeneratorEmulator
-        from ..runtime.generators import GeneratorBus
-
-        self.plant, self.camera = plant, camera
-        self.emulator = GeneratorEmulator(boards, chained=True, faults=faults)
-        self.bus = GeneratorBus(self.emulator.paths, trigger=self.emulator.trigger, attempts=attempts,
-                                n_transducers=plant.array.n)
-        self.bus.discover()
-        self.bus.off()  # outputs off at start
-        self.failed_periods = 0
-
-    def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.pose)
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        rep = self.bus.send(phases_deg, duties)
-        if not rep.ok:
-            self.failed_periods += 1
-        return rep.ok
-
-    def _driven(self) -> tuple[np.ndarray, np.ndarray]:
-        out = self.emulator.outputs()
-        ph = np.concatenate([o[0] for o in out])[: self.plant.array.n]
-        du = np.concatenate([o[1] for o in out])[: self.plant.array.n]
-        return ph, du
-
-    def command(self, u: np.ndarray) -> None:
-        self.plant.command(u)
-
-    def advance(self, period: float) -> None:
-        ph, du = self._driven()
-        self.plant.step_driven(degrees_to_phases(ph), du, period)
-
-    def truth(self) -> np.ndarray:
-        return self.plant.pose.copy()
-
-    def off(self) -> None:
-        try:
-            self.bus.off()
-            self.final_outputs_off = self.outputs_off()
-        finally:
-            self.bus.close()
-            self.emulator.close()
-
-    def outputs_off(self) -> bool:
-        return all(sum(o[1]) == 0 for o in self.emulator.outputs())
-
-
-class ProcessEmulatedRig:
-    """The simulated rig behind emulated generators running in their own process (standalone
-    mode, no trigger line): every period crosses real pseudo-terminal serial ports, without the
-    emulator's threads competing with the loop for the interpreter. The plant feels the phases
-    the boards acknowledged; the boards are switched off at the end and their final outputs
-    checked."""
-
-    def __init__(self, plant, camera, boards: int = 4, attempts: int = 3, faults: dict | None = None) -> None:
-        from ..runtime.emulator import EmulatorProcess
-        from ..runtime.generators import GeneratorBus
-
-        self.plant, self.camera = plant, camera
-        self._proc = EmulatorProcess(boards, faults)
-        paths = self._proc.paths
-        self.bus = GeneratorBus(paths, trigger=None, attempts=attempts, n_transducers=plant.array.n)
-        self.bus.discover()
-        self.bus.off()
-        self.applied = np.zeros(plant.array.n)
-        self.duties = np.zeros(plant.array.n, dtype=int)
-        self.failed_periods = 0
-        self.final_outputs_off = False
-
-    def measure(self) -> np.ndarray:
-        return self.camera.observe(self.plant.pose)
-
-    def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
-        rep = self.bus.send(phases_deg, duties)
-        if rep.ok:
-            self.applied = degrees_to_phases(phases_deg)
-            self.duties = np.asarray(duties).copy()
-        else:
-            self.failed_periods += 1
-        return rep.ok
-
-    def command(self, u: np.ndarray) -> None:
-        self.plant.command(u)
-
-    def advance(self, period: float) -> None:
-        self.plant.step_driven(self.applied, self.duties, period)
-
-    def truth(self) -> np.ndarray:
-        return self.plant.pose.copy()
-
-    def off(self) -> None:
-        try:
-            self.bus.off()
-        finally:
-            self.bus.close()
-            outs = self._proc.stop()
-            self.final_outputs_off = outs is not None and all(sum(o[1]) == 0 for o in outs)
-
-

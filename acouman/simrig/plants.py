@@ -16,6 +16,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..array import DEFAULT_OBJECT_PLANE_Z, TransducerArray
+from ..config import from_table
 from ..errors import ConfigError
 from ..field import propagators
 from ..models import CONTROL_PERIOD, SPHERE_GRADIENT
@@ -358,7 +359,7 @@ class TrianglePlantConfig:
         if len(self.model_gains) != 2 or not all(np.isfinite(g) and g != 0 for g in self.model_gains):
             raise ConfigError("model_gains must be two finite, non-zero gains (translation, rotation)")
         if isinstance(self.contact, dict):
-            self.contact = ContactConfig(**self.contact)
+            self.contact = from_table(ContactConfig, self.contact, "[contact]")
         if self.drag <= 0 or self.rotational_drag <= 0:
             raise ConfigError("drags must be positive")
         if self.edge_points < 4:

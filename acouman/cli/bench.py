@@ -1,0 +1,161 @@
+"""``acouman bench field|mpc|assembly|spheres``: the benchmarks behind docs/benchmarks.md."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ..errors import InputError
+from .common import _float, _load_user_criteria, _Parser
+
+if TYPE_CHECKING:
+    from .common import Registrar, Subparsers
+
+
+def cmd_bench_field(args: argparse.Namespace) -> int:
+    from ..experiments.bench import bench_field
+    from ..figures.field import plot_benchmark
+
+    _load_user_criteria(args.criteria)
+    names = args.criterion or None
+    if args.repeats < 1 or not 1 <= args.max_points <= 16:
+        raise InputError("--repeats must be >= 1 and --max-points between 1 and 16")
+    res = bench_field(max_points=args.max_points, repeats=args.repeats, seed=args.seed,
+                      criteria_names=names, solvers=args.solver, progress=not args.quiet)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    plot = Path(args.plot)
+    plot_benchmark(res["cases"] + res["peers"], plot)
+    print(f"{'criterion':12s} {'n':>2s} {'solver':12s} {'median ms':>10s} {'min':>8s} {'max':>8s} "
+          f"{'iter':>5s} {'success':>7s} {'amp. err':>9s}")
+    for c in res["cases"] + res["peers"]:
+        err = "" if c["amplitude_error_median"] is None else f"{c['amplitude_error_median']:9.2e}"
+        print(f"{c['criterion']:12s} {c['n_points']:2d} {c['solver']:12s} {c['median_s'] * 1e3:10.3f} "
+              f"{c['min_s'] * 1e3:8.3f} {c['max_s'] * 1e3:8.3f} {c['iterations_median']:5.0f} "
+              f"{c['success_rate']:7.0%} {err}")
+    for s in res["speedups"]:
+        parts = [f"{k} {v:.1f}x" for k, v in s.items() if k not in ("criterion", "n_points")]
+        print(f"speed-up, {s['criterion']}, {s['n_points']} point(s): " + ", ".join(parts))
+    eff = res.get("compiled_efficiency")
+    if eff:
+        print(f"compiled LM ({eff['criterion']}, {eff['n_points']} points): {eff['flops_per_iteration']} flops "
+              f"per iteration in {eff['time_per_iteration_s'] * 1e6:.1f} us = {eff['gflops']:.2f} GFLOP/s; "
+              f"one-core dgemm {eff['dgemm_gflops_one_core']:.2f} GFLOP/s")
+    for s in res["skipped"]:
+        print(f"skipped {s}")
+    print(f"wrote {plot}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+def cmd_bench_spheres(args: argparse.Namespace) -> int:
+    from ..experiments.bench import bench_spheres
+
+    ctrl = {}
+    for item in args.controller or []:
+        if "=" not in item:
+            raise InputError(f"--controller {item!r}: expected NAME=VALUE")
+        k, v = item.split("=", 1)
+        ctrl[k] = _float(v, f"--controller {item!r}")
+    if args.parameters:
+        ctrl["parameters"] = args.parameters
+    res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None,
+                        modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+    print(f"{'mode':10s} {'seed':>4s} {'RMS error per ball (mm)':>26s} {'min dist':>9s} {'x real time':>11s} "
+          f"{'max cmd Pa':>10s} {'field 5 %':>9s}")
+    for r in res["runs"]:
+        rms = ", ".join(f"{v:.2f}" for v in r["rms_error_mm"])
+        cmd = "" if r["max_commanded_amplitude_pa"] is None else f"{r['max_commanded_amplitude_pa']:.0f}"
+        fm = "" if r["field_match_fraction"] is None else f"{100 * r['field_match_fraction']:.1f} %"
+        print(f"{r['mode']:10s} {r['seed']:4d} {rms:>26s} {r['min_distance_mm']:9.1f} {r['realtime_factor']:11.1f} "
+              f"{cmd:>10s} {fm:>9s}")
+    return 0
+
+
+def cmd_bench_assembly(args: argparse.Namespace) -> int:
+    from ..control.assembly import load_formation
+    from ..experiments.bench import bench_assembly
+
+    load_formation(args.formation)  # a bad file fails here, once
+    res = bench_assembly(args.formation, seeds=range(args.seeds), duration=args.duration, deadline=args.deadline,
+                         workers=args.workers, out_root=args.out)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+    print(f"{'seed':>4} {'assembled':>9} {'time (s)':>8}  worst error (mm, deg)  overlap (mm)")
+    for r in res["runs"]:
+        t = f"{r['time_s']:.1f}" if r["time_s"] is not None else "-"
+        print(f"{r['seed']:>4} {str(r['assembled']):>9} {t:>8}  {max(r['pose_errors_mm']):6.2f} "
+              f"{max(r['orientation_errors_deg']):6.2f}          {r['max_overlap_mm']:.3f}")
+    tm = res["time_s"]
+    print(f"success (assembled within {args.deadline:.0f} s): {res['success_rate'] * 100:.0f} % of {len(res['runs'])} "
+          f"seeds" + (f"; time median {tm['median']:.1f} s, range {tm['min']:.1f}-{tm['max']:.1f} s" if tm else ""))
+    return 0
+
+
+def cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from ..experiments.bench import bench_mpc
+
+    res = bench_mpc(instances=args.instances, steps=args.steps)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    st = res["step_time_s"]
+    comp = "not built (run acouman codegen)" if st["c"] is None else f"{st['c'] * 1e3:.3f} ms"
+    print(f"one MPC step ({res['qps_per_step']} QPs + table look-ups): numpy {st['numpy'] * 1e3:.2f} ms median; "
+          f"compiled {comp}")
+    ref = res["reference_35_qps_s"]
+    print(f"35 QPs: AGP (numpy) {ref['agp_numpy'] * 1e3:.2f} ms, OSQP from Python {ref['osqp_python'] * 1e3:.2f} ms")
+    hc = res["hessian_condition"]
+    print(f"AGP, 35 iterations, on {res['instances']} QPs: relative suboptimality max "
+          f"{res['agp_rel_suboptimality_max']:.2e}, median {res['agp_rel_suboptimality_median']:.2e}; "
+          f"cond(H) {hc['min']:.2f}-{hc['max']:.2f}")
+    return 0
+
+
+def _register_bench(sub: Subparsers) -> None:
+    bench = sub.add_parser("bench", help="benchmarks (figures for docs/benchmarks.md)")
+    bsub = bench.add_subparsers(dest="bench_command", parser_class=_Parser)
+    p = bsub.add_parser("field", help="figure 3.4: field-shaping solve times, LM against BFGS")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--plot", default="bench-field.png", help="PNG file (default bench-field.png)")
+    p.add_argument("--repeats", type=int, default=20, help="instances per case (default 20)")
+    p.add_argument("--max-points", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--criterion", action="append", help="limit to these criteria (repeatable)")
+    p.add_argument("--solver", action="append", choices=["lm-numpy", "lm-c", "bfgs-scipy", "gspat-numpy"],
+                   help="limit to these rows (default all; lm-c only when a current build exists)")
+    p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bench_field)
+    p = bsub.add_parser("mpc", help="one MPC step, AGP against OSQP and an exact solver")
+    p.add_argument("--instances", type=int, default=200)
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_bench_mpc)
+    p = bsub.add_parser("assembly", help="issue target for assembly: success rate and time over seeds")
+    p.add_argument("--formation", default="examples/formations/four-triangles.toml")
+    p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10)")
+    p.add_argument("--duration", type=float, default=35.0)
+    p.add_argument("--deadline", type=float, default=30.0, help="success: assembled by this time (s)")
+    p.add_argument("--workers", type=int, default=2, help="processes in parallel")
+    p.add_argument("--out", help="folder for the runs (default a temporary one)")
+    p.add_argument("--json", help="write the results to this file")
+    p.set_defaults(func=cmd_bench_assembly)
+    p = bsub.add_parser("spheres", help="issue targets for spheres: 3 balls on Infinity, both modes")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--controller", action="append", metavar="NAME=VALUE",
+                   help="controller setting, e.g. g=9.4e-5 for an identified gain (applies to every mode run)")
+    p.add_argument("--mode", action="append", choices=["amplitude", "gradient"], help="limit to these modes")
+    p.add_argument("--criterion", help="field criterion of amplitude mode (default true_max)")
+    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+                   help="the controller's model parameters: those identified on the simulated rig by "
+                   "`acouman identify --iterate` (default) or the thesis's")
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_bench_spheres)
+
+
+#: the top-level commands of this module and how each adds itself to ``acouman``
+COMMANDS: dict[str, Registrar] = {"bench": _register_bench}

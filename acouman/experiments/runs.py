@@ -1,0 +1,224 @@
+"""Run drivers: a task through the one loop, on the simulated rig or on a real one, with its
+log, its summary and its run folder.
+
+- :func:`simulate` runs a task on the simulated rig (behind emulated generator boards by
+  default), unpaced unless asked;
+- :func:`run_on_rig` runs a task on the rig of a ``rig.toml``, paced at 25 Hz;
+- :func:`run_task` is what both call: the loop, then the summary, which is written even when
+  the run was interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..array import TransducerArray
+from ..config import from_table, read_toml
+from ..control.assembly import Formation, load_formation
+from ..errors import ConfigError
+from ..models import CONTROL_PERIOD
+from ..runtime.edges import Edges
+from ..runtime.log import RunLog
+from ..runtime.loop import Loop
+from ..runtime.ticker import Ticker
+from ..simrig.edges import simulated_edges
+from .summaries import summarise
+from .tasks import (
+    TASKS,
+    AssemblyRunConfig,
+    SphereRunConfig,
+    Task,
+    TriangleRunConfig,
+    build_task,
+)
+
+__all__ = ["run_task", "simulate", "run_on_rig", "default_run_dir", "run_config", "load_run_config",
+           "write_summary"]
+
+_log = logging.getLogger("acouman.run")
+
+RunConfig = SphereRunConfig | TriangleRunConfig | AssemblyRunConfig
+_CONFIGS: dict[str, type] = {"spheres": SphereRunConfig, "triangles": TriangleRunConfig, "assembly": AssemblyRunConfig}
+
+
+def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
+    """``runs/<timestamp>-<kind>/``, created here so that runs started in the same second
+    (in parallel) never share a folder."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{stamp}-{kind}"
+    base.parent.mkdir(parents=True, exist_ok=True)
+    p, i = base, 1
+    while True:
+        try:
+            p.mkdir()
+            return p
+        except FileExistsError:
+            p = Path(f"{base}-{i}")
+            i += 1
+
+
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as None and numpy values as Python ones: valid JSON."""
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_safe(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_summary(summary: dict[str, Any], path: Path) -> None:
+    """``summary.json``: valid JSON (NaN as null)."""
+    path.write_text(json.dumps(_json_safe(summary), indent=1, allow_nan=False))
+
+
+def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: TransducerArray,
+             extra_config: dict[str, Any] | None = None, ticker: Ticker | None = None,
+             progress: Callable[[int], None] | None = None, until: Callable[[], bool] | None = None,
+             outcome: Callable[[], dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Run ``task`` through the loop on ``edges``; write ``log.npz`` and ``summary.json`` in
+    ``out`` (the summary also when the run is interrupted) and return the summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = {"task": task.name, "where": where, **task.config, "array": array.describe(), "period": CONTROL_PERIOD,
+              **(extra_config or {})}
+    log = RunLog(out / "log.npz", {"transducers": array.positions, **task.static}, config)
+    loop = Loop(task.controller, task.shaper, edges, log, CONTROL_PERIOD, ticker)
+    summary: dict[str, Any] = {}
+    try:
+        loop.run(task.periods, progress, until)
+    finally:
+        if loop.result is not None and len(log):
+            summary = summarise(out / "log.npz", array)
+            summary.update(loop.result.summary())
+            summary.update({"task": task.name, "where": where, "log": str(out / "log.npz")})
+            if outcome is not None:
+                summary.update(outcome())
+            write_summary(summary, out / "summary.json")
+    return summary
+
+
+def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = None,
+             array: TransducerArray | None = None, progress: Callable[[int], None] | None = None,
+             paced: bool = False) -> dict[str, Any]:
+    """Run the task of ``cfg`` on the simulated rig: seeded start poses, the plant and camera,
+    behind the edges ``cfg.generators`` names; unpaced unless ``paced``."""
+    array = array or TransducerArray.acouman16()
+    task = build_task(cfg, array, formation, "simulated")
+    rng = np.random.default_rng(cfg.seed)
+    plant, camera = task.simulated_rig(rng)
+    edges = simulated_edges(cfg.generators, plant, camera, getattr(cfg, "generator_ports", None))
+    where = {"emulated": "simulated rig behind emulated generators", "direct": "simulated rig",
+             "ports": "simulated rig, phases also sent to external ports"}[cfg.generators]
+
+    def outcome() -> dict[str, Any]:
+        res: dict[str, Any] = {"plant": plant.describe()}
+        if task.name == "assembly":
+            sup = task.controller.supervisor
+            f = task.controller.formation
+            res.update({"bonds_broken": plant.contacts.broken if plant.contacts else 0,
+                        "switched_at_s": {f.names[i]: v for i, v in sorted(sup.switched_at.items())},
+                        "attached_early": [f.names[i] for i in sup.attached]})
+        return res
+
+    return run_task(task, edges, out, where=where, array=array, extra_config={"plant": plant.describe()},
+                    ticker=Ticker(CONTROL_PERIOD) if paced else None, progress=progress,
+                    until=task.until(plant) if task.until else None, outcome=outcome)
+
+
+def run_config(task: str, run: dict[str, Any], controller: dict[str, Any] | None = None, where: str = "config",
+               /, **overrides: Any) -> RunConfig:
+    """The configuration of ``task`` from the tables of a file (``[run]``, and ``[controller]``
+    for the rig's identified parameters), with ``overrides`` (command-line options; None
+    values are left out) on top; every key checked against the task's configuration."""
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; use {', '.join(TASKS)}")
+    table = {k: v for k, v in run.items() if k not in ("task", "formation")}
+    table.update({k: v for k, v in overrides.items() if v is not None})
+    controller = dict(controller or {})
+    if task == "spheres":
+        if controller:
+            table["controller"] = {**controller, **table.get("controller", {})}
+    elif controller:
+        for key in ("parameters", "translation", "rotation"):
+            if key in controller:
+                table.setdefault(key, controller.pop(key))
+        if controller:
+            raise ConfigError(f"{where}: [controller] unknown key(s) {', '.join(sorted(controller))} for the "
+                              f"{task} task; known: parameters, translation, rotation")
+    return from_table(_CONFIGS[task], table, f"{where}: [run]")
+
+
+def load_run_config(path: str | Path | None, task: str = "spheres", /, **overrides: Any) -> RunConfig:
+    """A run configuration from a TOML file (``[run]``, and for spheres ``[plant]``, ``[camera]``,
+    ``[controller]``), with command-line ``overrides`` on top."""
+    data: dict[str, Any] = {} if path is None else read_toml(path, "config file")
+    where = str(path) if path is not None else "options"
+    allowed = {"run", "plant", "camera", "controller"} if task == "spheres" else {"run", "controller"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown table(s) {', '.join(unknown)}; use {', '.join(sorted(allowed))}")
+    for name, value in data.items():
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: [{name}] must be a table, got {type(value).__name__}")
+    run = dict(data.get("run", {}))
+    for name in ("plant", "camera"):
+        if name in data:
+            run[name] = data[name]
+    return run_config(task, run, data.get("controller"), where, **overrides)
+
+
+def run_on_rig(config: str | Path, out: str | Path, *, task: str | None = None, duration: float | None = None,
+               formation: str | None = None, trajectory: str | None = None, seed: int | None = None,
+               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run a task on the real rig of ``config`` (``rig.toml``), paced at 25 Hz.
+
+    The task comes from ``task`` or ``[run] task`` (default spheres); the run's settings from
+    ``[run]``, the rig's identified parameters from ``[controller]``. Without them the
+    thesis's parameters are used, and the summary's ``notes`` say so.
+    """
+    from ..runtime.rig import RigEdges, load_rig_config
+
+    rig = load_rig_config(config)
+    name = task or rig.run.get("task", "spheres")
+    fpath = formation or rig.run.get("formation")
+    overrides: dict[str, Any] = {"duration": duration, "seed": seed}
+    if trajectory is not None:
+        overrides["trajectory"] = trajectory
+    cfg = run_config(name, rig.run, rig.controller, str(config), **overrides)
+    form = None
+    if name == "assembly":
+        if fpath is None:
+            raise ConfigError(f"{config}: the assembly task needs a formation ([run] formation or --formation)")
+        form = load_formation(fpath)
+    notes = []
+    if not rig.controller:
+        notes.append(f"{config} has no [controller] parameters identified on this rig: the thesis's are used "
+                      "(acouman identify writes them)")
+        _log.warning(notes[-1])
+    array = TransducerArray.acouman16()
+    t = build_task(cfg, array, form, "rig")
+    edges = RigEdges.open(rig, t.controller.n, t.controller.pose_dims, array.n)
+    where = f"rig on {', '.join(rig.ports)}"
+    return run_task(t, edges, out, where=where, array=array, ticker=Ticker(CONTROL_PERIOD), progress=progress,
+                    extra_config={"rig": {"config": str(config), "generators": asdict(rig.generators),
+                                          "positions": asdict(rig.positions)}, "notes": notes},
+                    outcome=lambda: {"notes": notes})
