@@ -159,11 +159,28 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        emu.close()
         for st in emu.states:
             print(f"board {st.index}: {st.frames_good} good frame(s), {st.frames_bad} bad, "
                   f"{len(st.applied)} application(s)", file=sys.stderr)
-        emu.close()
+        if args.record:
+            record_applications(emu.states, args.record)
+            print(f"applications recorded in {args.record}", file=sys.stderr)
     return 0
+
+
+def record_applications(states: list, path: str) -> None:
+    """Every board's applications (time, phases, duties) as ``board<i>_t``, ``board<i>_phases``,
+    ``board<i>_duties`` arrays in an ``.npz`` file, for checking what the boards drove."""
+    import numpy as np
+
+    arrays = {}
+    for st in states:
+        a = st.applied
+        arrays[f"board{st.index}_t"] = np.array([x[0] for x in a], float)
+        arrays[f"board{st.index}_phases"] = np.array([x[1] for x in a], np.int16).reshape(len(a), -1)
+        arrays[f"board{st.index}_duties"] = np.array([x[2] for x in a], np.int16).reshape(len(a), -1)
+    np.savez(path, **arrays)
 
 
 def _register_run(sub: Subparsers) -> None:
@@ -214,6 +231,8 @@ def _register_emulate_generators(sub: Subparsers) -> None:
     p.add_argument("--standalone", action="store_true", help="apply frames on receipt (no trigger line)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until stopped)")
+    p.add_argument("--record", metavar="FILE.npz", help="at exit, write every board's applications (time, phases, "
+                   "duties) to this file")
     p.set_defaults(func=cmd_emulate_generators)
 
 

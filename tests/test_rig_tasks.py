@@ -1,0 +1,190 @@
+"""Every task on the rig path, paced in real time: ``acouman run --config rig.toml --task ...``
+against generator boards on pseudo-terminals (``acouman emulate-generators``, another process)
+with poses written into System V shared memory by another process.
+
+What the boards applied is read back from the emulator's record: every frame they applied
+carries a logged period's phases, and every board's outputs are off at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acouman.runtime.log import load_log
+
+pytestmark = pytest.mark.slow
+
+#: pixels -> world of the rendered camera: 480 x 480 pixels over 120 mm, the world turned by
+#: 180 degrees against the image (the stock set-up)
+PIXEL = 0.12 / 480
+H = [[-PIXEL, 0.0, 0.06], [0.0, -PIXEL, 0.06], [0.0, 0.0, 1.0]]
+
+#: the pose service: writes (x, y, theta) pixels of ``poses`` into shared memory at 25 Hz, each
+#: pose circling 1 mm about its place so that the loop sees moving objects
+WRITER = textwrap.dedent("""
+    import json, sys, time
+    import numpy as np
+    from acouman.runtime.positions import ShmWriter
+    key, poses = int(sys.argv[1]), np.array(json.loads(sys.argv[2]), float)
+    w = ShmWriter(key)
+    print("ready", flush=True)
+    t0 = time.monotonic()
+    try:
+        while True:
+            t = time.monotonic() - t0
+            p = poses.copy()
+            p[:, 0] += 4 * np.cos(t)
+            p[:, 1] += 4 * np.sin(t)
+            w.write(p)
+            time.sleep(0.04)
+    finally:
+        w.remove()
+""")
+
+
+def _pixels(world: np.ndarray) -> np.ndarray:
+    """World poses (n, 3) to the service's pixel poses (the image angle turned by pi)."""
+    w = np.asarray(world, float)
+    return np.column_stack([(0.06 - w[:, 0]) / PIXEL, (0.06 - w[:, 1]) / PIXEL, (w[:, 2] + np.pi) % (2 * np.pi)])
+
+
+class Rig:
+    """Boards on pseudo-terminals in one process, a pose service in another, and a rig.toml."""
+
+    def __init__(self, tmp: Path, poses_world: np.ndarray, key: int, run: str) -> None:
+        self.tmp, self.record = tmp, tmp / "applied.npz"
+        self.boards = subprocess.Popen(
+            [sys.executable, "-m", "acouman.cli", "emulate-generators", "--standalone", "--duration", "300",
+             "--record", str(self.record)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.boards.stdout.readline()
+        self.ports = [self.boards.stdout.readline().strip() for _ in range(4)]
+        self.service = subprocess.Popen([sys.executable, "-c", WRITER, str(key), json.dumps(_pixels(poses_world).tolist())],
+                                        stdout=subprocess.PIPE, text=True)
+        assert self.service.stdout.readline().strip() == "ready"
+        (tmp / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
+        self.config = tmp / "rig.toml"
+        self.config.write_text(
+            "[generators]\nports = [" + ", ".join(repr(p) for p in self.ports) + "]\ntrigger = 'none'\n"
+            f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp / 'cal.json'}'\n" + run)
+
+    def stop(self) -> dict[str, np.ndarray]:
+        """Stop the boards; what they applied."""
+        self.service.terminate()
+        self.service.communicate(timeout=20)
+        self.boards.send_signal(signal.SIGTERM)
+        self.boards.communicate(timeout=30)
+        with np.load(self.record) as d:
+            return {k: d[k] for k in d.files}
+
+
+def _check_applied(applied: dict[str, np.ndarray], log: dict[str, np.ndarray]) -> int:
+    """Every frame a board applied carries a logged period's phases (or the power-up zeros) and
+    a logged period's duties (or all off); every board ends with every output off. Returns the
+    number of applications checked."""
+    count = 0
+    for b in range(4):
+        sl = slice(64 * b, 64 * (b + 1))
+        phases = {tuple(r) for r in log["phases_deg"][:, sl]} | {(0,) * 64}
+        duties = {tuple(r) for r in log["duties"][:, sl]} | {(0,) * 64}
+        ph, du = applied[f"board{b}_phases"], applied[f"board{b}_duties"]
+        assert len(ph) > 0
+        for p, d in zip(ph, du):
+            assert tuple(p) in phases and tuple(d) in duties
+        assert not du[-1].any(), f"board {b} still drives outputs at the end"
+        count += len(ph)
+    return count
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "acouman.cli", "run", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("task, poses, extra", [
+    ("triangles", np.array([[0.0, 0.0, 0.3]]), "[run]\ntrajectory = 'hold'\n[controller]\nparameters = 'thesis'\n"),
+    ("assembly", np.array([[-0.045, -0.04, 0.0], [0.045, -0.04, 1.0], [-0.045, 0.04, 2.0], [0.045, 0.04, 3.0]]),
+     "[run]\nformation = 'examples/formations/four-triangles.toml'\n"),
+    ("spheres", np.array([[0.01, 0.0, 0.0], [-0.01, 0.0, 0.0]]), "[run]\nobjects = 2\ntrajectory = 'hold'\n"),
+])
+def test_every_task_runs_paced_on_the_rig_path(tmp_path, task, poses, extra):
+    rig = Rig(tmp_path, poses, 0x5A000 + os.getpid() % 4096 + {"spheres": 0, "triangles": 1, "assembly": 2}[task],
+              extra)
+    try:
+        t0 = time.monotonic()
+        r = _run("--config", str(rig.config), "--task", task, "--duration", "3", "--out", str(tmp_path / "run"),
+                 "--json")
+        wall = time.monotonic() - t0
+    finally:
+        applied = rig.stop()
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    a, config = load_log(tmp_path / "run" / "log.npz")
+    assert config["task"] == task and s["task"] == task and "rig on" in s["where"]
+    assert s["periods"] == 75 and len(a["t"]) == 75 and bool(a["complete"])
+    assert wall >= 3.0  # paced: 75 periods of 40 ms take at least 3 s
+    assert a["generator_ok"].all() and s["failed_periods"] == 0
+    assert s["outputs_off_at_exit"] is True and bool(a["outputs_off_at_exit"])
+    assert np.isnan(a["true"]).all()  # a real rig knows no truth
+    seen = np.isfinite(a["measured"][:, :, 0])
+    assert seen[10:].all()  # the pose service's objects, every period once the first ones came in
+    got = a["measured"][seen.all(axis=1)]
+    assert np.abs(got[:, :, :2] - poses[None, :, :2]).max() < 0.0011  # within the 1 mm circle
+    if task != "spheres":
+        ang = (got[:, :, 2] - poses[None, :, 2] + np.pi) % (2 * np.pi) - np.pi
+        assert np.abs(ang).max() < 1e-3  # the angle through the calibration
+        assert a["poses"].shape == (75, len(poses), 3)
+    assert (a["duties"] > 0).any(axis=1).sum() > 40  # the field was on for most periods
+    assert _check_applied(applied, a) >= 75
+    wrong = {**a, "phases_deg": (a["phases_deg"] + 1) % 360}  # the check itself can fail
+    with pytest.raises(AssertionError):
+        _check_applied(applied, wrong)
+    if task == "spheres":
+        assert s["notes"] and "thesis" in s["notes"][0]  # no parameters of the rig's own: said so
+
+
+def test_a_board_that_stops_answering_is_measured_not_off(tmp_path, capsys):
+    """The boards answer at start, then go silent: the periods fail, switching off cannot be
+    confirmed, the summary says so, and the exit code is 3."""
+    from acouman.cli import main
+    from acouman.runtime.emulator import Faults, GeneratorEmulator
+    from acouman.runtime.positions import ShmWriter
+
+    key = 0x5B000 + os.getpid() % 4096
+    w = ShmWriter(key)
+    w.write(_pixels(np.array([[0.0, 0.0, 0.0]])))
+    emu = GeneratorEmulator(4, chained=False)
+    try:
+        (tmp_path / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text("[generators]\nports = [" + ", ".join(repr(p) for p in emu.paths) + "]\nattempts = 1\n"
+                       "timeout = 0.002\n"
+                       f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp_path / 'cal.json'}'\n"
+                       "[run]\nobjects = 1\ntrajectory = 'hold'\n")
+
+        def go_silent() -> None:
+            emu.faults = Faults(silence=1.0)
+
+        timer = threading.Timer(1.5, go_silent)
+        timer.start()
+        code = main(["run", "--config", str(cfg), "--duration", "1.6", "--out", str(tmp_path / "run"), "--json"])
+        timer.cancel()
+    finally:
+        emu.close()
+        w.remove()
+    out, err = capsys.readouterr()
+    s = json.loads(out)
+    a, _ = load_log(tmp_path / "run" / "log.npz")
+    assert s["outputs_off_at_exit"] is False and not bool(a["outputs_off_at_exit"])
+    assert code == 3 and "not measured off" in err
+    assert s["failed_periods"] >= 1 and not a["generator_ok"][-1]
