@@ -338,3 +338,34 @@ def test_compiled_mpc_batch_equals_one_call_per_sequence(use_build):
     for i in range(5):
         p1, j1 = c.cost(vals[idx[i]])
         assert np.array_equal(p1, P[i]) and j1 == J[i]
+
+
+def test_compiled_mpc_serves_only_the_problem_its_manifest_names(use_build):
+    """Compatibility is the manifest's problem hash: the thesis's models with Q_r scaled run
+    compiled; other models, another horizon or another AGP budget do not, and the controller
+    says why it runs numpy."""
+    from acouman.codegen.mpc import load_mpc
+    from acouman.control.planar import MPCPlanner, TriangleController, TriangleControllerConfig, compiled_problem
+    from acouman.problems.mpc import (
+        MPC_WEIGHTS,
+        TRIANGLE_ROTATION,
+        TRIANGLE_SIM_RIG_ROTATION,
+        TRIANGLE_SIM_RIG_TRANSLATION,
+        TRIANGLE_TRANSLATION,
+        MPCWeights,
+    )
+
+    w = MPC_WEIGHTS
+    scaled = MPCWeights(w.Qt, 33 * w.Qr, w.R, w.hp, w.hc)
+    problem, scale = compiled_problem(TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, scaled, 35)
+    assert scale == 33 and load_mpc(problem=problem) is not None
+    assert MPCPlanner(weights=scaled, backend="c").qr_scale == 33
+    for args in [(TRIANGLE_SIM_RIG_TRANSLATION, TRIANGLE_SIM_RIG_ROTATION, w, 35),
+                 (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, MPCWeights(w.Qt, w.Qr, w.R, 12, w.hc), 35),
+                 (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, w, 20)]:
+        with pytest.raises(cg.CodegenError, match="another problem"):
+            load_mpc(problem=compiled_problem(*args)[0])
+    c = TriangleController(1, config=TriangleControllerConfig(translation=TRIANGLE_SIM_RIG_TRANSLATION,
+                                                              rotation=TRIANGLE_SIM_RIG_ROTATION))
+    assert c.mpc_backend == "numpy" and "another problem" in c.describe()["mpc"]["backend_note"]
+    assert TriangleController(1).mpc_backend == "c"

@@ -20,9 +20,18 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from ..problems.mpc import (
+    DP_MAX,
+    MPC_WEIGHTS,
+    TRIANGLE_ROTATION,
+    TRIANGLE_TRANSLATION,
+    mpc_problem,
+    prediction_matrices,
+    problem_hash,
+)
 from .pipeline import TARGETS, CodegenError, _run, build_dir, default_out_dir, sources_dir
 
-__all__ = ["mpc_function", "generate_mpc", "build_mpc", "load_mpc", "CompiledMPC"]
+__all__ = ["mpc_function", "generated_problem", "generate_mpc", "build_mpc", "load_mpc", "CompiledMPC"]
 
 WRAPPER = r"""
 /* acouman generated code: a flat-array entry point for acouman_mpc_cost. Do not edit. */
@@ -52,16 +61,15 @@ int acouman_mpc_eval_batch(int n, const casadi_real* nu, const casadi_real* x0, 
 """
 
 
+def generated_problem(agp_iterations: int = 35, power_iterations: int = 30) -> dict:
+    """The MPC problem the generated cost is made for: the thesis's models and weights (5.36,
+    5.38), the orientation weight's scale an input (:func:`acouman.problems.mpc.mpc_problem`)."""
+    return mpc_problem(TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, MPC_WEIGHTS, agp_iterations, power_iterations)
+
+
 def mpc_function(agp_iterations: int = 35, power_iterations: int = 30) -> ca.Function:
     """``acouman_mpc_cost(nu[hc x 3], x0[6], Xr[hp x 6], qr) -> (P[hc], J)`` for the thesis's
     models and weights (5.36, 5.38), the orientation weight multiplied by ``qr``."""
-    from ..problems.mpc import (
-        DP_MAX,
-        MPC_WEIGHTS,
-        TRIANGLE_ROTATION,
-        TRIANGLE_TRANSLATION,
-        prediction_matrices,
-    )
 
     w = MPC_WEIGHTS
     hp, hc = w.hp, w.hc
@@ -120,7 +128,7 @@ def generate_mpc(out: Path | None = None, precision: str = "double") -> dict:
     files = ["mpc_cost.c", "mpc_cost.h"]
     if man_path.is_file():
         old = json.loads(man_path.read_text())
-        if old.get("hash") == h and all((src / f).is_file() and _sha((src / f).read_bytes()) == old["files"].get(f)
+        if old.get("hash") == h and "problem_hash" in old and all((src / f).is_file() and _sha((src / f).read_bytes()) == old["files"].get(f)
                                         for f in files):
             return old
     cwd = os.getcwd()
@@ -133,7 +141,9 @@ def generate_mpc(out: Path | None = None, precision: str = "double") -> dict:
         os.chdir(cwd)
     with open(src / "mpc_cost.c", "a") as fh:
         fh.write(WRAPPER)
+    prob = generated_problem()
     man = {"problem": "mpc", "hash": h, "casadi_version": ca.__version__, "precision": precision,
+           "mpc_problem": prob, "problem_hash": problem_hash(prob),
            "files": {f: _sha((src / f).read_bytes()) for f in files}}
     man_path.write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
     return man
@@ -212,14 +222,22 @@ class CompiledMPC:
 _LOADED: dict[str, CompiledMPC] = {}
 
 
-def load_mpc(out: Path | None = None, precision: str = "double", target: str = "native") -> CompiledMPC:
-    """The compiled MPC cost; a clear error when it has not been built or is stale."""
+def load_mpc(out: Path | None = None, precision: str = "double", target: str = "native",
+             problem: dict | None = None) -> CompiledMPC:
+    """The compiled MPC cost; a clear error when it has not been built, is stale, or (given
+    ``problem``, an :func:`acouman.problems.mpc.mpc_problem`) was generated for another problem:
+    the manifest's ``problem_hash`` must match."""
     out = Path(out or default_out_dir())
     src = sources_dir(out, precision)
     man_path = src / "mpc_manifest.json"
     if not man_path.is_file():
         raise CodegenError(f"no generated MPC in {src}; run `acouman codegen`")
     man = json.loads(man_path.read_text())
+    if problem is not None and man.get("problem_hash") != problem_hash(problem):
+        made = man.get("mpc_problem")
+        raise CodegenError("the compiled MPC was generated for another problem "
+                           f"({'models ' + json.dumps([made['translation'], made['rotation']]) if made else 'no description: run acouman codegen'}); "
+                           "these models and weights run in numpy")
     lib = build_dir(out, precision, target) / f"libacouman_mpc-{man['hash'][:12]}.so"
     if not lib.is_file():
         raise CodegenError(f"the MPC library {lib.name} is not built; run `acouman codegen`")

@@ -22,6 +22,7 @@ from ..problems.mpc import (
     TRIANGLE_TRANSLATION,
     MPCWeights,
     condensed_qp,
+    mpc_problem,
     prediction_matrices,
 )
 from ..solvers.agp import agp
@@ -155,6 +156,21 @@ def qp_instances(count: int, seed: int = 0, table: LookupTable | None = None,
     return out
 
 
+def compiled_problem(translation: AxisModel, rotation: AxisModel, weights: MPCWeights,
+                     agp_iterations: int) -> tuple[dict, float]:
+    """The problem a compiled MPC cost must have been generated for to serve these models and
+    weights, and the orientation weight's scale to pass it: the compiled cost takes Q_r as the
+    generated one times a run-time scale, so weights whose Q_r is a multiple of it need no
+    other build."""
+    from ..codegen.mpc import generated_problem
+
+    base = np.asarray(generated_problem(agp_iterations)["Qr"], float)
+    scale = float(weights.Qr[0, 0] / base[0, 0]) if base[0, 0] else 1.0
+    qr = base if np.allclose(weights.Qr, scale * base, rtol=1e-12, atol=0.0) else weights.Qr
+    w = MPCWeights(weights.Qt, qr, weights.R, weights.hp, weights.hc)
+    return mpc_problem(translation, rotation, w, agp_iterations), scale
+
+
 @dataclass
 class MPCPlanner:
     """One object's MPC: PSO over table-index sequences, each scored by its condensed QP
@@ -175,17 +191,9 @@ class MPCPlanner:
         if self.backend == "c":
             from ..codegen.mpc import load_mpc
 
-            w, t = self.weights, MPC_WEIGHTS
-            same = (w.hp, w.hc, w.R) == (t.hp, t.hc, t.R) and np.array_equal(w.Qt, t.Qt)
-            scale = float(w.Qr[0, 0] / t.Qr[0, 0])
-            if not same or not np.allclose(w.Qr, scale * t.Qr, rtol=1e-12) or self.agp_iterations != 35:
-                raise ConfigError("the compiled MPC is generated for the weights (5.38) (Q_r scaled) "
-                                  "and 35 AGP iterations")
-            if (self.translation, self.rotation) != (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION):
-                raise ConfigError("the compiled MPC is generated for the models (5.36); use the numpy backend "
-                                  "with other models")
-            self.qr_scale = scale
-            self.compiled = load_mpc()
+            problem, self.qr_scale = compiled_problem(self.translation, self.rotation, self.weights,
+                                                      self.agp_iterations)
+            self.compiled = load_mpc(problem=problem)  # refuses a build made for another problem
         elif self.backend != "numpy":
             raise ConfigError(f"MPC backend must be numpy or c, got {self.backend!r}")
         self.tr = prediction_matrices(self.translation, self.weights.hp)
@@ -349,19 +357,16 @@ class TriangleController:
         w = MPC_WEIGHTS
         weights = w if cfg.qr_scale == 1.0 else MPCWeights(w.Qt, w.Qr * cfg.qr_scale, w.R, w.hp, w.hc)
         backend = cfg.mpc_backend
-        if backend == "auto":  # the compiled cost when it is built for these weights and this table
+        self.mpc_note = ""
+        if backend == "auto":  # the compiled cost when the build's problem hash matches these models and weights
             from ..codegen import CodegenError
+            from ..codegen.mpc import load_mpc
 
-            backend = "numpy"
-            if cfg.agp_iterations == 35 and self.table.m == 300 and (mt, mr) == (TRIANGLE_TRANSLATION,
-                                                                                   TRIANGLE_ROTATION):
-                try:
-                    from ..codegen.mpc import load_mpc
-
-                    load_mpc()
-                    backend = "c"
-                except CodegenError:
-                    pass
+            try:
+                load_mpc(problem=compiled_problem(mt, mr, weights, cfg.agp_iterations)[0])
+                backend = "c"
+            except CodegenError as exc:
+                backend, self.mpc_note = "numpy", str(exc)
         self.mpc_backend = backend
         self.planners = [MPCPlanner(self.table, weights, cfg.particles, cfg.iterations, cfg.agp_iterations,
                                     seed=cfg.seed + i, backend=backend, translation=mt, rotation=mr)
@@ -390,7 +395,7 @@ class TriangleController:
                 "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
                                                   "model": self.table.model},
                 "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles, "qr_scale": c.qr_scale,
-                        "backend": self.mpc_backend,
+                        "backend": self.mpc_backend, "backend_note": self.mpc_note,
                         "iterations": c.iterations, "agp_iterations": c.agp_iterations}}
 
     def step(self, measured: np.ndarray, t: float) -> FieldTargets:

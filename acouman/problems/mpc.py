@@ -120,3 +120,25 @@ TRIANGLE_SIM_RIG_ROTATION = AxisModel(1.201, 0.0191, name="triangle-rotation (si
 MPC_WEIGHTS = MPCWeights(Qt=np.diag([1.0, 10.0]) * 1e6, Qr=100 * np.diag([1.0, 10.0]), R=1e-6, hp=10, hc=5)
 
 
+
+
+def mpc_problem(translation: AxisModel, rotation: AxisModel, weights: MPCWeights, agp_iterations: int,
+                power_iterations: int = 30) -> dict:
+    """What a compiled MPC cost is generated for: the two subsystems' models, the weights with
+    the orientation weight at scale 1 (the scale is a run-time input), the horizons, the
+    amplitude bound and the solver's iteration counts. Its :func:`problem_hash` names it in the
+    MPC manifest, and a planner runs the compiled cost only when its own problem has the same
+    hash."""
+    return {"translation": {"d": translation.d, "g": translation.g, "Ts": translation.Ts},
+            "rotation": {"d": rotation.d, "g": rotation.g, "Ts": rotation.Ts},
+            "Qt": np.asarray(weights.Qt, float).tolist(), "Qr": np.asarray(weights.Qr, float).tolist(),
+            "R": float(weights.R), "hp": int(weights.hp), "hc": int(weights.hc), "dp_max": DP_MAX,
+            "agp_iterations": int(agp_iterations), "power_iterations": int(power_iterations)}
+
+
+def problem_hash(problem: dict) -> str:
+    """SHA-256 of an :func:`mpc_problem` description (keys sorted, numbers as written by JSON)."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(problem, sort_keys=True).encode()).hexdigest()
