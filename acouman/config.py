@@ -32,6 +32,10 @@ __all__ = [
     "SHAPING",
     "ParameterSet",
     "PARAMETER_SETS",
+    "SphereTrajectory",
+    "SPHERE_TRAJECTORIES",
+    "TriangleTrajectory",
+    "TRIANGLE_TRAJECTORIES",
 ]
 
 T = TypeVar("T")
@@ -46,6 +50,11 @@ CONTROLLERS: tuple[str, ...] = get_args(Controller)
 #: Where the phases go: emulated boards over pseudo-terminals, straight to the plant, real ports.
 GeneratorKind = Literal["emulated", "direct", "ports"]
 GENERATOR_KINDS: tuple[str, ...] = get_args(GeneratorKind)
+#: References of the sphere task (thesis 4.4) and of the triangle task (5.41; steps identify).
+SphereTrajectory = Literal["infinity", "double-link", "hold", "switch"]
+SPHERE_TRAJECTORIES: tuple[str, ...] = get_args(SphereTrajectory)
+TriangleTrajectory = Literal["orbit", "hold", "steps"]
+TRIANGLE_TRAJECTORIES: tuple[str, ...] = get_args(TriangleTrajectory)
 #: Manipulation tasks (thesis chapters 4, 5 and 6).
 Task = Literal["spheres", "triangles", "assembly"]
 TASKS: tuple[str, ...] = get_args(Task)

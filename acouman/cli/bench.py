@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..config import MODES, PARAMETER_SETS
 from ..errors import InputError
 from .common import _float, _load_user_criteria, _Parser
 
@@ -148,9 +149,9 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--controller", action="append", metavar="NAME=VALUE",
                    help="controller setting, e.g. g=9.4e-5 for an identified gain (applies to every mode run)")
-    p.add_argument("--mode", action="append", choices=["amplitude", "gradient"], help="limit to these modes")
+    p.add_argument("--mode", action="append", choices=MODES, help="limit to these modes")
     p.add_argument("--criterion", help="field criterion of amplitude mode (default true_max)")
-    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+    p.add_argument("--parameters", default=None, choices=PARAMETER_SETS,
                    help="the controller's model parameters: those identified on the simulated rig by "
                    "`acouman identify --iterate` (default) or the thesis's")
     p.add_argument("--json", metavar="FILE")

@@ -9,7 +9,15 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..experiments.runs import _json_safe, write_summary
+from ..config import (
+    CONTROLLERS,
+    GENERATOR_KINDS,
+    MODES,
+    PARAMETER_SETS,
+    SHAPING,
+    SPHERE_TRAJECTORIES,
+    TRIANGLE_TRAJECTORIES,
+)
 from .common import _Parser, periods_in, progress_bar
 
 if TYPE_CHECKING:
@@ -57,6 +65,7 @@ def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Pat
 
 
 def cmd_simulate_spheres(args: argparse.Namespace) -> int:
+    from ..experiments.runs import _json_safe, write_summary
     from ..figures.runs import plot_comparison, plot_tracking
 
     summary, out = _run_spheres(args, progress=not args.json)
@@ -82,7 +91,7 @@ def cmd_simulate_spheres(args: argparse.Namespace) -> int:
 def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..config import from_table
     from ..control.assembly import PlannerConfig, load_formation
-    from ..experiments.runs import default_run_dir, simulate
+    from ..experiments.runs import _json_safe, default_run_dir, simulate, write_summary
     from ..experiments.tasks import AssemblyRunConfig
 
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
@@ -121,7 +130,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate_triangles(args: argparse.Namespace) -> int:
-    from ..experiments.runs import default_run_dir, simulate
+    from ..experiments.runs import _json_safe, default_run_dir, simulate, write_summary
     from ..experiments.tasks import TriangleRunConfig
 
     cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
@@ -170,7 +179,7 @@ def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from ..experiments.runs import default_run_dir
+    from ..experiments.runs import default_run_dir, write_summary
     from ..figures.runs import animate_run, plot_tracking
 
     ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
@@ -195,15 +204,15 @@ def _register_simulate(sub: Subparsers) -> None:
     ssub = sim.add_subparsers(dest="simulate_command", parser_class=_Parser)
     p = ssub.add_parser("spheres", help="floating balls (thesis chapter 4)")
     p.add_argument("--objects", type=int, default=None, help="number of balls (default 3)")
-    p.add_argument("--trajectory", default=None, choices=["infinity", "double-link", "hold", "switch"])
+    p.add_argument("--trajectory", default=None, choices=SPHERE_TRAJECTORIES)
     p.add_argument("--period", type=float, default=None, help="trajectory period T, s")
-    p.add_argument("--mode", default=None, choices=["amplitude", "gradient"])
+    p.add_argument("--mode", default=None, choices=MODES)
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 60)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--config", metavar="FILE.toml", help="[run], [plant], [camera], [controller] settings")
     p.add_argument("--backend", default=None, choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-spheres-<mode>/)")
-    p.add_argument("--generators", default=None, choices=["emulated", "direct"],
+    p.add_argument("--generators", default=None, choices=GENERATOR_KINDS[:2],
                    help="emulated (default: through four emulated boards on pseudo-terminals in their own "
                         "process) or direct (the plant takes the phases as sent; faster)")
     p.add_argument("--generator-ports", dest="generator_ports", metavar="P1,P2,P3,P4",
@@ -212,29 +221,29 @@ def _register_simulate(sub: Subparsers) -> None:
                    help="model: delay and noise (default); render: frames through the OpenCV detector")
     p.add_argument("--plot", action="store_true", help="also run the other mode and write figure 4.7a-b")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+    p.add_argument("--parameters", default=None, choices=PARAMETER_SETS,
                    help="the controller's model parameters: those identified on the simulated rig by "
                    "`acouman identify --iterate` (default) or the thesis's")
     p.set_defaults(func=cmd_simulate_spheres)
 
     p = ssub.add_parser("triangles", help="floating triangles (thesis chapter 5)")
-    p.add_argument("--controller", default="mpc", choices=["lqr", "mpc"])
+    p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=None,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default: the best-tracking one for "
                    "the parameters, 10 for simulated-rig, 1 for thesis)")
     p.add_argument("--objects", type=int, default=1)
-    p.add_argument("--trajectory", default="orbit", choices=["orbit", "hold", "steps"],
+    p.add_argument("--trajectory", default="orbit", choices=TRIANGLE_TRAJECTORIES,
                    help="orbit (5.41), hold, or steps (random reference steps, an identification experiment)")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
-    p.add_argument("--generators", default="emulated", choices=["emulated", "direct"],
+    p.add_argument("--generators", default="emulated", choices=GENERATOR_KINDS[:2],
                    help="emulated (default: through four emulated boards on pseudo-terminals) or direct "
                    "(the plant takes the phases as sent; faster)")
-    p.add_argument("--shaping", default="subaperture", choices=["subaperture", "lm"],
+    p.add_argument("--shaping", default="subaperture", choices=SHAPING[::-1],
                    help="high-pressure points from sub-apertures switched on and off (default) or from the "
                    "LM solve of the local-maximum criterion (3.7) on the whole array")
-    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+    p.add_argument("--parameters", default=None, choices=PARAMETER_SETS,
                    help="the controller's models: those identified on the simulated rig (default) or the thesis's (5.36)")
     p.add_argument("--out", help="run folder (default runs/<timestamp>-triangles-<controller>/)")
     p.add_argument("--plot", action="store_true", help="also run the other controller and write figure 5.6")
@@ -245,7 +254,7 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--formation", required=True, help="formation file (TOML), e.g. examples/formations/four-triangles.toml")
     p.add_argument("--seed", type=int, default=0, help="start poses and noise")
     p.add_argument("--duration", type=float, default=35.0, help="simulated seconds")
-    p.add_argument("--controller", default="mpc", choices=["lqr", "mpc"])
+    p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
     p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=10.0,
@@ -266,7 +275,7 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--swirl", type=float, default=None,
                    help="sideways part of the repulsion that opposes the way to the target (default 1; 0: the thesis)")
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
-    p.add_argument("--generators", default="emulated", choices=["emulated", "direct"],
+    p.add_argument("--generators", default="emulated", choices=GENERATOR_KINDS[:2],
                    help="emulated (default: through four emulated boards on pseudo-terminals) or direct "
                    "(the plant takes the phases as sent; faster)")
     p.add_argument("--out", help="run folder (default runs/<timestamp>-assembly-<formation>/)")
@@ -293,7 +302,7 @@ def _register_demo(sub: Subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])
     p.add_argument("--out", help="run folder (default runs/<timestamp>-demo/)")
-    p.add_argument("--parameters", default=None, choices=["thesis", "simulated-rig"],
+    p.add_argument("--parameters", default=None, choices=PARAMETER_SETS,
                    help="the controller's model parameters: those identified on the simulated rig (default) "
                    "or the thesis's")
     p.set_defaults(func=cmd_demo)

@@ -5,11 +5,11 @@ from .kalman import DelayedKalmanPredictor, steady_state_gain
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
 from .spheres import SphereController, SphereControllerConfig, repulsion, saturate_2d
 from .targets import Controller, FieldTargets
-from .trajectories import TRAJECTORIES, Trajectory, double_link, hold, infinity, switching
+from .trajectories import Trajectory, double_link, hold, infinity, switching
 
 __all__ = [
     "Controller", "DelayedKalmanPredictor", "FieldTargets",
     "SphereController", "SphereControllerConfig", "THESIS_Q",
-    "TRAJECTORIES", "Trajectory", "dlqr_gain", "double_link", "hold", "infinity", "r_for_no_saturation",
+    "Trajectory", "dlqr_gain", "double_link", "hold", "infinity", "r_for_no_saturation",
     "repulsion", "saturate_2d", "steady_state_gain", "switching",
 ]

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["Trajectory", "infinity", "double_link", "hold", "switching", "TRAJECTORIES"]
+__all__ = ["Trajectory", "infinity", "double_link", "hold", "switching"]
 
 
 @dataclass
@@ -108,4 +108,3 @@ def switching(parts: Sequence[tuple[float, Trajectory]], blend: float = 4.0) -> 
     return Trajectory("switching", n, fn, {"parts": [(s, p.name) for s, p in parts], "blend": blend})
 
 
-TRAJECTORIES = {"infinity": infinity, "double-link": double_link, "hold": hold}

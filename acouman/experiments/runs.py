@@ -21,7 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import TransducerArray
-from ..config import from_table, read_toml
+from ..config import TASKS, from_table, read_toml
 from ..control.assembly import Formation, load_formation
 from ..errors import ConfigError
 from ..models import CONTROL_PERIOD
@@ -32,7 +32,6 @@ from ..runtime.ticker import Ticker
 from ..simrig.edges import simulated_edges
 from .summaries import summarise
 from .tasks import (
-    TASKS,
     AssemblyRunConfig,
     SphereRunConfig,
     Task,

@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import TransducerArray
-from ..config import GENERATOR_KINDS, SHAPING, TASKS, from_table
+from ..config import GENERATOR_KINDS, SHAPING, SPHERE_TRAJECTORIES, TRIANGLE_TRAJECTORIES, from_table
 from ..control.assembler import AssemblyController
 from ..control.assembly import Formation, PlannerConfig
 from ..control.planar import (
@@ -39,13 +39,9 @@ from ..simrig.cameras import CameraConfig, SimulatedCamera, TriangleCamera
 from ..simrig.contact import ContactConfig
 from ..simrig.plants import PlantConfig, SpherePlant, TrianglePlant, TrianglePlantConfig
 
-__all__ = ["TASKS", "TRAJECTORIES", "SphereRunConfig", "TriangleRunConfig", "AssemblyRunConfig", "Task",
+__all__ = ["SphereRunConfig", "TriangleRunConfig", "AssemblyRunConfig", "Task",
            "build_task", "make_trajectory", "start_positions", "start_poses", "resolve_parameters"]
 
-#: Named references of the sphere task.
-TRAJECTORIES = ("infinity", "double-link", "hold", "switch")
-#: Named references of the triangle task.
-TRIANGLE_TRAJECTORIES = ("orbit", "hold", "steps")
 #: What the controllers' parameters default to where none are named: the values identified on
 #: the simulated rig there (``acouman identify``), the thesis's on a real rig without its own.
 DEFAULT_PARAMETERS = {"simulated": "simulated-rig", "rig": "thesis"}
@@ -71,7 +67,7 @@ def make_trajectory(name: str, n: int, period: float | None = None) -> Trajector
     if name == "switch":
         T = period or 20.0
         return switching([(0.0, infinity(n, period=T)), (2 * T, double_link(n, period=3 * T))])
-    raise ConfigError(f"unknown trajectory {name!r}; choose {', '.join(TRAJECTORIES)}")
+    raise ConfigError(f"unknown trajectory {name!r}; choose {', '.join(SPHERE_TRAJECTORIES)}")
 
 
 def start_positions(traj: Trajectory, rng: np.random.Generator) -> np.ndarray:
@@ -146,8 +142,8 @@ class SphereRunConfig:
         _check_run(self.duration, self.generators)
         if self.mode not in ("amplitude", "gradient"):
             raise ConfigError(f"mode must be amplitude or gradient, got {self.mode!r}")
-        if self.trajectory not in TRAJECTORIES:
-            raise ConfigError(f"unknown trajectory {self.trajectory!r}; choose {', '.join(TRAJECTORIES)}")
+        if self.trajectory not in SPHERE_TRAJECTORIES:
+            raise ConfigError(f"unknown trajectory {self.trajectory!r}; choose {', '.join(SPHERE_TRAJECTORIES)}")
         if self.period is not None and not (math.isfinite(self.period) and self.period > 0):
             raise ConfigError("period must be positive")
         if self.camera_kind not in ("model", "render"):

@@ -1,0 +1,126 @@
+"""The one loop: every task through it writes the same log schema; what it reports of the edges
+is what the edges measured; every exit path switches the outputs off and writes the log."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from acouman.control.assembly import load_formation
+from acouman.experiments.runs import load_run_config, run_task, simulate
+from acouman.experiments.tasks import AssemblyRunConfig, TriangleRunConfig, build_task
+from acouman.runtime.log import SCHEMA_VERSION, load_log
+from acouman.simrig.edges import DirectEdges
+
+#: what every task's log holds per period (the issue's schema)
+PER_PERIOD = ["t", "phases", "phases_deg", "duties", "points", "amplitudes", "gradients", "reference", "measured",
+              "true", "estimate", "poses", "u", "compute_s", "solve_ok", "generator_ok"]
+ONCE = ["transducers", "periods", "complete", "outputs_off_at_exit"]  # and schema_version, checked by the reader
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("loop")
+    cfgs = {"spheres": (load_run_config(None, objects=2, trajectory="hold", duration=1.0, generators="direct"), None),
+            "triangles": (TriangleRunConfig(controller="lqr", trajectory="hold", duration=1.0, generators="direct"),
+                          None),
+            "assembly": (AssemblyRunConfig(duration=1.0, generators="direct"),
+                         load_formation("examples/formations/four-triangles.toml"))}
+    out = {}
+    for task, (cfg, form) in cfgs.items():
+        s = simulate(cfg, root / task, formation=form)
+        out[task] = (s, *load_log(s["log"]))
+    return out
+
+
+@pytest.mark.parametrize("task, n, dims", [("spheres", 2, 2), ("triangles", 1, 3), ("assembly", 4, 3)])
+def test_one_log_schema_for_every_task(logs, task, n, dims):
+    s, a, config = logs[task]
+    assert config["task"] == task and int(a["periods"]) == 25
+    missing = [k for k in PER_PERIOD + ONCE if k not in a]
+    assert not missing
+    assert int(np.load(s["log"])["schema_version"]) == SCHEMA_VERSION
+    for k in PER_PERIOD:
+        assert a[k].shape[0] == 25, k
+    assert a["phases"].shape == (25, 256) and a["phases_deg"].dtype == np.int16 and a["duties"].shape == (25, 256)
+    assert np.array_equal(np.radians(a["phases_deg"].astype(float)), a["phases"])  # the log's phases are as sent
+    assert set(np.unique(a["duties"])) <= {0, 180}
+    assert a["points"].shape == (25, n, 3) and a["amplitudes"].shape == (25, n) and a["gradients"].shape == (25, n, 2)
+    for k in ("reference", "measured", "true", "estimate"):
+        assert a[k].shape == (25, n, dims), k
+    assert a["poses"].shape == (25, n, 3)
+    assert np.array_equal(a["poses"][:, :, :dims], a["measured"], equal_nan=True)
+    assert json.loads(json.dumps(config))["period"] == 0.04
+    assert s["task"] == task and s["outputs_off_at_exit"] is True
+
+
+def test_the_assembly_log_also_holds_the_supervisors_state(logs):
+    _, a, _ = logs["assembly"]
+    assert a["slot"].shape == (25, 4) and a["stage"].shape == (25, 4) and a["goal"].shape == (25, 4, 3)
+    assert "goal" not in logs["triangles"][1]
+
+
+class _Edges(DirectEdges):
+    """Direct edges that can fail to switch off, or fail at a given period."""
+
+    def __init__(self, plant, camera, off_ok=True, fail_at=None, exc=RuntimeError):
+        super().__init__(plant, camera)
+        self.off_ok, self.fail_at, self.exc, self.k, self.offs = off_ok, fail_at, exc, 0, 0
+
+    def apply(self, phases_deg, duties):
+        if self.k == self.fail_at:
+            raise self.exc("the board went away")
+        self.k += 1
+        return super().apply(phases_deg, duties)
+
+    def off(self):
+        self.offs += 1
+        super().off()
+        return self.off_ok
+
+
+def _task(duration=1.0):
+    cfg = TriangleRunConfig(controller="lqr", trajectory="hold", duration=duration, generators="direct")
+    task = build_task(cfg)
+    plant, camera = task.simulated_rig(np.random.default_rng(0))
+    return task, plant, camera
+
+
+def test_outputs_off_is_what_the_edges_measured(tmp_path):
+    task, plant, camera = _task()
+    edges = _Edges(plant, camera, off_ok=False)
+    s = run_task(task, edges, tmp_path, where="test", array=plant.array)
+    a, _ = load_log(tmp_path / "log.npz")
+    assert edges.offs == 1 and s["outputs_off_at_exit"] is False and not bool(a["outputs_off_at_exit"])
+
+
+@pytest.mark.parametrize("exc", [RuntimeError, KeyboardInterrupt])
+def test_an_exception_in_a_period_switches_off_and_keeps_log_and_summary(tmp_path, exc):
+    task, plant, camera = _task()
+    edges = _Edges(plant, camera, fail_at=10, exc=exc)
+    with pytest.raises(exc):
+        run_task(task, edges, tmp_path, where="test", array=plant.array)
+    a, _ = load_log(tmp_path / "log.npz")
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert edges.offs == 1 and bool(a["outputs_off_at_exit"]) and not bool(a["complete"])
+    assert len(a["t"]) == 10 and s["periods"] == 10 and s["complete"] is False
+
+
+def test_a_controller_failure_switches_off(tmp_path):
+    task, plant, camera = _task()
+    edges = _Edges(plant, camera)
+    step = task.controller.step
+    calls = []
+
+    def failing(measured, t):
+        calls.append(t)
+        if len(calls) == 5:
+            raise ValueError("estimator diverged")
+        return step(measured, t)
+
+    task.controller.step = failing
+    with pytest.raises(ValueError):
+        run_task(task, edges, tmp_path, where="test", array=plant.array)
+    assert edges.offs == 1 and not edges.duties.any() and len(load_log(tmp_path / "log.npz")[0]["t"]) == 4
