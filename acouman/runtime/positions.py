@@ -25,8 +25,8 @@ import numpy as np
 
 from ..errors import ConfigError, PositionSourceError
 
-__all__ = ["PositionSourceError", "SHM_KEY", "SLOTS", "PositionSource", "ShmPositionReader", "HttpPositionReader",
-           "ShmWriter", "CameraPositionSource", "make_position_source"]
+__all__ = ["PositionSourceError", "SHM_KEY", "SLOTS", "PositionSource", "ShmPositionReader",
+           "HttpPositionReader", "ShmWriter", "CameraPositionSource", "make_position_source"]
 
 #: Key of the shared memory segment and of its semaphore (raspi-ballpos).
 SHM_KEY = 3145914
@@ -198,9 +198,9 @@ class CameraPositionSource:
     >>> source.close()                                              # doctest: +SKIP
     """
 
-    def __init__(self, objects: int, device: int | str = 0, *, coef: tuple[float, float, float] = (1.0, -0.5, -0.5),
-                 threshold: float = 60.0, min_pixels: int = 20, orientation: bool = True,
-                 max_jump: float = 40.0) -> None:
+    def __init__(self, objects: int, device: int | str = 0, *,
+                 coef: tuple[float, float, float] = (1.0, -0.5, -0.5), threshold: float = 60.0,
+                 min_pixels: int = 20, orientation: bool = True, max_jump: float = 40.0) -> None:
         import cv2
 
         if objects < 1:
@@ -288,7 +288,7 @@ class CameraPositionSource:
         """Release the camera or file."""
         self.capture.release()
 
-    def __enter__(self) -> "CameraPositionSource":
+    def __enter__(self) -> CameraPositionSource:
         return self
 
     def __exit__(self, *exc: object) -> None:

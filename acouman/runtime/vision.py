@@ -163,7 +163,8 @@ def detect(image: np.ndarray, coef: tuple[float, float, float] = (1.0, -0.5, -0.
     return Detection(float(x), float(y), theta, int(m["m00"]))
 
 
-def _components(f: np.ndarray, n: int, threshold: float, min_pixels: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+def _components(f: np.ndarray, n: int, threshold: float,
+                min_pixels: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """Connected components of ``f > threshold``: labels, stats and the labels of the (up to)
     ``n`` largest with at least ``min_pixels`` pixels, largest first."""
     mask = (f > threshold).astype(np.uint8)
