@@ -6,6 +6,8 @@ import pytest
 from acouman.array import AcousticConstants, TransducerArray
 from acouman.errors import ConfigError
 
+from .conftest import TOL_FIELD
+
 
 def test_default_array_is_16x16_centred_at_10mm_pitch():
     a = TransducerArray.acouman16()
@@ -25,7 +27,7 @@ def test_2019_preset_follows_the_published_order():
 
 
 def test_wavenumber_matches_the_2019_rig():
-    assert AcousticConstants().wavenumber == pytest.approx(732.733, abs=1e-3)
+    assert AcousticConstants().wavenumber == pytest.approx(732.733, abs=TOL_FIELD["wavenumber_quoted"])
 
 
 def test_custom_geometry_normalises_normals():

@@ -15,9 +15,13 @@ from acouman.control.triangles import Triangle
 from acouman.errors import ConfigError
 from acouman.geometry import outward_normals, separation, separation_axis, touching_edges
 
+from .conftest import TOL_ASSEMBLY, colour_mask, crop, distance_to_curve, near, read_gif, read_png
+
 ROOT = Path(__file__).resolve().parents[1]
 FORMATIONS = ROOT / "examples" / "formations"
 H, L = 0.035, 0.030
+#: m: the most two triangles in contact may overlap (0.1 mm, ContactConfig.max_penetration)
+MAX_OVERLAP_M = 1e-4
 
 
 def test_separation_and_touching_edges_of_two_triangles():
@@ -25,7 +29,7 @@ def test_separation_and_touching_edges_of_two_triangles():
     a = tri.world_vertices(H / 3, 0.0, 0.0)
     for gap in (0.001, 0.0, -0.0005):
         b = tri.world_vertices(-H / 3 - gap, 0.0, math.pi)
-        assert separation(a, b) == pytest.approx(gap, abs=1e-12)
+        assert separation(a, b) == pytest.approx(gap, abs=TOL_ASSEMBLY["separation_m"])
     b = tri.world_vertices(-H / 3, 0.0, math.pi)
     t = touching_edges(a, b, 1e-4)
     assert len(t) == 1 and t[0][2] == pytest.approx(L)
@@ -45,7 +49,7 @@ def test_four_triangle_formation_is_derived_from_the_geometry():
     b, h = f.triangle.base, f.triangle.height
     lengths = sorted(c.length for c in f.contacts)
     side = math.hypot(b / 2, h)
-    assert lengths == pytest.approx([b, side, side], abs=1e-6)
+    assert lengths == pytest.approx([b, side, side], abs=TOL_ASSEMBLY["formation_lengths_m"])
     assert all(0 in (c.a, c.b) for c in f.contacts)  # every contact is with the centre
     # waiting positions: the goal moved 12 mm away from the centre, perpendicular to the touching edge
     assert np.allclose(f.waiting[1, :2] - f.goals[1, :2], [f.waiting_distance, 0.0])
@@ -54,7 +58,8 @@ def test_four_triangle_formation_is_derived_from_the_geometry():
         assert np.linalg.norm(d) == pytest.approx(f.waiting_distance)
         assert d @ (f.goals[0, :2] - f.goals[i, :2]) < 0  # away from the centre
         W = f.triangle.world_vertices(*f.waiting[i])
-        assert separation(W, f.vertices(0)) == pytest.approx(f.waiting_distance, abs=1e-4)
+        tol = TOL_ASSEMBLY["waiting_separation_m"]
+        assert separation(W, f.vertices(0)) == pytest.approx(f.waiting_distance, abs=tol)
 
 
 def test_other_shipped_formations():
@@ -137,7 +142,7 @@ def test_outline_repulsion_acts_only_within_its_range(tmp_path):
     near = np.array([-H * 2 / 3 - 0.005, 0.0, math.pi])  # 5 mm gap
     far = np.array([-H * 2 / 3 - 0.020, 0.0, math.pi])
     r = sup._repulsion(a, near, 0.015)
-    assert r[0] > 0 and abs(r[1]) < 1e-12
+    assert r[0] > 0 and abs(r[1]) < TOL_ASSEMBLY["symmetric"]
     assert np.allclose(sup._repulsion(a, far, 0.015), 0.0)
 
 
@@ -148,7 +153,7 @@ def test_staging_until_the_first_is_placed():
     sup = AssemblySupervisor(f, PlannerConfig(staging_distance=0.020), assign="file")
     centre, outer = f.order[0], f.order[1:]
     d = np.linalg.norm(sup.staging[outer, :2] - f.goals[outer, :2], axis=1)
-    assert np.all(d <= 0.020 + 1e-12) and np.all(d > f.waiting_distance)
+    assert np.all(d <= 0.020 + TOL_ASSEMBLY["staging_roundoff_m"]) and np.all(d > f.waiting_distance)
     assert max(np.abs(f.triangle.world_vertices(*sup.staging[i])).max() for i in outer) <= f.half_width
     est = sup.staging.copy()
     est[centre] = f.goals[centre] + [0.01, 0.0, 0.0]
@@ -179,7 +184,8 @@ def test_swirl_goes_round_instead_of_stopping(tmp_path):
         refs[swirl] = sup.plan(0.0, x)[1, :2] - x[1, :2]
     way = (f.waiting[1, :2] - x[1, :2]) / np.linalg.norm(f.waiting[1, :2] - x[1, :2])
     across = np.array([-way[1], way[0]])
-    assert abs(refs[0.0] @ across) < 1e-9  # no sideways motion: the field's local minimum lies ahead
+    # no sideways motion: the field's local minimum lies ahead
+    assert abs(refs[0.0] @ across) < TOL_ASSEMBLY["no_sideways"]
     assert abs(refs[1.0] @ across) > 1e-4
     with pytest.raises(ConfigError, match="swirl"):
         PlannerConfig(swirl=-1)
@@ -257,13 +263,13 @@ def test_contact_keeps_triangles_apart_and_adhesion_holds_them():
     # pushed against a free neighbour: no overlap beyond 0.1 mm, and they weld when flush
     q0 = np.array([[H / 3 + 0.003, 0.0, 0.0], [-H / 3, 0.0, math.pi]])
     q, worst = _integrate(c, q0.copy(), 1500, push=np.array([-0.02, 0.0, 0.0]))
-    assert worst < 1e-4 and (0, 1) in c.bonds
+    assert worst < MAX_OVERLAP_M and (0, 1) in c.bonds
     rel0 = q[0] - q[1]
     # the weld holds against a pull of 0.02 m/s^2 (close to the most a focus gives): they move together
     q2, _ = _integrate(c, q.copy(), 1500, push=np.array([0.02, 0.0, 0.0]))
     assert q2[1, 0] - q[1, 0] > 0.005  # the neighbour was dragged along
     rel = q2[0] - q2[1]
-    assert np.linalg.norm(rel[:2]) == pytest.approx(np.linalg.norm(rel0[:2]), abs=1e-4)
+    assert np.linalg.norm(rel[:2]) == pytest.approx(np.linalg.norm(rel0[:2]), abs=TOL_ASSEMBLY["weld_drift_m"])
     assert c.broken == 0
     # without adhesion the same pull separates them
     from acouman.simrig.contact import ContactConfig
@@ -280,7 +286,8 @@ def test_capillary_attraction_aligns_facing_edges():
     q0 = np.array([[H / 3 + 0.0007, 0.0, 0.04], [-H / 3, 0.0, math.pi]])  # 2.3 degrees off, a corner 0.1 mm away
     q, worst = _integrate(c, q0, 2000)
     rel = (q[0, 2] - q[1, 2]) % (2 * math.pi)
-    assert abs(rel - math.pi) < math.radians(0.5) and worst < 1e-4 and c.bonds
+    assert abs(rel - math.pi) < math.radians(TOL_ASSEMBLY["capillary_alignment_deg"])
+    assert worst < MAX_OVERLAP_M and c.bonds
 
 
 def _cli(*args, timeout=300):
@@ -288,6 +295,7 @@ def _cli(*args, timeout=300):
                           timeout=timeout, cwd=ROOT)
 
 
+@pytest.mark.slow
 def test_two_triangles_assemble_on_the_simulated_rig(tmp_path):
     # one seeded case end to end; the success rate over seeds is a benchmark (acouman bench assembly)
     r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "two-triangles.toml"), "--seed", "2",
@@ -307,13 +315,51 @@ def test_two_triangles_assemble_on_the_simulated_rig(tmp_path):
     assert np.isfinite(a["slot"][-1]).all() and sorted(a["slot"][-1].tolist()) == [0, 1]
 
 
-def test_cli_assembly_plot_and_bad_file(tmp_path):
-    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "four-triangles.toml"), "--duration", "1",
-             "--plot", "--out", str(tmp_path / "run"))
-    assert r.returncode == 0, r.stderr
-    assert (tmp_path / "run" / "assembly.png").stat().st_size > 10_000
-    assert (tmp_path / "run" / "assembly.gif").stat().st_size > 1_000
-    assert "NOT assembled" in r.stdout
+@pytest.mark.slow
+def test_cli_assembly_plot_and_bad_file(tmp_path, capsys, saved_figures):
+    from acouman.cli import main
+    from acouman.figures.runs import _COLORS
+    from acouman.runtime.log import load_log
+
+    run = tmp_path / "run"
+    code = main(["simulate", "assembly", "--formation", str(FORMATIONS / "four-triangles.toml"), "--duration", "1",
+                 "--plot", "--out", str(run)])
+    assert code == 0 and "NOT assembled" in capsys.readouterr().out
+    a, _ = load_log(run / "log.npz")
+    t, mm = a["t"], 1e3
+    slot = a["slot"][-1]
+    obj = np.argsort(slot) if np.all(slot >= 0) else np.arange(len(slot))  # the object at goal i has colour i
+    # assembly.png: in the x(t) and y(t) panels each colour lies on its object's true or
+    # measured coordinate (or on the dotted line where it was switched to its goal), and its
+    # true y is drawn where the log says
+    fig = saved_figures.to(run / "assembly.png")
+    img = read_png(run / "assembly.png")
+    for j, ax in enumerate(fig.axes[:2]):
+        for i, o in enumerate(obj):
+            ink = crop(colour_mask(img, _COLORS[i]), fig.box(ax), fig.legend_box(ax))
+            curves = [fig.to_pixels(ax, t, a[key][:, o, j] * mm) for key in ("true", "measured")]
+            switched = np.flatnonzero(np.diff(a["stage"][:, o]) > 0) + 1
+            curves += [fig.to_pixels(ax, [t[k]] * 2, ax.get_ylim()) for k in switched]
+            d = np.min([distance_to_curve(ink.shape, *c) for c in curves], axis=0)
+            assert ink.sum() > 100 and (d[ink] <= 2).mean() > 0.95, f"{ax.get_ylabel()}, goal {i}"
+            if j == 1:
+                assert near(ink, *curves[0], 2).mean() > 0.5, f"{ax.get_ylabel()}, goal {i}"
+    # assembly.gif: one frame per 10 periods; where the log has foci, the field is brightest there
+    frames = read_gif(run / "assembly.gif")
+    assert len(frames) == len(range(0, len(t), 10)) == 3
+    anim, = saved_figures.animations()
+    ax = anim.axes[0]
+    c0, r0, c1, r1 = anim.box(ax)
+    lit = 0
+    for k, frame in zip(range(0, len(t), 10), frames):
+        brightness = frame.mean(axis=2)
+        p = a["points"][k]
+        p = p[np.isfinite(p[:, 0])]
+        for c, r in zip(*anim.to_pixels(ax, p[:, 0] * mm, p[:, 1] * mm)):
+            spot = brightness[int(r) - 3:int(r) + 4, int(c) - 3:int(c) + 4].mean()
+            assert spot > np.percentile(brightness[r0:r1, c0:c1], 99), f"frame at period {k}"
+            lit += 1
+    assert lit >= 4
     bad = _write(tmp_path, GOOD.replace("x = -0.0116667", "x = -0.0080000"))
     r = _cli("simulate", "assembly", "--formation", str(bad), "--json")
     assert r.returncode != 0 and "overlap" in r.stderr and "Traceback" not in r.stderr

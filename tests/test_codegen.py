@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 
 from acouman import codegen as cg
+from acouman.array import GRADIENT_CAP
 from acouman.codegen.driver import parse_driver_output, write_driver_input
 from acouman.problems import BUILTIN_CRITERIA, Criterion, FieldProblem, TargetSpec, criterion, unregister
+from acouman.problems.mpc import DP_MAX
 from acouman.solvers import solve_lm
 
-from .conftest import random_plane_points
+from .conftest import TOL_CODEGEN, TOL_SOLVERS, random_plane_points
 from .test_problems import targets_for
 
 ROOT = Path(__file__).resolve().parents[1]
-TOL_DOUBLE = 1e-10
-TOL_FLOAT = 1e-4
 
 
 @pytest.fixture(scope="session")
@@ -76,7 +76,7 @@ def test_unchanged_problems_are_neither_regenerated_nor_rebuilt(built):
     assert lib.stat().st_mtime_ns == t_lib and src.stat().st_mtime_ns == t_src
 
 
-@pytest.mark.parametrize("precision, tol", [("double", TOL_DOUBLE), ("float", TOL_FLOAT)])
+@pytest.mark.parametrize("precision, tol", [("double", TOL_CODEGEN["double"]), ("float", TOL_CODEGEN["float"])])
 @pytest.mark.parametrize("name", BUILTIN_CRITERIA)
 def test_generated_point_functions_equal_casadi_and_python(built, precision, tol, name, rng):
     lib = cg.load(built, precision)
@@ -93,8 +93,9 @@ def test_generated_point_functions_equal_casadi_and_python(built, precision, tol
             o = c.option_values()
             r, j = lib.get(name).point(z, t, o, 732.7)
             rp, jp = py(z.tolist(), t.tolist(), o.tolist(), [732.7])
-            assert np.allclose(r, rp, rtol=TOL_DOUBLE, atol=1e-300)
-            assert np.allclose(j, np.array(jp).reshape(2 * c.n_features, -1).T, rtol=TOL_DOUBLE, atol=1e-300)
+            assert np.allclose(r, rp, rtol=TOL_CODEGEN["double"], atol=TOL_CODEGEN["no_abs"])
+            assert np.allclose(j, np.array(jp).reshape(2 * c.n_features, -1).T, rtol=TOL_CODEGEN["double"],
+                               atol=TOL_CODEGEN["no_abs"])
 
 
 @pytest.mark.parametrize("name", BUILTIN_CRITERIA)
@@ -104,20 +105,20 @@ def test_compiled_lm_equals_numpy_lm(use_build, name, array16, rng):
     b = solve_lm(pb, backend="c")
     assert b.backend == "c" and a.backend == "numpy"
     assert a.status == b.status == "converged" and a.iterations == b.iterations
-    assert np.abs(np.angle(np.exp(1j * (a.phases - b.phases)))).max() <= TOL_DOUBLE
-    assert np.allclose(a.amplitudes, b.amplitudes, rtol=TOL_DOUBLE)
+    assert np.abs(np.angle(np.exp(1j * (a.phases - b.phases)))).max() <= TOL_CODEGEN["double"]
+    assert np.allclose(a.amplitudes, b.amplitudes, rtol=TOL_CODEGEN["double"])
 
 
 @pytest.mark.parametrize("name", ["amplitude", "local_max", "gradient"])
 def test_float_lm_meets_the_targets(use_build, name, array16, rng):
     pb = FieldProblem(name, array16, random_plane_points(rng, 3), targets_for(name, rng, 3))
     ref = solve_lm(pb, backend="numpy")
-    sol = solve_lm(pb, backend="c-float", tolerance=1e-3)
+    sol = solve_lm(pb, backend="c-float", tolerance=TOL_CODEGEN["float_stop"])
     assert sol.backend == "c-float" and sol.status == "converged"
     if name != "gradient":
-        assert np.allclose(sol.amplitudes, ref.amplitudes, rtol=2e-3)
+        assert np.allclose(sol.amplitudes, ref.amplitudes, rtol=TOL_CODEGEN["float_vs_double_lm"])
     else:
-        assert np.allclose(sol.gradients, ref.gradients, atol=2e-3 * 1e9)
+        assert np.allclose(sol.gradients, ref.gradients, atol=TOL_CODEGEN["float_vs_double_lm"] * GRADIENT_CAP)
 
 
 def test_auto_uses_the_build_and_reports_it(use_build, array16):
@@ -152,7 +153,7 @@ def test_stale_build_is_detected(tmp_path, monkeypatch, array16):
             solve_lm(pb, backend="c")
         sol = solve_lm(pb)
         assert sol.backend == "numpy" and any("stale" in w for w in sol.warnings)
-        assert sol.amplitudes[0] == pytest.approx(500.0, rel=1e-3)
+        assert sol.amplitudes[0] == pytest.approx(500.0, rel=TOL_SOLVERS["target_met"])
     finally:
         unregister("t_stale")
 
@@ -186,7 +187,8 @@ def test_cli_codegen_with_user_criteria(tmp_path, capsys, monkeypatch):
         code = main(["field", "solve", "--criterion", "level_and_slope", "--point", "0.01,0,0.075:1500,3e8,0",
                      "--backend", "c", "--json"])
         d = json.loads(capsys.readouterr().out)
-        assert code == 0 and d["backend"] == "c" and d["amplitudes"][0] == pytest.approx(1500, rel=1e-3)
+        assert code == 0 and d["backend"] == "c"
+        assert d["amplitudes"][0] == pytest.approx(1500, rel=TOL_SOLVERS["target_met"])
     finally:
         unregister("level_and_slope")
 
@@ -225,10 +227,11 @@ def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
     a, b = parse_driver_output(nat.stdout), parse_driver_output(arm.stdout)
     assert a["status"] == b["status"] == 0 and a["iterations"] == b["iterations"]
     for key in ("point_r", "point_j", "lm_r", "lm_phi"):
-        assert np.allclose(a[key], b[key], rtol=1e-12, atol=1e-12 * np.abs(a[key]).max()), key
+        tol = TOL_CODEGEN["cross_build"]
+        assert np.allclose(a[key], b[key], rtol=tol, atol=tol * np.abs(a[key]).max()), key
     # and the native driver computes what the Python-loaded library computes
     sol = solve_lm(pb, backend="numpy")
-    assert np.abs(np.angle(np.exp(1j * (a["lm_phi"] - sol.phases)))).max() < 1e-9
+    assert np.abs(np.angle(np.exp(1j * (a["lm_phi"] - sol.phases)))).max() < TOL_CODEGEN["driver_vs_python_rad"]
 
 
 def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
@@ -245,6 +248,7 @@ def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
     from acouman.solvers.agp import agp
 
     c = load_mpc()
+    tol, floor = TOL_CODEGEN["mpc"], TOL_CODEGEN["cost_floor"]
     tab, w = LookupTable(), MPC_WEIGHTS
     tr, ro = prediction_matrices(TRIANGLE_TRANSLATION, w.hp), prediction_matrices(TRIANGLE_ROTATION, w.hp)
     for _ in range(20):
@@ -255,19 +259,19 @@ def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
         r = agp(H, F, iterations=35, step="power")
         P, J = c.cost(nu, x0, Xr)
         J_np = 0.5 * r.x @ H @ r.x + F @ r.x
-        assert abs(J - J_np) <= 1e-10 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() <= 1e-10 * 1700
-        assert np.all(P >= 0) and np.all(P <= 1700)
+        assert abs(J - J_np) <= tol * max(abs(J_np), floor) and np.abs(P - r.x).max() <= tol * DP_MAX
+        assert np.all(P >= 0) and np.all(P <= DP_MAX)
         # and against its own CasADi source
 
         ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
-        assert np.abs(P - ref_P).max() <= 1e-10 * 1700 and abs(J - ref_J[0]) <= 1e-10 * max(abs(ref_J[0]), 1e-12)
+        assert np.abs(P - ref_P).max() <= tol * DP_MAX and abs(J - ref_J[0]) <= tol * max(abs(ref_J[0]), floor)
         # the orientation weight scaled at run time is the numpy QP with Q_r scaled
         w33 = MPCWeights(w.Qt, 33.0 * w.Qr, w.R, w.hp, w.hc)
         H, F = condensed_qp(tr, ro, nu, x0, Xr, w33)
         r = agp(H, F, iterations=35, step="power")
         P, J = c.cost(nu, x0, Xr, 33.0)
         J_np = 0.5 * r.x @ H @ r.x + F @ r.x
-        assert abs(J - J_np) <= 1e-10 * max(abs(J_np), 1e-12) and np.abs(P - r.x).max() <= 1e-10 * 1700
+        assert abs(J - J_np) <= tol * max(abs(J_np), floor) and np.abs(P - r.x).max() <= tol * DP_MAX
 
 
 _MPC_FN = []
@@ -300,7 +304,9 @@ def test_compiled_mpc_float_build(built, tmp_path, rng):
     qr = np.ones(1, np.float32)
     f(*(a.ctypes.data for a in args), qr.ctypes.data, P.ctypes.data, J.ctypes.data)
     ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
-    assert abs(J[0] - ref_J[0]) <= 1e-4 * abs(ref_J[0]) + 1e-12 and np.abs(P - ref_P).max() <= 1e-4 * 1700
+    tol = TOL_CODEGEN["mpc_float"]
+    assert abs(J[0] - ref_J[0]) <= tol * abs(ref_J[0]) + TOL_CODEGEN["cost_floor"]
+    assert np.abs(P - ref_P).max() <= tol * DP_MAX
 
 
 def test_mpc_planner_on_the_compiled_cost(use_build):
@@ -311,7 +317,7 @@ def test_mpc_planner_on_the_compiled_cost(use_build):
     Xr = np.tile([0.0, 0.010, 0.0, 0.0, 0.0, 0.0], (MPC_WEIGHTS.hp, 1))
     a = MPCPlanner(seed=3, backend="c").plan(x0, Xr)
     b = MPCPlanner(seed=3, backend="numpy").plan(x0, Xr)
-    assert a[2] == b[2] and abs(a[1] - b[1]) < 1.0  # the same table entry and amplitude
+    assert a[2] == b[2] and abs(a[1] - b[1]) < TOL_CODEGEN["mpc_planner_pa"]  # the same table entry and amplitude
 
 
 def test_compiled_mpc_missing_is_a_clear_error(tmp_path, monkeypatch):

@@ -24,6 +24,8 @@ from acouman.control.lqr import step_peak_input
 from acouman.errors import ConfigError
 from acouman.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
 
+from .conftest import TOL_CONTROL
+
 
 def test_thesis_parameters_in_si_units():
     # 134 mm/s^2 per kPa and -0.122 mm/s^2 per kPa^2/m (4.3.1)
@@ -46,13 +48,13 @@ def test_dlqr_agrees_with_the_riccati_equation():
     Ad, Bd = m.discrete
     S = scipy.linalg.solve_discrete_are(Ad, Bd, Q, np.array([[R]]))
     Kref = np.linalg.solve(Bd.T @ S @ Bd + R, Bd.T @ S @ Ad)
-    assert np.allclose(K, Kref, rtol=1e-8)
+    assert np.allclose(K, Kref, rtol=TOL_CONTROL["dlqr_vs_riccati"])
 
 
 @pytest.mark.parametrize("model, u_max", [(SPHERE_AMPLITUDE, 1700.0), (SPHERE_GRADIENT, 1e9)])
 def test_r_rule_no_saturation_below_10_mm(model, u_max):
     R = r_for_no_saturation(model, u_max, 0.010)
-    assert step_peak_input(model, dlqr_gain(model, R=R), 0.010) <= u_max * (1 + 1e-9)
+    assert step_peak_input(model, dlqr_gain(model, R=R), 0.010) <= u_max * (1 + TOL_CONTROL["r_rule_peak"])
     assert step_peak_input(model, dlqr_gain(model, R=R), 0.012) > u_max  # and no slack beyond
     assert step_peak_input(model, dlqr_gain(model, R=R / 2), 0.010) > u_max
 
@@ -77,7 +79,7 @@ def test_kalman_gain_matches_control_dlqe():
     Ad, _ = SPHERE_AMPLITUDE.discrete
     M, P = steady_state_gain(SPHERE_AMPLITUDE, THESIS_W_AMPLITUDE, THESIS_V)
     _, P2, _ = control.dlqe(Ad, np.eye(2), SPHERE_AMPLITUDE.C, THESIS_W_AMPLITUDE, THESIS_V)
-    assert np.allclose(P, P2, rtol=1e-6)
+    assert np.allclose(P, P2, rtol=TOL_CONTROL["dlqe"])
     with pytest.raises(ConfigError, match="positive semi-definite"):
         steady_state_gain(SPHERE_AMPLITUDE, -np.eye(2), 1.0)
 
@@ -101,7 +103,7 @@ def test_predictor_compensates_the_two_period_delay(rng):
             errs_pred.append(np.abs(est[0, :, 1] - x[:, 1]).max())
             errs_raw.append(np.abs(y - x[:, 1]).max())
         x = (Ad @ x.T).T + np.outer(u, Bd[:, 0])
-    assert max(errs_pred) < 1e-6 < min(errs_raw)
+    assert max(errs_pred) < TOL_CONTROL["predictor_exact_m"] < min(errs_raw)
 
 
 def test_controller_targets_amplitude_mode():
@@ -112,7 +114,7 @@ def test_controller_targets_amplitude_mode():
     assert t.mode == "amplitude" and t.points.shape == (2, 3)
     assert np.all(t.amplitudes <= 2500) and np.all(t.amplitudes >= 800)
     # ball 0 must move +x: its high-pressure point sits on its -x side (4.14-4.15)
-    assert t.points[0, 0] < 0.0 and abs(t.points[0, 1]) < 1e-9
+    assert t.points[0, 0] < 0.0 and abs(t.points[0, 1]) < TOL_CONTROL["on_axis_m"]
     assert t.amplitudes[0] > t.amplitudes[1]
 
 
@@ -136,7 +138,7 @@ def test_trajectories():
     assert p[1] == pytest.approx([0.04 * np.cos(th), 0.04 * np.sin(2 * th)])
     assert np.allclose(inf(20.0), p)  # periodic
     v = inf.velocity(1.0)
-    assert np.allclose(v, (inf(1.0 + 1e-6) - inf(1.0 - 1e-6)) / 2e-6, atol=1e-8)
+    assert np.allclose(v, (inf(1.0 + 1e-6) - inf(1.0 - 1e-6)) / 2e-6, atol=TOL_CONTROL["velocity_fd_m_s"])
     dl = double_link(3, 0.03, 0.02, 60.0)
     for t in (0.0, 7.3, 21.0):
         q = dl(t)

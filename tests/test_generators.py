@@ -3,7 +3,10 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from acouman.errors import InputError
 from acouman.runtime import protocol as P
 from acouman.runtime.emulator import Faults, GeneratorEmulator
 from acouman.runtime.generators import BoardMap, GeneratorBus, GeneratorError
@@ -25,6 +28,58 @@ def test_nine_bit_packing_round_trip_and_layout():
     assert one[0] == 0b10110100 and one[1] == 0b00000000
 
 
+# ------------------------------------------------------------------ properties of the protocol
+PROPERTY = settings(max_examples=200, deadline=None)
+NINE_BIT = st.lists(st.integers(0, 511), min_size=P.CHANNELS, max_size=P.CHANNELS)
+
+
+@PROPERTY
+@given(NINE_BIT)
+def test_any_64_nine_bit_values_round_trip(vals):
+    data = P.pack9(vals)
+    assert len(data) == 72 and P.unpack9(data) == vals
+
+
+@PROPERTY
+@given(st.binary(min_size=72, max_size=72))
+def test_any_72_bytes_are_64_nine_bit_values(data):
+    """pack9 and unpack9 are inverse bijections: every 72-byte payload a board may receive is
+    64 values in 0..511, and packing them gives the same bytes."""
+    vals = P.unpack9(data)
+    assert len(vals) == 64 and all(0 <= v <= 511 for v in vals) and P.pack9(vals) == data
+
+
+@PROPERTY
+@given(NINE_BIT, st.integers(0, P.CHANNELS - 1), st.integers(512, 1 << 16) | st.integers(-(1 << 16), -1))
+def test_a_value_outside_nine_bits_is_refused(vals, i, bad):
+    vals[i] = bad
+    with pytest.raises(InputError, match="9-bit"):
+        P.pack9(vals)
+
+
+@PROPERTY
+@given(st.sampled_from(sorted(P.DATA_LENGTH)), st.data())
+def test_a_frame_is_code_data_crc_and_its_crc_catches_any_one_bit_error(code, data):
+    body = data.draw(st.binary(min_size=P.DATA_LENGTH[code], max_size=P.DATA_LENGTH[code]))
+    fr = P.frame(code, body)
+    assert fr[0] == code and fr[1:-1] == body and len(fr) == len(body) + 2
+    assert P.crc8(fr) == 0  # CRC-8/SMBUS (no reflection, no final XOR) of a frame with its CRC
+    bit = data.draw(st.integers(0, 8 * len(fr) - 1))
+    bad = bytearray(fr)
+    bad[bit // 8] ^= 1 << (bit % 8)
+    assert P.crc8(bytes(bad[:-1])) != bad[-1]  # what a board checks: the flipped bit is seen
+
+
+@PROPERTY
+@given(st.integers(0, 255), st.binary(max_size=80))
+def test_frame_refuses_unknown_codes_and_wrong_lengths(code, body):
+    if code in P.DATA_LENGTH and len(body) == P.DATA_LENGTH[code]:
+        assert len(P.frame(code, body)) == len(body) + 2
+    else:
+        with pytest.raises(InputError, match="unknown command code|data bytes"):
+            P.frame(code, body)
+
+
 def test_board_map_default():
     m = BoardMap.default(256)
     assert (m.board[70], m.channel[70]) == (1, 6)
@@ -44,6 +99,7 @@ def test_discovery_and_invalid_code_behaviour():
             bus.close()
 
 
+@pytest.mark.slow
 def test_driver_against_emulator_with_faults_2000_periods():
     """5 % lost bytes and 5 % corrupted bytes: every period is applied on all boards or marked
     failed, no board ever applies data of a period other than the one it was sent, and the
@@ -65,8 +121,8 @@ def test_driver_against_emulator_with_faults_2000_periods():
                     assert np.array_equal(drive, ph), f"period {k}: boards drive other phases than sent"
             # every application recorded by any board is one period's data for that board
             by_board = [{tuple(s[b * 64:(b + 1) * 64].tolist()) for s in sent} for b in range(4)]
-            for b, st in enumerate(emu.states):
-                for _, phases, _ in st.applied:
+            for b, state in enumerate(emu.states):
+                for _, phases, _ in state.applied:
                     assert phases in by_board[b] or phases == tuple([0] * 64)
             good = np.mean(ok)
             assert good > 0.95

@@ -15,6 +15,10 @@ from acouman.control.identify import (
 )
 from acouman.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
 
+from .conftest import TOL_IDENTIFY, colour_mask, crop, distance_to_curve, near, read_png
+
+PARAMETERS = TOL_IDENTIFY["parameters"]
+
 
 def test_van_loan_equals_numerical_integration():
     m = SPHERE_AMPLITUDE
@@ -22,7 +26,7 @@ def test_van_loan_equals_numerical_integration():
     W = discrete_process_noise(m, q)
     G = np.array([[1.0], [0.0]])
     ref, _ = quad_vec(lambda t: expm(m.A * t) @ G @ G.T * q @ expm(m.A.T * t), 0.0, m.Ts, epsabs=1e-16)
-    assert np.allclose(W, ref, rtol=1e-9, atol=1e-18)
+    assert np.allclose(W, ref, rtol=TOL_IDENTIFY["van_loan"], atol=TOL_IDENTIFY["van_loan_abs"])
     assert np.allclose(W, W.T) and np.linalg.eigvalsh(W).min() >= 0
 
 
@@ -49,7 +53,7 @@ def test_identification_recovers_an_exact_model(seed):
     y, u = _closed_loop_data(seed)
     fit = identify_axis(y, u, d0=1.5, g0=-1e-10)
     assert fit.method == "pem"
-    assert fit.d == pytest.approx(2.2, rel=0.05) and fit.g == pytest.approx(-1.22e-10, rel=0.05)
+    assert fit.d == pytest.approx(2.2, rel=PARAMETERS) and fit.g == pytest.approx(-1.22e-10, rel=PARAMETERS)
     assert 0 < fit.fit_percent < 100
 
 
@@ -59,8 +63,8 @@ def test_output_error_method_gets_the_gain_ratio():
     default."""
     y, u = _closed_loop_data(0)
     fit = identify_axis(y, u, d0=1.5, g0=-1e-10, method="output-error")
-    assert fit.g / fit.d == pytest.approx(-1.22e-10 / 2.2, rel=0.02)
-    assert fit.d == pytest.approx(2.2, rel=0.15)
+    assert fit.g / fit.d == pytest.approx(-1.22e-10 / 2.2, rel=TOL_IDENTIFY["output_error_ratio"])
+    assert fit.d == pytest.approx(2.2, rel=TOL_IDENTIFY["output_error_d"])
 
 
 def test_bad_data_is_refused():
@@ -75,8 +79,8 @@ def test_whiteness_measure():
     white = rng.normal(size=5000)
     coloured = np.convolve(white, np.ones(10) / 10, mode="same")
     # a 10-sample moving average: autocorrelation 1 - k/10, so the mean over lags 1..20 is 0.225
-    assert innovation_whiteness(white) < 0.03
-    assert innovation_whiteness(coloured) == pytest.approx(0.225, abs=0.02)
+    assert innovation_whiteness(white) < TOL_IDENTIFY["white_noise_whiteness"]
+    assert innovation_whiteness(coloured) == pytest.approx(0.225, abs=TOL_IDENTIFY["moving_average_whiteness"])
 
 
 def test_cli_identify_on_a_sphere_log(tmp_path, capsys):
@@ -114,8 +118,10 @@ def test_kalman_tuning_finds_the_true_process_noise_scale():
     y = np.full((T, S), np.nan)
     y[2:] = hist[:-2] + rng.normal(0, np.sqrt(V), (T - 2, S))  # two periods late
     res = tune_kalman(y, u, m, V, q_grid=np.logspace(-7, -1, 13))
-    assert 1e-5 <= res["q"] <= 1e-3
-    assert variance_at_rest(rng.normal(0, 1e-3, (500, 2)) + 0.01) == pytest.approx(1e-6, rel=0.1)
+    factor = TOL_IDENTIFY["kalman_q_factor"]
+    assert q_true / factor <= res["q"] <= q_true * factor
+    rest = variance_at_rest(rng.normal(0, 1e-3, (500, 2)) + 0.01)
+    assert rest == pytest.approx(1e-6, rel=TOL_IDENTIFY["variance_at_rest"])
 
 
 def test_cli_tune_kalman(tmp_path, capsys):
@@ -125,7 +131,8 @@ def test_cli_tune_kalman(tmp_path, capsys):
     simulate(load_run_config(None, objects=1, trajectory="hold", duration=8.0), tmp_path)
     code = main(["tune", "kalman", str(tmp_path / "log.npz"), "--rest", str(tmp_path / "log.npz"), "--json"])
     d = json.loads(capsys.readouterr().out)
-    assert code == 0 and len(d["W"]) == 2 and d["V"] > 0 and 0 <= d["whiteness"] < 1
+    assert code == 0 and len(d["W"]) == 2 and d["V"] > 0
+    assert d["whiteness"] < TOL_IDENTIFY["tuned_whiteness"]  # measured 0.057 on this run
 
 
 # ------------------------------------------------------------------ identification on the simulated rig
@@ -153,10 +160,11 @@ def test_identification_recovers_the_simulated_plant(tmp_path, capsys, mode):
     d = json.loads(capsys.readouterr().out)
     base = SPHERE_AMPLITUDE if mode == "amplitude" else SPHERE_GRADIENT
     assert d["plant"]["axis"] == {"d": 2.2, "g": base.g}
-    assert abs(d["relative_error"]["axis"]["d"]) < 0.05 and abs(d["relative_error"]["axis"]["g"]) < 0.05
-    assert d["d"] == pytest.approx(2.2, rel=0.05) and d["g"] == pytest.approx(base.g, rel=0.05)
+    assert all(abs(d["relative_error"]["axis"][key]) < PARAMETERS for key in ("d", "g"))
+    assert d["d"] == pytest.approx(2.2, rel=PARAMETERS) and d["g"] == pytest.approx(base.g, rel=PARAMETERS)
 
 
+@pytest.mark.slow
 def test_triangle_identification_recovers_both_subsystems(tmp_path, capsys):
     """One triangle under LQR on reference steps, idealised actuator: d_t, g_t, d_r, g_r of the
     plant (the thesis's 5.36) within 5 % (measured: within 1.3 %)."""
@@ -171,13 +179,14 @@ def test_triangle_identification_recovers_both_subsystems(tmp_path, capsys):
     assert set(d["relative_error"]) == {"translation", "rotation"}
     for sub, m in (("translation", (0.814, 5.99e-6)), ("rotation", (1.16, 0.0243))):
         assert d["plant"][sub] == {"d": m[0], "g": m[1]}
-        assert d[sub]["d"] == pytest.approx(m[0], rel=0.05) and d[sub]["g"] == pytest.approx(m[1], rel=0.05)
+        assert (d[sub]["d"], d[sub]["g"]) == pytest.approx(m, rel=PARAMETERS)
     # a sphere model on a triangle log is refused
     assert main(["identify", s["log"], "--model", "sphere-gradient"]) == 2
     assert "needs a gradient run" in capsys.readouterr().err
 
 
-def test_iterative_identification_converges_and_plots(tmp_path, capsys):
+@pytest.mark.slow
+def test_iterative_identification_converges_and_plots(tmp_path, capsys, saved_figures):
     """The procedure of 4.3.1 from a first guess half the plant's values: the final estimate
     within 5 % of the plant's, the estimates per iteration written and plotted (figure 4.4)."""
     from acouman.cli import main
@@ -188,11 +197,31 @@ def test_iterative_identification_converges_and_plots(tmp_path, capsys):
     r = json.loads(capsys.readouterr().out)
     assert r["history"][0]["used"]["axis"]["d"] == pytest.approx(1.1)
     assert r["settled"] and 2 <= len(r["history"]) <= 3
-    assert abs(r["relative_error"]["axis"]["d"]) < 0.05 and abs(r["relative_error"]["axis"]["g"]) < 0.05
-    assert (tmp_path / "identification.png").stat().st_size > 10_000
+    assert all(abs(r["relative_error"]["axis"][key]) < PARAMETERS for key in ("d", "g"))
     assert json.loads((tmp_path / "identification.json").read_text())["final"] == r["final"]
+    # figure 4.4: per parameter, the estimates (first guess at iteration 0, then each
+    # iteration's) as markers of the first colour where the JSON has them, joined by lines, and
+    # the plant's value as a black dashed line
+    from acouman.figures.runs import _COLORS
+
+    fig = saved_figures.to(tmp_path / "identification.png")
+    img = read_png(tmp_path / "identification.png")
+    assert len(fig.axes) == 2  # d and g of the one axis model
+    for ax, key in zip(fig.axes, ("d", "g")):
+        its = [0] + [h["iteration"] for h in r["history"]]
+        vals = [r["history"][0]["used"]["axis"][key]] + [h["identified"]["axis"][key] for h in r["history"]]
+        ink = crop(colour_mask(img, _COLORS[0]), fig.box(ax), fig.legend_box(ax))
+        markers = fig.to_pixels(ax, its, vals)
+        assert near(ink, *markers, 1).all(), key
+        radius = ax.lines[0].get_markersize() / 2 * fig.fig.dpi / 72  # px
+        assert (distance_to_curve(ink.shape, *markers)[ink] <= radius + 1).mean() > 0.95, key
+        x0, x1 = ax.get_xlim()
+        plant = fig.to_pixels(ax, np.linspace(x0, x1, 50), np.full(50, r["plant"]["axis"][key]))
+        black = crop(colour_mask(img, "#000000", 0.25), fig.box(ax), fig.legend_box(ax))
+        assert near(black, *plant, 1).mean() > 0.4, key  # dashed
 
 
+@pytest.mark.slow
 def test_parameters_identified_on_the_field_rig_track_better(tmp_path):
     """On the simulated rig's field physics, the parameters the iterative procedure found
     (SIM_RIG_AMPLITUDE) track Infinity better than the thesis's, which were identified on
@@ -236,22 +265,47 @@ def test_bad_logs_are_refused(tmp_path, capsys):
     assert "no excitation" in capsys.readouterr().err
 
 
-def test_kalman_tuning_of_a_triangle_run_with_figure(tmp_path, capsys):
+@pytest.mark.slow
+def test_kalman_tuning_of_a_triangle_run_with_figure(tmp_path, capsys, saved_figures, monkeypatch):
     """Both triangle subsystems tuned, with the thesis's V by default, and the innovation
     autocovariance plotted (figure 5.5)."""
     from acouman.cli import main
     from acouman.experiments.runs import simulate
     from acouman.experiments.tasks import TriangleRunConfig
+    from acouman.figures import runs as figures
 
+    plotted = []
+    draw = figures.plot_innovation_autocovariance
+    monkeypatch.setattr(figures, "plot_innovation_autocovariance",
+                        lambda curves, *args, **kw: (plotted.append(curves), draw(curves, *args, **kw)))
     s = simulate(TriangleRunConfig(controller="lqr", trajectory="orbit", duration=20.0), tmp_path)
     png = tmp_path / "innovations.png"
     assert main(["tune", "kalman", s["log"], "--plot", str(png), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     for sub in ("translation", "rotation"):
         W = np.array(d[sub]["W"])
-        assert W.shape == (2, 2) and np.linalg.eigvalsh(W).min() > 0 and 0 <= d[sub]["whiteness"] < 0.2
+        assert W.shape == (2, 2) and np.linalg.eigvalsh(W).min() > 0
+        assert d[sub]["whiteness"] < TOL_IDENTIFY["tuned_whiteness"]
     assert d["rotation"]["V"] == pytest.approx(0.001) and d["translation"]["V"] == pytest.approx(0.873e-6)
-    assert png.stat().st_size > 10_000
+    # figure 5.5: one panel per subsystem with the curves of the chosen q (the JSON's) and of
+    # q / 100 and q * 100, each 1 at lag 0 and each in its colour where its values are; the
+    # whiteness reported (a mean of per-series means of |autocovariance|) bounds the plotted
+    # mean curve's
+    curves, = plotted
+    assert list(curves) == ["translation", "rotation"]
+    fig = saved_figures.to(png)
+    img = read_png(png)
+    for ax, (sub, lines) in zip(fig.axes, curves.items()):
+        q = d[sub]["q"]
+        assert list(lines) == [f"q = {q:.3g} (chosen)", f"q = {q / 100:.3g}", f"q = {q * 100:.3g}"]
+        chosen = lines[f"q = {q:.3g} (chosen)"]
+        assert np.mean(np.abs(chosen[1:21])) <= d[sub]["whiteness"] * (1 + TOL_IDENTIFY["roundoff"])
+        for m, c in enumerate(lines.values()):
+            assert c[0] == pytest.approx(1.0)
+            ink = crop(colour_mask(img, figures._COLORS[m]), fig.box(ax), fig.legend_box(ax))
+            points = fig.to_pixels(ax, np.arange(len(c)), c)
+            assert ink.sum() > 100 and (distance_to_curve(ink.shape, *points)[ink] <= 3).mean() > 0.95, (sub, m)
+        assert near(ink, *points, 2).mean() > 0.9, sub  # the last curve drawn is on top everywhere
 
 
 def test_parameter_set_and_actuator_are_validated_at_start(tmp_path, capsys):

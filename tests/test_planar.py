@@ -18,6 +18,8 @@ from acouman.problems.mpc import (
 from acouman.solvers.agp import agp
 from acouman.solvers.pso import pso_indices
 
+from .conftest import TOL_PLANAR
+
 N_INSTANCES = 200
 
 
@@ -34,10 +36,11 @@ def test_volume_quadrature_converges_and_has_the_right_symmetry():
     t = Triangle(0.020, 0.025)
     p = np.array([[0.025, 0.0], [-0.015, 0.004], [0.003, 0.016]])
     a, b = pseudo_force(t, p, "volume", 24), pseudo_force(t, p, "volume", 96)
-    assert np.allclose(a, b, rtol=1e-9, atol=1e-12)
+    assert np.allclose(a, b, rtol=TOL_PLANAR["quadrature"], atol=TOL_PLANAR["quadrature_abs"])
     # a point on the axis beyond the apex pushes straight back, without torque
     on_axis = pseudo_force(t, [[0.03, 0.0]], "volume")[0]
-    assert on_axis[0] < 0 and abs(on_axis[1]) < 1e-12 and abs(on_axis[2]) < 1e-14
+    assert on_axis[0] < 0 and abs(on_axis[1]) < TOL_PLANAR["symmetric_force"]
+    assert abs(on_axis[2]) < TOL_PLANAR["symmetric_torque"]
     # mirror symmetry: y -> -y flips fy and tau
     m1, m2 = pseudo_force(t, [[0.0, 0.012], [0.0, -0.012]], "volume")
     assert np.allclose(m1 * [1, -1, -1], m2)
@@ -47,7 +50,7 @@ def test_far_field_limit_is_a_point_charge():
     t = Triangle()
     d = 1.0
     f = pseudo_force(t, [[-d, 0.0]], "volume")[0]
-    assert f[0] == pytest.approx(t.area / d**2, rel=1e-3)
+    assert f[0] == pytest.approx(t.area / d**2, rel=TOL_PLANAR["far_field"])
 
 
 def test_edge_and_closest_models():
@@ -75,8 +78,9 @@ def test_lqr_selection_equals_an_exhaustive_reference(rng):
         ut = rng.normal(0, 10)
         a = select_lqr(tab.values, u, ut, 1e4)
         b = select_lqr_reference(tab.values, u, ut, 1e4)
-        assert a[2] <= b[2] * (1 + 1e-9) + 1e-9
-        assert a[2] == pytest.approx(b[2], rel=1e-6, abs=1e-6)
+        slack, equal = TOL_PLANAR["selection_no_worse"], TOL_PLANAR["selection_equal"]
+        assert a[2] <= b[2] * (1 + slack) + slack
+        assert a[2] == pytest.approx(b[2], rel=equal, abs=equal)
 
 
 def test_block_structured_qp_equals_the_dense_construction(rng):
@@ -91,8 +95,9 @@ def test_block_structured_qp_equals_the_dense_construction(rng):
         Xr = rng.normal(0, 0.01, (w.hp, 6))
         H, F = condensed_qp(tr, ro, nu, x0, Xr, w)
         H2, F2 = condensed_qp_dense(TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, nu, x0, Xr, w)
-        assert np.allclose(H, H2, rtol=1e-12, atol=1e-12 * np.abs(H).max())
-        assert np.allclose(F, F2, rtol=1e-12, atol=1e-12 * np.abs(F).max())
+        tol = TOL_PLANAR["qp_construction"]
+        assert np.allclose(H, H2, rtol=tol, atol=tol * np.abs(H).max())
+        assert np.allclose(F, F2, rtol=tol, atol=tol * np.abs(F).max())
 
 
 @pytest.fixture(scope="module")
@@ -140,15 +145,15 @@ def test_agp_against_osqp_cvxpy_and_qpsolvers(instances):
         refs = _references(H, F)
         xs = np.array([np.clip(r, 0, DP_MAX) for r in refs.values()])
         spread = np.abs(xs - xs[0]).max() / DP_MAX
-        assert spread <= 1e-8, f"references disagree by {spread:.2e}: {list(refs)}"
+        assert spread <= TOL_PLANAR["qp_references"], f"references disagree by {spread:.2e}: {list(refs)}"
         x_ref = xs[0]
         J = 0.5 * x_ref @ H @ x_ref + F @ x_ref
         x = agp(H, F, iterations=35).x
         Ja = 0.5 * x @ H @ x + F @ x
-        subopt.append((Ja - J) / max(abs(J), 1e-6 * objective_scale(H, F)))
+        subopt.append((Ja - J) / max(abs(J), TOL_PLANAR["suboptimality_floor"] * objective_scale(H, F)))
         conds.append(np.linalg.cond(H))
-    assert max(subopt) <= 1e-3
-    assert min(subopt) >= -1e-8  # AGP never beats the exact optimum (feasible iterates)
+    assert max(subopt) <= TOL_PLANAR["agp_suboptimality"]
+    assert min(subopt) >= -TOL_PLANAR["qp_references"]  # AGP never beats the exact optimum (feasible iterates)
     print(f"cond(H): min {min(conds):.3g}, median {np.median(conds):.3g}, max {max(conds):.3g}; "
           f"AGP 35 iterations, worst relative suboptimality {max(subopt):.2e}")
 
@@ -168,7 +173,8 @@ def test_pso_finds_a_planted_sequence(rng):
         return float(np.sum(d.astype(float) ** 2))
 
     best, c, evals = pso_indices(cost, 300, 5, rng, particles=30, iterations=60)
-    assert evals == 30 * 60 and c <= cost(rng.integers(0, 300, 5))
+    assert evals == 30 * 60 and cost(best) == c
+    assert c <= TOL_PLANAR["pso_planted_cost"]  # a random sequence costs about 3.8e4
     warm_best, warm_c, _ = pso_indices(cost, 300, 5, rng, particles=5, iterations=7, warm=target)
     assert warm_c == 0.0 and np.array_equal(warm_best, target)  # the warm start is kept
 
@@ -186,5 +192,5 @@ def test_orbit_trajectory():
     o = orbit(2, 0.025, 30.0, 30.0)
     q = o(0.0)
     assert q[0] == pytest.approx([0.025, 0.0, 0.0])
-    assert q[1] == pytest.approx([-0.025, 0.0, np.pi], abs=1e-12)
+    assert q[1] == pytest.approx([-0.025, 0.0, np.pi], abs=TOL_PLANAR["orbit"])
     assert np.allclose(o(30.0)[:, :2], q[:, :2])

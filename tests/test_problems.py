@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from acouman.array import GRADIENT_CAP
 from acouman.errors import (
     AmplitudeCapError,
     CriterionDefinitionError,
@@ -26,7 +27,7 @@ from acouman.problems import (
 )
 from acouman.problems.pyfunc import python_function
 
-from .conftest import TOL, random_plane_points
+from .conftest import GRADIENT_CEILING_PA, TOL_PROBLEMS, TOL_SOLVERS, random_plane_points
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,7 +64,8 @@ def test_phase_jacobian_matches_finite_differences(name, array16, rng):
         e = np.zeros(array16.n)
         e[i] = h
         fd = (pb.residual(phi + e) - pb.residual(phi - e)) / (2 * h)
-        assert np.abs(fd - J[:, i]).max() <= TOL["jacobian_fd"] * max(np.abs(J).max(), 1e-12)
+        scale = max(np.abs(J).max(), TOL_PROBLEMS["scale_floor"])
+        assert np.abs(fd - J[:, i]).max() <= TOL_PROBLEMS["jacobian_fd"] * scale
 
 
 @pytest.mark.parametrize("name", BUILTIN_CRITERIA)
@@ -80,7 +82,8 @@ def test_feature_jacobian_of_casadi_matches_finite_differences(name, rng):
         e = np.zeros_like(feats)
         e[i] = h
         fd = (np.asarray(f(feats + e, tg, opts, k)[0]) - np.asarray(f(feats - e, tg, opts, k)[0])) / (2 * h)
-        assert np.abs(fd[:, 0] - J[:, i]).max() <= 1e-5 * max(np.abs(J).max(), 1e-12)
+        scale = max(np.abs(J).max(), TOL_PROBLEMS["scale_floor"])
+        assert np.abs(fd[:, 0] - J[:, i]).max() <= TOL_PROBLEMS["feature_jacobian_fd"] * scale
 
 
 @pytest.mark.parametrize("name", BUILTIN_CRITERIA)
@@ -92,8 +95,9 @@ def test_python_and_casadi_backends_agree(name, array16, rng):
     phi = rng.uniform(0, 2 * np.pi, array16.n)
     ra, Ja = a.residual_and_jacobian(phi)
     rb, Jb = b.residual_and_jacobian(phi)
-    assert np.allclose(ra, rb, rtol=TOL["backend_equal"], atol=1e-14)
-    assert np.allclose(Ja, Jb, rtol=TOL["backend_equal"], atol=1e-14 * np.abs(Ja).max())
+    assert np.allclose(ra, rb, rtol=TOL_PROBLEMS["backend_equal"], atol=TOL_PROBLEMS["backend_equal_abs"])
+    assert np.allclose(Ja, Jb, rtol=TOL_PROBLEMS["backend_equal"],
+                       atol=TOL_PROBLEMS["backend_equal_abs"] * np.abs(Ja).max())
 
 
 def test_generated_python_covers_the_sx_operations(rng):
@@ -116,7 +120,7 @@ def test_generated_python_covers_the_sx_operations(rng):
         ref = [np.array(o.nonzeros()) for o in f(xv, yv)]
         got = pf(xv.tolist(), yv)
         for g, r in zip(got, ref):
-            assert np.allclose(g, r, rtol=1e-14, atol=1e-14)
+            assert np.allclose(g, r, rtol=TOL_PROBLEMS["pyfunc_ops"], atol=TOL_PROBLEMS["pyfunc_ops"])
 
 
 class TestRegistration:
@@ -137,7 +141,7 @@ class TestRegistration:
         from acouman.solvers import solve_lm
 
         sol = solve_lm(pb)
-        assert sol.success and sol.amplitudes[0] == pytest.approx(500.0, rel=1e-3)
+        assert sol.success and sol.amplitudes[0] == pytest.approx(500.0, rel=TOL_SOLVERS["target_met"])
 
     @pytest.mark.parametrize(
         "kwargs, body, message",
@@ -180,8 +184,8 @@ def test_example_criterion_file_registers_and_solves(array16):
         pb = FieldProblem("level_and_slope", array16, [[0.01, 0, 0.075]], [[1500.0, 3e8, 0.0]])
         sol = solve_lm(pb)
         assert sol.success
-        assert sol.amplitudes[0] == pytest.approx(1500.0, rel=1e-3)
-        assert np.allclose(sol.gradients[0], [3e8, 0.0], atol=1e-3 * 1e9)
+        assert sol.amplitudes[0] == pytest.approx(1500.0, rel=TOL_SOLVERS["target_met"])
+        assert np.allclose(sol.gradients[0], [3e8, 0.0], atol=TOL_SOLVERS["target_met"] * GRADIENT_CAP)
     finally:
         unregister("level_and_slope")
 
@@ -197,8 +201,9 @@ def test_gradient_criterion_keeps_the_amplitude_under_the_ceiling(array16):
     safe = solve_lm(FieldProblem("gradient", array16, pt, g), start)
     assert bare.success and safe.success
     assert bare.amplitudes[0] > 2500 and any("exceeds the 2500 Pa cap" in w for w in bare.warnings)
-    assert safe.amplitudes[0] <= 2450 * (1 + 1e-4) and not any("cap" in w for w in safe.warnings)
-    assert np.allclose(safe.gradients[0], [-7e8, -7e8], rtol=1e-3)
+    assert safe.amplitudes[0] <= GRADIENT_CEILING_PA * (1 + TOL_SOLVERS["solve_residual"])
+    assert not any("cap" in w for w in safe.warnings)
+    assert np.allclose(safe.gradients[0], [-7e8, -7e8], rtol=TOL_SOLVERS["target_met"])
 
 
 def test_bad_criteria_files(tmp_path):

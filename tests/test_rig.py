@@ -89,6 +89,7 @@ def test_channel_map_switches_one_channel_at_a_time():
             bus.close()
 
 
+@pytest.mark.slow
 def test_sigterm_during_acouman_run(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--duration", "600", "--out", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

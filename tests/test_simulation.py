@@ -13,19 +13,24 @@ import pytest
 
 from acouman.errors import ConfigError
 from acouman.experiments.runs import load_run_config, simulate
-from acouman.experiments.summaries import summarise_spheres as summarise
 from acouman.runtime.log import RunLog, load_log
 from acouman.simrig.cameras import CameraConfig, SimulatedCamera
 from acouman.simrig.plants import PlantConfig, SpherePlant, footprint_gradient, waterline_radius
 
-LOG_KEYS = {"t", "phases", "points", "amplitudes", "reference", "measured", "true", "transducers", "config"}
+from .conftest import TOL_SIMULATION, colour_mask, crop, distance_to_curve, near, read_gif, read_png
+
+#: the arrays every run log holds (README, "Simulated runs"); the configuration comes back separately
+LOG_KEYS = {"t", "phases", "points", "amplitudes", "gradients", "reference", "measured", "true", "estimate", "u",
+            "transducers", "compute_s", "solve_ok"}
 
 
 def test_waterline_radius():
     assert waterline_radius(0.005, 0.5) == pytest.approx(0.005)  # half submerged: the equator
-    assert waterline_radius(0.005, 0.9) == pytest.approx(0.00397, abs=2e-5)  # polypropylene
+    # polypropylene
+    assert waterline_radius(0.005, 0.9) == pytest.approx(0.00397, abs=TOL_SIMULATION["waterline_m"])
 
 
+@pytest.mark.slow
 def test_footprint_mean_equals_the_area_average_of_the_gradient(array16, rng):
     """The rim formula (divergence theorem) against a direct average over the disc's area."""
     from acouman.field import field_values
@@ -39,22 +44,23 @@ def test_footprint_mean_equals_the_area_average_of_the_gradient(array16, rng):
     inside = X**2 + Y**2 <= r * r
     pts = np.column_stack([c[0] + X[inside], c[1] + Y[inside], np.full(inside.sum(), 0.075)])
     area = field_values(array16, pts, phases, order=1).grad_abs2[:, :2].mean(axis=0)
-    assert np.allclose(g, area, rtol=0.02, atol=0.02 * np.abs(area).max())
+    tol = TOL_SIMULATION["footprint_vs_area"]
+    assert np.allclose(g, area, rtol=tol, atol=tol * np.abs(area).max())
 
 
 def test_free_drift_decays_with_the_drag(array16):
     plant = SpherePlant(array16, [[0.0, 0.0]], PlantConfig(force_gain=1e-10))
     plant.v[:] = [0.01, 0.0]
     plant.step_free(1.0)
-    assert plant.v[0, 0] == pytest.approx(0.01 * np.exp(-2.2), rel=1e-9)
-    assert plant.p[0, 0] == pytest.approx(0.01 * (1 - np.exp(-2.2)) / 2.2, rel=1e-9)
+    assert plant.v[0, 0] == pytest.approx(0.01 * np.exp(-2.2), rel=TOL_SIMULATION["free_drift"])
+    assert plant.p[0, 0] == pytest.approx(0.01 * (1 - np.exp(-2.2)) / 2.2, rel=TOL_SIMULATION["free_drift"])
 
 
 def test_contacts_and_walls(array16):
     plant = SpherePlant(array16, [[0.0, 0.0], [0.004, 0.0], [0.1, 0.0]], PlantConfig(force_gain=1e-10))
     d = np.linalg.norm(plant.p[0] - plant.p[1])
-    assert d >= 0.010 - 1e-9  # no overlap of two 10 mm balls
-    assert plant.p[2, 0] <= 0.060 - 0.005 + 1e-12  # inside the pool
+    assert d >= 0.010 - TOL_SIMULATION["ball_contact_m"]  # no overlap of two 10 mm balls
+    assert plant.p[2, 0] <= 0.060 - 0.005 + TOL_SIMULATION["wall_m"]  # inside the pool
 
 
 def test_field_pushes_the_ball_away_from_a_focus(array16):
@@ -74,9 +80,10 @@ def test_camera_delay_noise_and_misses():
     y = np.array(out[2:])[:, 0]
     true = np.arange(5000 - 2) * 1e-3
     seen = np.isfinite(y[:, 0])
-    assert 0.08 < 1 - seen.mean() < 0.12
+    assert abs((1 - seen.mean()) - 0.1) < TOL_SIMULATION["camera_miss_fraction"]
     resid = y[seen, 0] - true[seen]
-    assert np.var(resid) == pytest.approx(1.17e-6, rel=0.1) and abs(resid.mean()) < 1e-4
+    assert np.var(resid) == pytest.approx(1.17e-6, rel=TOL_SIMULATION["camera_variance"])
+    assert abs(resid.mean()) < TOL_SIMULATION["camera_bias_m"]
 
 
 def _short(tmp_path, **kw):
@@ -89,19 +96,28 @@ def _short(tmp_path, **kw):
 def test_a_short_run_holds_and_logs_everything(tmp_path, array16):
     s = _short(tmp_path)
     a, cfg = load_log(tmp_path / "log.npz")
-    assert LOG_KEYS <= set(a) | {"config"}
+    assert LOG_KEYS <= set(a), f"missing from the log: {LOG_KEYS - set(a)}"
     T = len(a["t"])
     assert T == 150 and a["phases"].shape == (T, 256) and a["points"].shape == (T, 2, 3)
     assert a["amplitudes"].shape == (T, 2) and a["true"].shape == (T, 2, 2) and a["transducers"].shape == (256, 3)
     # phases as sent: whole degrees
     deg = np.degrees(a["phases"])
-    assert np.allclose(deg, np.round(deg), atol=1e-9)
+    assert np.allclose(deg, np.round(deg), atol=TOL_SIMULATION["whole_degrees_deg"])
     assert np.nanmax(a["amplitudes"]) <= 2500.0
     assert bool(a["complete"]) and bool(a["outputs_off_at_exit"])
     assert cfg["run"]["objects"] == 2 and "plant" in cfg
     assert max(s["rms_error_mm"]) < 2.5 and s["field_match_fraction"] >= 0.95
-    assert s["realtime_factor"] > 1 and s["compute_ms_p99"] >= s["compute_ms_p50"]
-    assert summarise(tmp_path / "log.npz")["rms_error_mm"] == s["rms_error_mm"]
+    assert s["realtime_factor"] > 1
+    # the summary's compute times and overruns are those of the logged periods (unpaced: an
+    # overrun is a period whose compute took longer than the 40 ms period)
+    compute_ms = a["compute_s"] * 1e3
+    assert [s["compute_ms_p50"], s["compute_ms_p99"]] == pytest.approx(np.percentile(compute_ms, [50, 99]))
+    assert s["overruns"] == int(np.sum(a["compute_s"] > 0.040))
+    # the RMS error the summary reports is that of the logged true positions against the logged
+    # reference after the first 5 s (README), recomputed here
+    late = a["t"] >= 5.0
+    rms = np.sqrt(np.mean(np.sum((a["true"][late] - a["reference"][late]) ** 2, axis=2), axis=0)) * 1e3
+    assert s["error_source"] == "true" and s["rms_error_mm"] == pytest.approx(rms.tolist())
 
 
 def test_gradient_mode_logs_nan_amplitudes(tmp_path):
@@ -126,6 +142,7 @@ def test_an_interrupted_run_leaves_a_complete_log(tmp_path):
     assert len(a["t"]) == 40 and not bool(a["complete"]) and bool(a["outputs_off_at_exit"])
 
 
+@pytest.mark.slow
 def test_sigterm_during_a_cli_run(tmp_path):
     env = dict(os.environ, ACOUMAN_GENERATED=str(tmp_path / "nobuild"))
     p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "simulate", "spheres", "--duration", "600",
@@ -184,14 +201,51 @@ def test_cli_simulate_json_and_bad_config(tmp_path, capsys):
     assert code == 2 and "miss_probability" in err and len(err.strip().splitlines()) == 1
 
 
-def test_cli_demo_writes_its_files(tmp_path, capsys):
+@pytest.mark.slow
+def test_cli_demo_writes_its_files(tmp_path, capsys, saved_figures):
+    """The demo's files, and figures that show the run its log holds."""
     from acouman.cli import main
+    from acouman.figures.runs import _COLORS
 
-    code = main(["demo", "--duration", "6", "--out", str(tmp_path / "demo")])
+    run = tmp_path / "demo"
+    code = main(["demo", "--duration", "6", "--out", str(run)])
     out = capsys.readouterr().out
     assert code == 0 and "RMS error" in out
-    for f in ("log.npz", "tracking.png", "animation.gif", "summary.json"):
-        assert (tmp_path / "demo" / f).stat().st_size > 1000
-    assert (tmp_path / "demo" / "animation.gif").read_bytes()[:6] == b"GIF89a"
-    s = json.loads((tmp_path / "demo" / "summary.json").read_text())
-    assert s["objects"] == 3 and s["figures"]["animation_frames"] == 15
+    s = json.loads((run / "summary.json").read_text())
+    assert s["objects"] == 3
+    a, cfg = load_log(run / "log.npz")
+    mm = 1e3
+    # tracking.png: in the plane and in x(t), every ball's colour lies on its logged path or its
+    # reference (and nowhere else), and its true path is drawn where the log says
+    fig = saved_figures.to(run / "tracking.png")
+    img = read_png(run / "tracking.png")
+    plane, x_of_t = fig.axes[0], fig.axes[1]
+    for i in range(3):
+        for ax, x, y, ref_x, ref_y in (
+                (plane, a["true"][:, i, 0] * mm, a["true"][:, i, 1] * mm, a["reference"][:, i, 0] * mm,
+                 a["reference"][:, i, 1] * mm),
+                (x_of_t, a["t"], a["true"][:, i, 0] * mm, a["t"], a["reference"][:, i, 0] * mm)):
+            ink = crop(colour_mask(img, _COLORS[i]), fig.box(ax), fig.legend_box(ax))
+            path = fig.to_pixels(ax, x, y)
+            d = np.minimum(distance_to_curve(ink.shape, *path),
+                           distance_to_curve(ink.shape, *fig.to_pixels(ax, ref_x, ref_y)))
+            assert ink.sum() > 300 and (d[ink] <= 2).mean() > 0.95, f"ball {i + 1}, {ax.get_ylabel()}"
+            assert near(ink, *path, 2).mean() > 0.9, f"ball {i + 1}, {ax.get_ylabel()}"
+    # animation.gif: one frame per 10 periods; in every frame each ball's white outline (its
+    # radius) is where the log has the ball, and the red crosses are on the references
+    frames = read_gif(run / "animation.gif")
+    assert len(frames) == s["figures"]["animation_frames"] == len(range(0, len(a["t"]), 10)) == 15
+    anim, = saved_figures.animations()
+    ax = anim.axes[0]
+    assert frames[0].shape[:2] == (anim.height, anim.width)
+    radius = cfg["plant"]["radius"] * mm
+    around = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    for k, frame in zip(range(0, len(a["t"]), 10), frames):
+        white = colour_mask(frame, "#ffffff", 0.15)
+        for i in range(3):
+            x, y = a["true"][k, i] * mm
+            outline = anim.to_pixels(ax, x + radius * np.cos(around), y + radius * np.sin(around))
+            assert near(white, *outline, 1.5).mean() > 0.8, f"frame at period {k}, ball {i + 1}"
+        refs = anim.to_pixels(ax, a["reference"][k, :, 0] * mm, a["reference"][k, :, 1] * mm)
+        assert near(colour_mask(frame, "#ff4136", 0.2), *refs, 2).all(), f"frame at period {k}"
+    assert not np.array_equal(frames[0], frames[-1])

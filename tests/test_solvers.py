@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
+from acouman.array import GRADIENT_CAP
 from acouman.errors import InputError
 from acouman.field import field_values, local_maximum
 from acouman.phases import degrees_to_phases, quantise_phases
 from acouman.problems import BUILTIN_CRITERIA, FieldProblem
 from acouman.solvers import (
-    STATUSES,
     damped_step,
     lm_step,
     solve,
@@ -17,19 +17,19 @@ from acouman.solvers import (
     solve_lm,
 )
 
-from .conftest import TOL, random_plane_points
+from .conftest import TOL_SOLVERS, random_plane_points
 from .test_problems import targets_for
 
 
-def achieved_matches_targets(sol, tol=5e-4):
+def achieved_matches_targets(sol, tol=TOL_SOLVERS["achieved"]):
     """Check the achieved field against the targets in physical units."""
     for name, vals in sol.targets.items():
         if name == "amplitude":
             assert np.allclose(sol.amplitudes, vals, rtol=tol)
         if name == "gx":
-            assert np.allclose(sol.gradients[:, 0], vals, atol=tol * 1e9)
+            assert np.allclose(sol.gradients[:, 0], vals, atol=tol * GRADIENT_CAP)
         if name == "gy":
-            assert np.allclose(sol.gradients[:, 1], vals, atol=tol * 1e9)
+            assert np.allclose(sol.gradients[:, 1], vals, atol=tol * GRADIENT_CAP)
 
 
 @pytest.fixture
@@ -44,7 +44,7 @@ def test_lm_step_equals_dense_normal_equations(real_step_inputs, mu):
     J, r = real_step_inputs
     mu = mu * np.abs(J).max() ** 2
     a, b = lm_step(J, r, mu), damped_step(J, r, mu, "dense")
-    assert np.linalg.norm(a - b) <= TOL["lm_step"] * np.linalg.norm(b)
+    assert np.linalg.norm(a - b) <= TOL_SOLVERS["lm_step"] * np.linalg.norm(b)
 
 
 @pytest.mark.parametrize("method", ["cvxpy", "osqp"])
@@ -52,7 +52,7 @@ def test_lm_step_equals_qp_solutions_of_the_subproblem(real_step_inputs, method)
     J, r = real_step_inputs
     mu = 1e-2 * np.abs(J).max() ** 2
     a, b = lm_step(J, r, mu), damped_step(J, r, mu, method)
-    assert np.linalg.norm(a - b) <= TOL["lm_step_qp"] * np.linalg.norm(a)
+    assert np.linalg.norm(a - b) <= TOL_SOLVERS["lm_step_qp"] * np.linalg.norm(a)
 
 
 @pytest.mark.parametrize("name", BUILTIN_CRITERIA)
@@ -61,7 +61,7 @@ def test_lm_converges_and_meets_the_targets(name, n, array16, rng):
     pb = FieldProblem(name, array16, random_plane_points(rng, n), targets_for(name, rng, n))
     sol = solve_lm(pb)
     assert sol.status == "converged", sol.warnings
-    assert sol.max_residual <= TOL["solve_residual"]
+    assert sol.max_residual <= TOL_SOLVERS["solve_residual"]
     achieved_matches_targets(sol)
     assert sol.iterations < 30
 
@@ -70,15 +70,15 @@ def test_lm_converges_and_meets_the_targets(name, n, array16, rng):
 def test_lm_agrees_with_scipy_least_squares(name, array16, rng):
     """Compare residual norms and achieved field values; phases differ (underdetermined)."""
     pb = FieldProblem(name, array16, random_plane_points(rng, 3), targets_for(name, rng, 3))
-    a = solve_lm(pb, tolerance=1e-8)
-    b = solve_least_squares(pb, tolerance=1e-8)
+    a = solve_lm(pb, tolerance=TOL_SOLVERS["tight_stop"])
+    b = solve_least_squares(pb, tolerance=TOL_SOLVERS["tight_stop"])
     assert a.success and b.success
-    assert np.linalg.norm(pb.residual(a.phases)) <= 1e-7
-    assert np.linalg.norm(pb.residual(b.phases)) <= 1e-7
+    assert np.linalg.norm(pb.residual(a.phases)) <= TOL_SOLVERS["tight_residual_norm"]
+    assert np.linalg.norm(pb.residual(b.phases)) <= TOL_SOLVERS["tight_residual_norm"]
     if name != "gradient":  # the criteria that fix the amplitude
-        assert np.allclose(a.amplitudes, b.amplitudes, rtol=1e-6)
+        assert np.allclose(a.amplitudes, b.amplitudes, rtol=TOL_SOLVERS["solvers_agree"])
     if name != "amplitude":  # the criteria that fix the gradient
-        assert np.allclose(a.gradients, b.gradients, atol=1e-6 * 1e9)
+        assert np.allclose(a.gradients, b.gradients, atol=TOL_SOLVERS["solvers_agree"] * GRADIENT_CAP)
     assert not np.allclose(a.phases, b.phases)  # different solutions of the same equations
 
 
@@ -100,8 +100,9 @@ def test_true_max_makes_a_negative_definite_hessian(array16, rng):
     k = array16.constants.wavenumber
     for i in range(4):
         lam = np.linalg.eigvalsh(fv.hess_abs2[i, :2, :2]).max()
-        assert lam <= -0.05 * k**2 * sol.amplitudes[i] ** 2 * (1 - 1e-3)
-        assert np.linalg.norm(local_maximum(array16, sol.phases, pts[i]) - pts[i]) < 1e-5
+        assert lam <= -0.05 * k**2 * sol.amplitudes[i] ** 2 * (1 - TOL_SOLVERS["true_max_curvature"])
+        offset = np.linalg.norm(local_maximum(array16, sol.phases, pts[i]) - pts[i])
+        assert offset < TOL_SOLVERS["local_max_on_target_m"]
 
 
 def test_local_max_fixes_the_offset_of_amplitude_fitting(array16):
@@ -111,7 +112,7 @@ def test_local_max_fixes_the_offset_of_amplitude_fitting(array16):
     lmx = solve_lm(FieldProblem("local_max", array16, [pt], [2500.0]))
     off_amp = np.linalg.norm(local_maximum(array16, amp.phases, pt) - pt)
     off_lmx = np.linalg.norm(local_maximum(array16, lmx.phases, pt) - pt)
-    assert off_amp > 0.5e-3 and off_lmx < 1e-5
+    assert off_amp > 0.5e-3 and off_lmx < TOL_SOLVERS["local_max_on_target_m"]
 
 
 def test_warm_start_from_a_solution_needs_no_iteration(array16, rng):
@@ -129,7 +130,8 @@ def test_budget_exhaustion_is_reported_not_hidden(array16, rng):
     sol = solve_lm(pb, max_iterations=1)
     assert sol.status == "max_iterations" and not sol.success
     assert any("max_iterations" in w for w in sol.warnings)
-    assert set(STATUSES) >= {sol.status}
+    # the budget was kept and the result says honestly that the targets are not met
+    assert sol.iterations == 1 and sol.max_residual > TOL_SOLVERS["solve_residual"]
 
 
 def test_quantisation_to_whole_degrees(array16, rng):
@@ -138,10 +140,10 @@ def test_quantisation_to_whole_degrees(array16, rng):
     assert sol.phases_deg.dtype.kind == "i"
     assert sol.phases_deg.min() >= 0 and sol.phases_deg.max() <= 359
     err = np.angle(np.exp(1j * (degrees_to_phases(sol.phases_deg) - sol.phases)))
-    assert np.abs(err).max() <= np.radians(0.5) + 1e-12
+    assert np.abs(err).max() <= np.radians(0.5) + TOL_SOLVERS["quantisation_roundoff"]
     fq = field_values(array16, pb.points, degrees_to_phases(sol.phases_deg), order=0)
     assert np.allclose(sol.amplitudes_quantised, fq.amplitude)
-    assert np.abs(sol.quantisation_amplitude_change).max() < 0.01
+    assert np.abs(sol.quantisation_amplitude_change).max() < TOL_SOLVERS["quantisation_amplitude"]
     assert (sol.duties == 180).all()
     with pytest.raises(InputError, match="NaN"):
         quantise_phases(np.array([0.0, np.nan]))
@@ -157,7 +159,7 @@ def test_disabled_transducers_keep_duty_zero_and_do_not_move(array16, rng):
     assert sol.success
     assert (sol.duties[~mask] == 0).all() and (sol.duties[mask] == 180).all()
     moved = np.angle(np.exp(1j * (sol.phases - phi0)))
-    assert np.abs(moved[~mask]).max() < 1e-12
+    assert np.abs(moved[~mask]).max() < TOL_SOLVERS["disabled_unchanged"]
 
 
 def test_solver_dispatch_and_bad_warm_start(array16):

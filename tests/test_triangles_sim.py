@@ -12,7 +12,10 @@ from acouman.runtime.log import load_log
 from acouman.simrig.cameras import TriangleCamera
 from acouman.simrig.plants import triangle_wrench
 
+from .conftest import TOL_PLANAR, TOL_SIMULATION, colour_mask, crop, distance_to_curve, near, read_png
 
+
+@pytest.mark.slow
 def test_boundary_wrench_equals_the_area_integral(array16, rng):
     from acouman.field import field_values
 
@@ -29,8 +32,10 @@ def test_boundary_wrench_equals_the_area_integral(array16, rng):
     g = field_values(array16, np.column_stack([P, np.full(len(P), 0.075)]), phases, order=1).grad_abs2[:, :2]
     r = P - np.array(pose[:2])
     area = tri.area
-    assert np.allclose(grad[0], g.mean(axis=0) * area, rtol=0.03, atol=0.03 * np.abs(g.mean(0) * area).max())
-    assert curl[0] == pytest.approx((r[:, 0] * g[:, 1] - r[:, 1] * g[:, 0]).mean() * area, rel=0.05)
+    tol = TOL_SIMULATION["wrench_vs_area"]
+    assert np.allclose(grad[0], g.mean(axis=0) * area, rtol=tol, atol=tol * np.abs(g.mean(0) * area).max())
+    torque = (r[:, 0] * g[:, 1] - r[:, 1] * g[:, 0]).mean() * area
+    assert curl[0] == pytest.approx(torque, rel=TOL_SIMULATION["torque_vs_area"])
 
 
 def test_triangle_camera_wraps_angles_and_delays():
@@ -39,7 +44,7 @@ def test_triangle_camera_wraps_angles_and_delays():
     assert np.isnan(out[1]).all() and out[2][0, 2] == pytest.approx(7.0 % (2 * np.pi))
 
 
-@pytest.mark.parametrize("controller", ["lqr", "mpc"])
+@pytest.mark.parametrize("controller", ["lqr", pytest.param("mpc", marks=pytest.mark.slow)])
 def test_closed_loop_holds_a_triangle(tmp_path, controller):
     s = simulate(TriangleRunConfig(controller=controller, trajectory="hold", duration=12.0, seed=1),
                            tmp_path)
@@ -60,27 +65,82 @@ def test_cli_simulate_triangles_json(tmp_path, capsys):
         assert key in d
 
 
-def test_figure_5_2_and_bench_mpc(tmp_path, capsys):
+def test_figure_5_2_and_bench_mpc(tmp_path, capsys, saved_figures):
+    from matplotlib.quiver import Quiver
+
     from acouman.cli import main
+    from acouman.control.triangles import LookupTable, pseudo_force
 
     out = tmp_path / "pf.png"
     assert main(["figure", "pseudo-forces", "--out", str(out)]) == 0
-    assert out.read_bytes()[:4] == b"\x89PNG" and out.stat().st_size > 30000
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    # figure 5.2, one panel per model: the triangle filled grey at its centroid; from every sixth
+    # table point an arrow along that model's pseudo-force (blue 60 % of the way along it, none
+    # the other way); torque markers on the points: a red cross where it is negative, a red ring
+    # (empty in the middle) where it is positive
+    fig = saved_figures.to(out)
+    img = read_png(out)
+    tab = LookupTable()
+    pts = tab.points[::6]
+    grey, red = colour_mask(img, "#dddddd", 0.03), colour_mask(img, "#d62728", 0.2)
+    assert len(fig.axes) == 3
+    for ax, model in zip(fig.axes, ("volume", "edges", "closest")):
+        assert near(grey, *fig.to_pixels(ax, [0.0], [0.0]), 0).all(), model
+        vals = pseudo_force(tab.triangle, pts, model)
+        f = vals[:, :2] / np.abs(vals[:, :2]).max()
+        tau = vals[:, 2] / np.abs(vals[:, 2]).max()
+        cols, rows = fig.to_pixels(ax, pts[:, 0] * 1e3, pts[:, 1] * 1e3)
+        quiver, = [c for c in ax.collections if isinstance(c, Quiver)]
+        length = ax.get_window_extent().width / quiver.scale  # px per unit of the normalised force
+        blue = crop(colour_mask(img, "#1f77b4", 0.15), fig.box(ax))
+        along = near(blue, cols + 0.6 * f[:, 0] * length, rows - 0.6 * f[:, 1] * length, 1.5)
+        back = near(blue, cols - 0.6 * f[:, 0] * length, rows + 0.6 * f[:, 1] * length, 1.5)
+        assert along.mean() > 0.9 and back.mean() < 0.1, model
+        ring = np.sqrt(200 * np.abs(tau) + 4) / 2 * fig.fig.dpi / 72  # marker radius, px
+        neg, pos = tau < 0, (tau > 0) & (ring > 5)
+        assert neg.sum() > 5 and pos.sum() > 5
+        assert near(red, cols[neg], rows[neg], 1.5).mean() > 0.75, model
+        assert not near(red, cols[pos], rows[pos], 1.5).any(), model
+        around = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        for c, r, rad in zip(cols[pos], rows[pos], ring[pos]):
+            assert near(red, c + rad * np.cos(around), r + rad * np.sin(around), 1.5).mean() > 0.75, model
     js = tmp_path / "mpc.json"
     assert main(["bench", "mpc", "--instances", "5", "--steps", "2", "--json", str(js)]) == 0
     d = json.loads(js.read_text())
-    assert d["instances"] == 5 and d["step_time_s"]["numpy"] > 0 and d["qps_per_step"] == 35
-    assert d["agp_rel_suboptimality_max"] <= 1e-3
+    assert d["instances"] == 5 and d["qps_per_step"] == 35
+    times = d["step_time_s"]
+    if times["c"] is None:  # no build: the benchmark says so instead of a time
+        assert any("compiled MPC not measured" in n for n in d["notes"])
+    else:
+        assert times["c"] < times["numpy"]  # the point of compiling it (measured 0.4 against 40 ms)
+    assert d["agp_rel_suboptimality_max"] <= TOL_PLANAR["agp_suboptimality"]
 
 
-def test_cli_triangles_plot_writes_figure_5_6(tmp_path, capsys):
+@pytest.mark.slow
+def test_cli_triangles_plot_writes_figure_5_6(tmp_path, capsys, saved_figures):
     from acouman.cli import main
+    from acouman.figures.runs import _COLORS
 
     code = main(["simulate", "triangles", "--controller", "mpc", "--duration", "6", "--plot", "--out", str(tmp_path)])
     assert code == 0
-    assert (tmp_path / "comparison.png").stat().st_size > 30000 and (tmp_path / "lqr" / "log.npz").is_file()
     s = json.loads((tmp_path / "summary.json").read_text())
     assert "lqr" in s["comparison"] and s["controller"] == "mpc"
+    # figure 5.6: x, y and orientation against time and the path in the plane, LQR in the first
+    # colour and MPC in the second, each where its own log has it
+    fig = saved_figures.to(tmp_path / "comparison.png")
+    img = read_png(tmp_path / "comparison.png")
+    assert len(fig.axes) == 4
+    for m, log in enumerate((tmp_path / "lqr" / "log.npz", tmp_path / "log.npz")):
+        a, _ = load_log(log)
+        t, q = a["t"], a["true"][:, 0]
+        series = [(t, q[:, 0] * 1e3), (t, q[:, 1] * 1e3), (t, np.degrees(np.unwrap(q[:, 2]))),
+                  (q[:, 0] * 1e3, q[:, 1] * 1e3)]
+        for ax, (x, y) in zip(fig.axes, series):
+            ink = crop(colour_mask(img, _COLORS[m]), fig.box(ax), fig.legend_box(ax))
+            path = fig.to_pixels(ax, x, y)
+            on_path = distance_to_curve(ink.shape, *path)[ink] <= 2
+            assert ink.sum() > 200 and on_path.mean() > 0.95, (m, ax.get_ylabel())
+            assert near(ink, *path, 2).mean() > 0.7, (m, ax.get_ylabel())  # MPC, drawn second, hides some of LQR
 
 
 def test_subaperture_foci_are_clean_and_capped():
@@ -98,7 +158,9 @@ def test_subaperture_foci_are_clean_and_capped():
 
     arr = TransducerArray.acouman16()
     ph, on, ach = subaperture_foci(arr, [[0.01, -0.02, 0.075]], [1700.0])
-    assert 0.98 * 1700 <= ach[0] <= 1700.0 + 1e-9 and 20 < on.sum() < 128
+    reach, roundoff = TOL_SIMULATION["subaperture_reach"], TOL_SIMULATION["subaperture_roundoff_pa"]
+    assert reach * 1700 <= ach[0] <= 1700.0 + roundoff
+    assert 20 < on.sum() < 128
     with pytest.raises(AmplitudeCapError):
         subaperture_foci(arr, [[0.0, 0.0, 0.075]], [2600.0])
     tab = LookupTable()
@@ -119,7 +181,7 @@ def test_subaperture_foci_are_clean_and_capped():
             out.append([g[0, 0] * c + g[0, 1] * s, -g[0, 0] * s + g[0, 1] * c, t[0]])
         return np.array(out)
 
-    for how, bound in (("subaperture", 0.10), ("lm", None)):
+    for how, bound in (("subaperture", TOL_SIMULATION["subaperture_invariance"]), ("lm", None)):
         a, b = body_wrenches((0.0, 0.0, 0.0), how), body_wrenches((0.02, -0.015, 1.0), how)
         diff = np.linalg.norm(b - a) / np.linalg.norm(a)
         if bound is not None:
@@ -139,4 +201,5 @@ def test_subaperture_foci_never_exceed_the_cap_together():
     for gap in (0.012, 0.02, 0.03):
         pts = [[0.0, 0.0, 0.075], [gap, 0.0, 0.075]]
         _, on, ach = subaperture_foci(arr, pts, [AMPLITUDE_CAP, AMPLITUDE_CAP])
-        assert np.all(ach <= AMPLITUDE_CAP) and np.all(ach > 0.8 * AMPLITUDE_CAP) and on.sum() < arr.n
+        assert np.all(ach <= AMPLITUDE_CAP) and on.sum() < arr.n
+        assert np.all(ach > TOL_SIMULATION["subaperture_pair_reach"] * AMPLITUDE_CAP)

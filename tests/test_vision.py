@@ -5,15 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from acouman.runtime.vision import Calibration, VisionError, calibrate_from_plate, detect, detect_poses, plate_world_points
+from acouman.runtime.vision import (Calibration, VisionError, calibrate_from_plate, detect, detect_poses,
+                                    plate_world_points)
 from acouman.simrig.render import render_frame, render_plate
 
-#: detect_poses on lossless rendered 480 x 480 frames (0.25 mm per pixel, perspective, tilt up
-#: to 0.3 rad), measured over 1350 triangles of 20 x 25 and 30 x 35 mm, 1-4 per frame: centroid
-#: within 0.32 px of the image of the true centroid (95 % within 0.17 px), orientation within
-#: 1.1 degrees (95 % within 0.8 degrees).
-POSE_PIXEL_TOL = 0.5  # px
-POSE_ANGLE_TOL_DEG = 2.0  # degrees, modulo 2 pi
+from .conftest import TOL_VISION
+
+POSE_PIXEL_TOL = TOL_VISION["pose_px"]  # px; measured accuracy in conftest
+POSE_ANGLE_TOL_DEG = TOL_VISION["pose_angle_deg"]  # degrees, modulo 2 pi
 
 
 def stock_calibration(tilt=0.0):
@@ -30,7 +29,7 @@ def test_calibration_recovers_a_known_homography(tmp_path):
     img = render_plate(truth)
     cal = calibrate_from_plate(img)
     for u, v in [(50, 60), (240, 240), (400, 420), (100, 380)]:
-        assert np.linalg.norm(cal.to_world(u, v) - truth.to_world(u, v)) < 5e-5  # 50 um
+        assert np.linalg.norm(cal.to_world(u, v) - truth.to_world(u, v)) < TOL_VISION["calibration_m"]  # 50 um
     cal.save(tmp_path / "cal.json")
     again = Calibration.load(tmp_path / "cal.json")
     assert np.allclose(again.H, cal.H)
@@ -55,15 +54,15 @@ def test_detector_on_rendered_triangles(pose, size, window):
     assert d is not None
     xy = cal.to_world(d.x, d.y)
     theta = cal.angle_to_world(d.x, d.y, d.theta)
-    assert np.linalg.norm(xy - pose[:2]) <= 0.3e-3
+    assert np.linalg.norm(xy - pose[:2]) <= TOL_VISION["detect_m"]
     err = abs((theta - pose[2] + math.pi) % (2 * math.pi) - math.pi)
-    assert math.degrees(err) <= 2.0
+    assert math.degrees(err) <= POSE_ANGLE_TOL_DEG
 
 
 def test_detector_on_a_ball_and_on_an_empty_frame():
     cal = stock_calibration()
     d = detect(render_frame(cal, balls=np.array([[0.013, -0.021]])), orientation=False)
-    assert np.linalg.norm(cal.to_world(d.x, d.y) - [0.013, -0.021]) <= 0.3e-3
+    assert np.linalg.norm(cal.to_world(d.x, d.y) - [0.013, -0.021]) <= TOL_VISION["detect_m"]
     assert detect(render_frame(cal)) is None
 
 
@@ -99,7 +98,7 @@ def test_simulated_run_through_the_vision_path(tmp_path):
     seen = np.isfinite(a["measured"][:, :, 0])
     assert seen[2:].mean() > 0.95  # detected in (almost) every frame after the 2-period delay
     err = np.linalg.norm(a["measured"][2:] - a["true"][:-2], axis=2)[seen[2:]]
-    assert np.percentile(err, 95) < 0.3e-3  # the detector reads the rendered balls to 0.3 mm
+    assert np.percentile(err, 95) < TOL_VISION["detect_m"]  # the detector reads the rendered balls to 0.3 mm
     assert max(s["rms_error_mm"]) < 3.0
 
 
@@ -114,18 +113,21 @@ def random_poses(rng, n, triangle, half=0.06, gap=0.002):
     r = float(np.max(np.linalg.norm(triangle.vertices, axis=1)))
     lim = half - r - 0.002
     poses: list[np.ndarray] = []
+    misses = 0
     while len(poses) < n:
         rho, phi = lim * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
         q = np.array([rho * math.cos(phi), rho * math.sin(phi), rng.uniform(0, 2 * math.pi)])
         if all(np.linalg.norm(q[:2] - p[:2]) > 2 * r + gap for p in poses):
             poses.append(q)
-        elif len(poses) > 1 and rng.uniform() < 0.05:
-            poses = []  # a dead end: start over
+        else:
+            misses += 1
+            if misses > 200:  # likely a dead end: start over
+                poses, misses = [], 0
     return np.array(poses)
 
 
-@pytest.mark.parametrize("size", [(0.020, 0.025), (0.030, 0.035)])
-@pytest.mark.parametrize("n", [1, 2, 3, 4])
+@pytest.mark.parametrize("size, n", [((0.020, 0.025), n) for n in (1, 2, 3, 4)]
+                         + [((0.030, 0.035), n) for n in (1, 2, 3)])  # four 30 x 35 mm ones do not fit
 def test_detect_poses_on_rendered_triangles(size, n):
     from scipy.optimize import linear_sum_assignment
 
@@ -133,7 +135,7 @@ def test_detect_poses_on_rendered_triangles(size, n):
 
     tri = Triangle(*size)
     rng = np.random.default_rng(100 * n + int(size[0] * 1000))
-    for _ in range(4 if n < 4 or size[0] < 0.025 else 1):
+    for _ in range(5):
         cal = stock_calibration(rng.uniform(-0.3, 0.3))
         poses = random_poses(rng, n, tri)
         found = detect_poses(render_frame(cal, triangles=poses, triangle=tri), n)
@@ -149,15 +151,16 @@ def test_detect_poses_on_rendered_triangles(size, n):
 
 
 def test_detect_poses_matches_detect_on_one_triangle():
-    """One object: the same moments, so the same centroid and orientation as detect."""
+    """One object wholly in detect's window: the same moments, so the same centroid and
+    orientation as detect."""
     from acouman.control.triangles import Triangle
 
     cal = stock_calibration(0.02)
     for pose in [(0.01, -0.02, 0.4), (-0.025, 0.015, 3.9)]:
         frame = render_frame(cal, triangles=np.array([pose]), triangle=Triangle(0.020, 0.025))
-        d = detect(frame, window=112)
+        d = detect(frame, window=200)
         (x, y, th), = detect_poses(frame, 1)
-        assert (x, y, th) == pytest.approx((d.x, d.y, d.theta), abs=1e-9)
+        assert (x, y, th) == pytest.approx((d.x, d.y, d.theta), abs=TOL_VISION["same_moments_px"])
 
 
 def test_detect_poses_order_padding_and_balls():
@@ -166,7 +169,8 @@ def test_detect_poses_order_padding_and_balls():
 
     cal = stock_calibration(0.02)
     ball, pose = (0.03, 0.03), (-0.02, -0.01, 1.0)
-    frame = render_frame(cal, balls=np.array([ball]), triangles=np.array([pose]), triangle=Triangle(0.020, 0.025))
+    frame = render_frame(cal, balls=np.array([ball]), triangles=np.array([pose]),
+                         triangle=Triangle(0.020, 0.025))
     found = detect_poses(frame, 3)
     assert np.isfinite(found[:2]).all() and np.isnan(found[2]).all()
     assert np.linalg.norm(found[0, :2] - cal.to_image(*pose[:2])) <= POSE_PIXEL_TOL  # the triangle is larger
