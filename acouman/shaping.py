@@ -151,7 +151,9 @@ class ShapingResult:
         The solver's outcome, and a one-line note when the period kept its last phases.
     iterations : int
     time_s : float
-        Wall time of the shaping, s.
+        Wall time of the shaping, s, quantisation included.
+    quantise_s : float
+        Of which the rounding to whole degrees, s.
     backend : str
         ``c``, ``numpy``... for LM; ``numpy`` for sub-apertures; ``none`` when idle or failed.
     achieved : (k,) or None
@@ -172,6 +174,7 @@ class ShapingResult:
     backend: str = "none"
     achieved: np.ndarray | None = None
     solution: FieldSolution | None = None
+    quantise_s: float = 0.0
 
 
 class FieldShaper:
@@ -231,7 +234,10 @@ class FieldShaper:
         return self.solve(targets.mode, targets.points, targets.values)
 
     def _result(self, strategy: str, phases: np.ndarray, duties: np.ndarray, t0: float, **kw: Any) -> ShapingResult:
-        return ShapingResult(strategy, phases, quantise_phases(phases), duties, time_s=time.perf_counter() - t0, **kw)
+        tq = time.perf_counter()
+        deg = quantise_phases(phases)
+        t1 = time.perf_counter()
+        return ShapingResult(strategy, phases, deg, duties, time_s=t1 - t0, quantise_s=t1 - tq, **kw)
 
     def solve(self, mode: str, points: np.ndarray, targets: np.ndarray) -> ShapingResult:
         """One warm-started LM solve of every point. With no points the last phases are kept

@@ -16,7 +16,7 @@ from acouman.simrig.edges import DirectEdges
 
 #: what every task's log holds per period (the issue's schema)
 PER_PERIOD = ["t", "phases", "phases_deg", "duties", "points", "amplitudes", "gradients", "reference", "measured",
-              "true", "estimate", "poses", "u", "compute_s", "solve_ok", "generator_ok"]
+              "true", "estimate", "poses", "u", "compute_s", "solve_ok", "generator_ok", "stage_s"]
 ONCE = ["transducers", "periods", "complete", "outputs_off_at_exit"]  # and schema_version, checked by the reader
 
 
@@ -124,3 +124,35 @@ def test_a_controller_failure_switches_off(tmp_path):
     with pytest.raises(ValueError):
         run_task(task, edges, tmp_path, where="test", array=plant.array)
     assert edges.offs == 1 and not edges.duties.any() and len(load_log(tmp_path / "log.npz")[0]["t"]) == 4
+
+
+@pytest.mark.parametrize("task", ["spheres", "triangles", "assembly"])
+def test_every_period_logs_the_time_of_each_stage(logs, task):
+    from acouman.runtime.loop import STAGES
+
+    _, a, config = logs[task]
+    s = a["stage_s"]
+    assert config["stages"] == list(STAGES) and s.shape == (25, len(STAGES))
+    assert (s >= 0).all() and (s[:, STAGES.index("log")] > 0).all() and (s[:, STAGES.index("advance")] > 0).all()
+    compute = s[:, : STAGES.index("send")].sum(axis=1)  # measure to quantise is what compute_s times
+    assert np.allclose(compute, a["compute_s"], rtol=0, atol=1e-9)
+    assert (s[:, STAGES.index("shape")] > s[:, STAGES.index("quantise")]).mean() > 0.9
+
+
+def test_bench_period_reports_every_stage(tmp_path, capsys):
+    from acouman.cli import main
+    from acouman.runtime.loop import STAGES
+
+    out = tmp_path / "period.json"
+    assert main(["bench", "period", "--task", "triangles", "--duration", "1", "--generators", "direct",
+                 "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["task"] == "triangles" and list(d["stages"]) == list(STAGES)
+    a, _ = load_log(d["log"])
+    own = [STAGES.index(n) for n in STAGES if n != "advance"]
+    assert d["period"]["max_ms"] == pytest.approx(a["stage_s"][:, own].sum(axis=1).max() * 1e3)
+    shape = a["stage_s"][:, STAGES.index("shape")] * 1e3
+    assert d["stages"]["shape"]["p99_ms"] == pytest.approx(np.percentile(shape, 99))
+    assert d["period"]["p50_ms"] >= d["stages"]["shape"]["p50_ms"]
+    assert {"overruns", "realtime_factor"} <= set(d) and "period" in capsys.readouterr().out
+    assert main(["bench", "period", "--duration", "0.5"]) == 2

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..config import MODES, PARAMETER_SETS
+from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS
 from ..errors import InputError
 from .common import _float, _load_user_criteria, _Parser
 
@@ -96,6 +97,28 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_period(args: argparse.Namespace) -> int:
+    from ..experiments.bench import bench_period
+    from ..experiments.runs import _json_safe
+
+    if not (math.isfinite(args.duration) and args.duration >= 1.0):
+        raise InputError(f"--duration must be at least 1 s, got {args.duration:g}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
+    res = bench_period(args.task, duration=args.duration, seed=args.seed, generators=args.generators,
+                       formation=args.formation)
+    if args.json:
+        Path(args.json).write_text(json.dumps(_json_safe(res), indent=1, allow_nan=False))
+    print(f"{res['task']}: {args.duration:g} s, seed {args.seed}, through {args.generators} generators"
+          + (f"; MPC {res['mpc_backend']}" if res.get("mpc_backend") else ""))
+    print(f"{'stage':>10} {'p50 (ms)':>9} {'p99 (ms)':>9} {'max (ms)':>9}")
+    for name, st in [*res["stages"].items(), ("period", res["period"])]:
+        print(f"{name:>10} {st['p50_ms']:9.3f} {st['p99_ms']:9.3f} {st['max_ms']:9.3f}")
+    print(f"overruns {res['overruns']}, failed periods {res['failed_periods']}, "
+          f"{res['realtime_factor']:.1f}x real time (the period is measure to log; advance is the simulated plant)")
+    return 0
+
+
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
     from ..experiments.bench import bench_mpc
 
@@ -130,6 +153,15 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--criteria", action="append", metavar="FILE.py", help="Python file declaring criteria")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench_field)
+    p = bsub.add_parser("period", help="the time of each stage of the control period in a seeded simulated run")
+    p.add_argument("--task", choices=TASKS, default="spheres")
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--generators", choices=GENERATOR_KINDS[:2], default="emulated")
+    p.add_argument("--formation", default="examples/formations/four-triangles.toml", help="with --task assembly")
+    p.add_argument("--json", metavar="FILE", help="write task, stages {name: {p50_ms, p99_ms, max_ms}}, period, "
+                   "overruns, realtime_factor")
+    p.set_defaults(func=cmd_bench_period)
     p = bsub.add_parser("mpc", help="one MPC step, AGP against OSQP and an exact solver")
     p.add_argument("--instances", type=int, default=200)
     p.add_argument("--steps", type=int, default=50)

@@ -55,6 +55,10 @@ class AssemblyController:
     def reference(self) -> np.ndarray:
         return self.triangles.reference
 
+    @property
+    def estimate_s(self) -> float:
+        return self.triangles.estimate_s
+
     def step(self, measured: np.ndarray, t: float) -> FieldTargets:
         """Estimate, plan the references, then control every triangle towards them."""
         tri = self.triangles

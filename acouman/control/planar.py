@@ -4,6 +4,7 @@ orbit trajectory (5.41), and seeded QP instances for the cross-validation suite.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -373,6 +374,7 @@ class TriangleController:
                          for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
         self.reference = np.full((n, 3), np.nan)
+        self.estimate_s = 0.0  # time of the last estimator step, s
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
@@ -419,11 +421,13 @@ class TriangleController:
         prev_th = self.rot.xd[:, 0, 1]
         ok = np.isfinite(y[:, 2]) & np.isfinite(prev_th)
         y[ok, 2] = prev_th[ok] + (y[ok, 2] - prev_th[ok] + np.pi) % (2 * np.pi) - np.pi  # unwrap
+        t0 = time.perf_counter()
         et = self.trans.update(y[:, :2])  # (n, 2, [v, x])
         er = self.rot.update(y[:, 2:3])  # (n, 1, [w, th])
         est = np.column_stack([et[:, 0, 1], et[:, 1, 1], er[:, 0, 1]])
         self.estimate = est
         self._et, self._er = et, er
+        self.estimate_s = time.perf_counter() - t0
         return est.copy()
 
     def control(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -3,6 +3,7 @@ two-dimensional saturation and conversion to field targets."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -134,6 +135,7 @@ class SphereController:
         self.state = np.full((self.n, 2, 2), np.nan)
         self.estimate = np.full((self.n, 2), np.nan)
         self.reference = np.full((self.n, 2), np.nan)
+        self.estimate_s = 0.0  # time of the last estimator step, s
 
     def describe(self) -> dict:
         c = self.config
@@ -160,7 +162,9 @@ class SphereController:
         (n, 2), their velocities and accelerations (n, 2) -> field targets. Records the input
         for the predictor."""
         cfg = self.config
+        t0 = time.perf_counter()
         est = self.predictor.update(measured)  # (n, 2 axes, [v, x])
+        self.estimate_s = time.perf_counter() - t0
         self.state = est
         self.estimate = est[:, :, 1].copy()
         self.reference = np.asarray(reference, float).copy()

@@ -14,13 +14,14 @@ class Controller(Protocol):
     """One task's controller: estimator, control law and field targets for ``n`` objects.
 
     After :meth:`step`, ``reference`` and ``estimate`` hold the period's reference and
-    estimated poses, (n, pose_dims) each.
+    estimated poses, (n, pose_dims) each, and ``estimate_s`` the time the estimator took (s).
     """
 
     n: int
     pose_dims: int
     reference: np.ndarray
     estimate: np.ndarray
+    estimate_s: float
 
     def step(self, measured: np.ndarray, t: float) -> FieldTargets:
         """Measured poses (n, pose_dims; NaN rows missed) at loop time ``t`` (s) -> targets."""

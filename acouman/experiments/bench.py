@@ -5,6 +5,7 @@ from __future__ import annotations
 import platform
 import time
 from datetime import datetime, timezone
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -437,3 +438,44 @@ def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), d
             "success_rate": len(ok) / len(runs) if runs else 0.0,
             "time_s": {"min": min(times), "median": float(np.median(times)), "max": max(times)} if times else None,
             "runs": runs}
+
+
+def period_stages(log_path: str | Path) -> dict[str, Any]:
+    """p50, p99 and max (ms) of each stage of the loop and of the whole period (measure to
+    log, what a real rig's period costs) from a run's log."""
+    from ..runtime.log import load_log
+    from ..runtime.loop import STAGES
+
+    a, _ = load_log(log_path)
+    s = a["stage_s"] * 1e3  # (T, stages) ms
+
+    def stats(x: np.ndarray) -> dict[str, float]:
+        return {"p50_ms": float(np.percentile(x, 50)), "p99_ms": float(np.percentile(x, 99)), "max_ms": float(x.max())}
+
+    own = [i for i, n in enumerate(STAGES) if n != "advance"]
+    return {"stages": {n: stats(s[:, i]) for i, n in enumerate(STAGES)}, "period": stats(s[:, own].sum(axis=1))}
+
+
+def bench_period(task: str = "spheres", *, duration: float = 20.0, seed: int = 0, generators: str = "emulated",
+                 formation: str = "examples/formations/four-triangles.toml", out_root: str | None = None
+                 ) -> dict[str, Any]:
+    """One seeded simulated run of ``task`` through the loop; the time of each stage of the
+    period (:data:`acouman.runtime.loop.STAGES`), of the whole period, the overruns and the
+    real-time factor."""
+    import tempfile
+    from pathlib import Path
+
+    from ..control.assembly import load_formation
+    from .runs import load_run_config, simulate
+
+    root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-period-"))
+    cfg = load_run_config(None, task, duration=duration, seed=seed, generators=generators)
+    s = simulate(cfg, root / task, formation=load_formation(formation) if task == "assembly" else None)
+    res = {"benchmark": "period", "task": task, "machine": machine_info(),
+           "settings": {"duration": duration, "seed": seed, "generators": generators,
+                        "formation": formation if task == "assembly" else None},
+           **period_stages(s["log"]), "overruns": s["overruns"], "realtime_factor": s["realtime_factor"],
+           "failed_periods": s["failed_periods"], "log": s["log"]}
+    if task == "triangles":
+        res["mpc_backend"] = s.get("mpc_backend")
+    return res

@@ -27,7 +27,7 @@ from ..errors import ConfigError
 from ..models import CONTROL_PERIOD
 from ..runtime.edges import Edges
 from ..runtime.log import RunLog
-from ..runtime.loop import Loop
+from ..runtime.loop import STAGES, Loop
 from ..runtime.ticker import Ticker
 from ..simrig.edges import simulated_edges
 from .summaries import summarise
@@ -98,7 +98,7 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config = {"task": task.name, "where": where, **task.config, "array": array.describe(), "period": CONTROL_PERIOD,
-              **(extra_config or {})}
+              "stages": list(STAGES), **(extra_config or {})}
     log = RunLog(out / "log.npz", {"transducers": array.positions, **task.static}, config)
     loop = Loop(task.controller, task.shaper, edges, log, CONTROL_PERIOD, ticker)
     summary: dict[str, Any] = {}

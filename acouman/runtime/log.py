@@ -7,7 +7,8 @@ Every period records ``t`` (s), ``phases`` (rad, as sent), ``phases_deg`` (whole
 ``measured``, ``true`` and ``estimate`` (n, 2 for balls, n, 3 x y theta for planar objects;
 ``true`` NaN on a real rig), ``poses`` (n, 3: the measured poses with their angle, NaN where
 the source gives none), ``u`` (the controller's inputs), ``compute_s``, ``solve_ok``,
-``solve_iterations``, ``generator_ok``, and a task's own values (assembly: ``goal``,
+``solve_iterations``, ``generator_ok``, ``stage_s`` (the time of each of
+:data:`acouman.runtime.loop.STAGES`), and a task's own values (assembly: ``goal``,
 ``slot``, ``stage``). Once per run: ``transducers``, ``config`` (JSON, with ``task``),
 ``schema_version``, ``periods``, ``complete`` and ``outputs_off_at_exit`` (as measured).
 """
@@ -63,7 +64,8 @@ class RunLog:
         return len(next(iter(self.records.values()), []))
 
     def record(self, **values: Any) -> None:
-        """Append one period; every period must give the same keys."""
+        """Append one period; every period must give the same keys. Arrays are kept as given
+        (not copied): a caller may complete a row after recording it."""
         if self.records and set(values) != set(self.records):
             missing = set(self.records) ^ set(values)
             raise ValueError(f"log record keys differ from earlier periods: {sorted(missing)}")

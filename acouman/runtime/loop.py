@@ -17,7 +17,12 @@ from .edges import Edges
 from .log import RunLog, sigterm_as_interrupt
 from .ticker import Ticker
 
-__all__ = ["Loop", "LoopResult"]
+__all__ = ["Loop", "LoopResult", "STAGES"]
+
+#: The stages of one period, timed every period and logged as ``stage_s`` (T, 8) in this order.
+#: ``compute`` (what ``compute_s`` logs) is measure to quantise; ``advance`` is the simulated
+#: plant's step (nothing on a real rig), outside the period's own work.
+STAGES = ("measure", "estimate", "control", "shape", "quantise", "send", "log", "advance")
 
 
 @dataclass
@@ -97,13 +102,22 @@ class Loop:
         """One control period."""
         c = self.controller
         t = self.k * self.period
-        t0 = time.perf_counter()
+        clock = time.perf_counter
+        t0 = clock()
         measured = self.edges.measure()
+        t1 = clock()
         targets = c.step(measured, t)
         self.edges.command(targets.u)
+        t2 = clock()
         res = self.shaper.shape(targets)
-        compute = time.perf_counter() - t0
+        t3 = clock()
+        compute = t3 - t0
         acked = self.edges.apply(res.phases_deg, res.duties)
+        t4 = clock()
+        est = min(c.estimate_s, t2 - t1)
+        # the row is completed after it is recorded (log and advance are timed then); the log
+        # keeps the array itself, so the row it writes at the end holds every stage
+        stages = np.array([t1 - t0, est, t2 - t1 - est, t3 - t2 - res.quantise_s, res.quantise_s, t4 - t3, 0.0, 0.0])
         self.compute_s.append(compute)
         if compute > self.period:
             self.overruns += 1
@@ -123,8 +137,10 @@ class Loop:
             reference=c.reference, measured=measured, poses=poses,
             true=self._nan_truth if truth is None else truth, estimate=c.estimate, u=targets.u,
             compute_s=compute, solve_ok=res.ok, solve_iterations=res.iterations, generator_ok=acked,
-            **c.record())
+            stage_s=stages, **c.record())
+        t5 = clock()
         self.edges.advance(self.period)
+        stages[6:] = (t5 - t4, clock() - t5)
         self.k += 1
 
     def run(self, periods: int, progress: Callable[[int], None] | None = None,
