@@ -4,6 +4,7 @@ is what the edges measured; every exit path switches the outputs off and writes 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +157,65 @@ def test_bench_period_reports_every_stage(tmp_path, capsys):
     assert d["period"]["p50_ms"] >= d["stages"]["shape"]["p50_ms"]
     assert {"overruns", "realtime_factor"} <= set(d) and "period" in capsys.readouterr().out
     assert main(["bench", "period", "--duration", "0.5"]) == 2
+
+
+def test_the_log_keeps_only_the_last_second_in_memory_and_writes_off_the_loop(tmp_path, monkeypatch):
+    """record() hands a second's rows to the writer thread and keeps nothing older; the file
+    at the end holds every period; the chunk files go once joined."""
+    import threading
+
+    from acouman.runtime import log as runlog
+
+    main_thread = threading.get_ident()
+    writers = set()
+    save = runlog._save
+
+    def spy(path, arrays, compressed):
+        writers.add(threading.get_ident())
+        return save(path, arrays, compressed)
+
+    monkeypatch.setattr(runlog, "_save", spy)
+    log = runlog.RunLog(tmp_path / "log.npz", {"transducers": np.zeros((4, 3))}, {"task": "test"}, flush_every=0.05)
+    kept = 0
+    for k in range(400):
+        log.record(t=k * 0.04, x=np.full(3, k))
+        kept = max(kept, len(log._rows["x"]))
+        if k % 50 == 49:
+            threading.Event().wait(0.06)  # a second of the log's time passes
+    assert kept <= 51 and len(list(log.chunks.glob("chunk-*.npz"))) >= 6
+    assert writers and main_thread not in writers  # every chunk written by the writer thread
+    log.flush(complete=True)
+    a, config = runlog.load_log(tmp_path / "log.npz")
+    assert np.array_equal(a["x"][:, 0], np.arange(400)) and bool(a["complete"]) and not log.chunks.exists()
+
+
+def test_a_killed_run_leaves_its_log_up_to_the_last_second_and_no_orphan(tmp_path):
+    """SIGKILL to ``acouman run``: the chunks written so far read as an incomplete log, and the
+    emulated boards' process, a child of the killed one, exits by itself."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--unpaced", "--duration", "600",
+                          "--out", str(tmp_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    chunks = tmp_path / "log.npz.d"
+    deadline = time.time() + 90
+    while len(list(chunks.glob("chunk-*.npz"))) < 3 and time.time() < deadline:
+        time.sleep(0.1)
+    children = [int(c) for c in Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()]
+    p.send_signal(signal.SIGKILL)
+    p.wait(timeout=30)
+    a, config = load_log(tmp_path / "log.npz")
+    assert config["task"] == "spheres" and bool(a["recovered"]) and not bool(a["complete"])
+    assert len(a["t"]) >= 3 and np.array_equal(a["t"], np.arange(len(a["t"])) * 0.04)
+    assert children
+    deadline = time.time() + 20
+    while any(Path(f"/proc/{c}").exists() and "zombie" not in Path(f"/proc/{c}/status").read_text()
+              for c in children) and time.time() < deadline:
+        time.sleep(0.2)
+    alive = [c for c in children if Path(f"/proc/{c}").exists() and "zombie" not in Path(f"/proc/{c}/status").read_text()]
+    for c in alive:
+        os.kill(c, signal.SIGKILL)
+    assert not alive, "the emulated boards outlived the run"

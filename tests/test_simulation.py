@@ -150,7 +150,7 @@ def test_sigterm_during_a_cli_run(tmp_path):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     log = tmp_path / "run" / "log.npz"
     deadline = time.time() + 60
-    while not log.exists() and time.time() < deadline:
+    while not (log.exists() or log.with_name("log.npz.d").exists()) and time.time() < deadline:  # chunks on disk
         time.sleep(0.2)
     time.sleep(0.5)
     p.send_signal(signal.SIGTERM)

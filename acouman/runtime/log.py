@@ -1,6 +1,10 @@
-"""Run logs: one self-describing ``.npz`` per run in one schema for every task, rewritten
-atomically during the run so that an interrupted run leaves a complete log up to the
-interruption; :func:`load_log` is the one reader.
+"""Run logs: one self-describing ``.npz`` per run in one schema for every task; :func:`load_log`
+is the one reader.
+
+During the run the periods go to disk in chunks, one file a second, written by a thread of
+their own, so that a period costs the loop the same at minute 1 and at minute 600; at the end
+the chunks are joined into the ``.npz``. A run interrupted by a signal joins them as it stops;
+one killed outright leaves them, and :func:`load_log` reads them.
 
 Every period records ``t`` (s), ``phases`` (rad, as sent), ``phases_deg`` (whole degrees),
 ``duties``, ``points`` (n, 3), ``amplitudes`` (n,), ``gradients`` (n, 2), ``reference``,
@@ -17,7 +21,10 @@ from __future__ import annotations
 
 import json
 import os
+import queue
+import shutil
 import signal
+import threading
 import time
 import zipfile
 from contextlib import contextmanager
@@ -26,16 +33,30 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import AcoumanError, InputError
 
-__all__ = ["RunLog", "load_log", "sigterm_as_interrupt", "SCHEMA_VERSION"]
+__all__ = ["RunLog", "LogWriteError", "load_log", "sigterm_as_interrupt", "SCHEMA_VERSION"]
 
 #: Version of the log layout above; :func:`load_log` refuses logs of another.
 SCHEMA_VERSION = 1
 
 
+class LogWriteError(AcoumanError):
+    """A run log cannot be written (a full disk, a read-only folder); the message names the file."""
+
+
 class RunLog:
-    """Collects per-period records and writes them to ``path``.
+    """Collects per-period records and writes them to ``path``, at a cost to the loop that does
+    not grow with the run.
+
+    During the run every ``flush_every`` seconds the periods recorded since the last hand-off
+    go, as they are, to a writer thread, which writes them as one chunk file
+    ``<path>.d/chunk-NNNNNN.npz`` (numpy's own format, written to a temporary name and renamed),
+    next to ``<path>.d/meta.npz`` with the static arrays and the configuration. The loop's
+    thread only appends to lists and hands a reference over. :meth:`flush` at the end waits for
+    the writer, joins the chunks into ``path`` (compressed) and removes them. A run killed
+    before that (SIGKILL, power) leaves its chunks, up to the last ``flush_every`` seconds;
+    :func:`load_log` reads them as a log marked incomplete.
 
     Parameters
     ----------
@@ -46,52 +67,134 @@ class RunLog:
     config : dict
         The configuration of the run, stored as JSON text under ``config``.
     flush_every : float
-        Seconds of wall time between rewrites of the file during the run.
+        Seconds of wall time between hand-offs of a chunk to the writer.
     """
 
     def __init__(self, path: str | Path, static: dict[str, np.ndarray], config: dict[str, Any],
-                 flush_every: float = 2.0) -> None:
+                 flush_every: float = 1.0) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.chunks = self.path.with_name(self.path.name + ".d")
         self.static = {k: np.asarray(v) for k, v in static.items()}
         self.config = config
         self.flush_every = float(flush_every)
-        self.records: dict[str, list[np.ndarray]] = {}
-        self._last_flush = time.monotonic()
         self.complete = False
+        self._keys: tuple[str, ...] | None = None
+        self._rows: dict[str, list[np.ndarray]] = {}
+        self._n = 0
+        self._chunk = 0
+        self._last = time.monotonic()
+        self._queue: queue.Queue = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._error: str | None = None
 
     def __len__(self) -> int:
-        return len(next(iter(self.records.values()), []))
+        return self._n
 
     def record(self, **values: Any) -> None:
         """Append one period; every period must give the same keys. Arrays are kept as given
-        (not copied): a caller may complete a row after recording it."""
-        if self.records and set(values) != set(self.records):
-            missing = set(self.records) ^ set(values)
+        (not copied) until their chunk is written: a caller may complete a row after recording
+        it, before the next :meth:`record`."""
+        if self._keys is None:
+            self._keys = tuple(values)
+        elif set(values) != set(self._keys):
+            missing = set(self._keys) ^ set(values)
             raise ValueError(f"log record keys differ from earlier periods: {sorted(missing)}")
+        if self._rows and time.monotonic() - self._last >= self.flush_every:
+            self._hand_off()  # the rows so far are complete: the previous period has ended
         for k, v in values.items():
-            self.records.setdefault(k, []).append(np.asarray(v))
-        if time.monotonic() - self._last_flush >= self.flush_every:
-            self.flush()
+            self._rows.setdefault(k, []).append(np.asarray(v))
+        self._n += 1
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: np.stack(v) if v else np.zeros(0) for k, v in self.records.items()}
-        out.update(self.static)
-        return out
+    def _hand_off(self) -> None:
+        self._last = time.monotonic()
+        if not self._rows:
+            return
+        if self._thread is None:
+            self.chunks.mkdir(parents=True, exist_ok=True)
+            self._queue.put(("meta", self._meta(complete=False)))
+            self._thread = threading.Thread(target=self._write, name="acouman-log", daemon=True)
+            self._thread.start()
+        self._queue.put((f"chunk-{self._chunk:06d}", self._rows))
+        self._chunk += 1
+        self._rows = {}
+
+    def _meta(self, complete: bool) -> dict[str, np.ndarray]:
+        return {**self.static, "config": np.array(json.dumps(self.config, default=_jsonable)),
+                "schema_version": np.array(SCHEMA_VERSION), "complete": np.array(complete)}
+
+    def _write(self) -> None:
+        """The writer thread: one file per item, until the end marker."""
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            name, data = item
+            if self._error is not None:
+                continue
+            arrays = data if name == "meta" else {k: np.stack(v) for k, v in data.items()}
+            try:
+                _save(self.chunks / f"{name}.npz", arrays, compressed=False)
+            except OSError as exc:
+                self._error = f"{self.chunks / name}.npz: {exc.strerror or exc}"
 
     def flush(self, complete: bool = False) -> Path:
-        """Write everything recorded so far (atomically: a reader never sees half a file)."""
+        """End of the run: every record written, the chunks joined into ``path``.
+
+        Raises
+        ------
+        LogWriteError
+            When a file cannot be written (a full disk): the chunks written so far are kept,
+            and the message names the file.
+        """
         self.complete = complete or self.complete
-        arrays = self.arrays()
-        arrays["config"] = np.array(json.dumps(self.config, default=_jsonable))
-        arrays["complete"] = np.array(self.complete)
-        arrays["periods"] = np.array(len(self))
-        arrays["schema_version"] = np.array(SCHEMA_VERSION)
-        tmp = self.path.with_name(self.path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, self.path)
-        self._last_flush = time.monotonic()
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            raise LogWriteError(f"cannot write the run log: {self._error}; the periods written so far are in "
+                                f"{self.chunks}")
+        arrays = _read_chunks(self.chunks) if self.chunks.is_dir() else {}
+        for k, v in self._rows.items():
+            tail = np.stack(v)
+            arrays[k] = np.concatenate([arrays[k], tail]) if k in arrays else tail
+        arrays.update(self._meta(self.complete))
+        arrays["periods"] = np.array(self._n)
+        try:
+            _save(self.path, arrays, compressed=True)
+        except OSError as exc:
+            raise LogWriteError(f"cannot write the run log {self.path}: {exc.strerror or exc}"
+                                + (f"; the periods written so far are in {self.chunks}" if self.chunks.is_dir()
+                                   else "")) from None
+        if self.chunks.is_dir():
+            shutil.rmtree(self.chunks, ignore_errors=True)
+        # the log now holds every row: later rows start a new chunk series
+        self._rows, self._chunk = {}, 0
+        self._rows = {k: [np.asarray(x) for x in arrays[k]] for k in (self._keys or ())}
         return self.path
+
+
+def _save(path: Path, arrays: dict[str, np.ndarray], compressed: bool) -> None:
+    """Write ``arrays`` atomically: to a temporary name, then renamed."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            (np.savez_compressed if compressed else np.savez)(fh, **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _read_chunks(folder: Path) -> dict[str, np.ndarray]:
+    """The periods of a run's chunk files, joined in order (the static arrays not included)."""
+    parts: dict[str, list[np.ndarray]] = {}
+    for f in sorted(folder.glob("chunk-*.npz")):
+        with np.load(f, allow_pickle=False) as d:
+            for k in d.files:
+                parts.setdefault(k, []).append(d[k])
+    return {k: np.concatenate(v) for k, v in parts.items()}
 
 
 def _jsonable(obj: Any) -> Any:
@@ -113,6 +216,9 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         If the file is missing, not a run log, or of another schema version.
     """
     p = Path(path)
+    chunks = p.with_name(p.name + ".d")
+    if not p.is_file() and (chunks / "meta.npz").is_file():
+        return _recover(p, chunks)
     if not p.is_file():
         raise InputError(f"run log {str(p)!r} does not exist")
     try:
@@ -129,6 +235,26 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         config = json.loads(str(arrays.pop("config")))
     except json.JSONDecodeError as exc:
         raise InputError(f"{p}: the log's configuration is not JSON: {exc}") from None
+    return arrays, config
+
+
+def _recover(path: Path, chunks: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The log of a run that ended before joining its chunks (killed): what was written, marked
+    incomplete, the outputs' state at the end unknown (False)."""
+    try:
+        with np.load(chunks / "meta.npz", allow_pickle=False) as d:
+            meta = {k: d[k] for k in d.files}
+        arrays = _read_chunks(chunks)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{chunks}: the chunks of the run log {path} cannot be read ({exc})") from None
+    version = int(meta.pop("schema_version", 0))
+    if version != SCHEMA_VERSION:
+        raise InputError(f"{chunks}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
+    config = json.loads(str(meta.pop("config")))
+    arrays.update(meta)
+    n = len(arrays["t"]) if "t" in arrays else 0
+    arrays.update({"periods": np.array(n), "complete": np.array(False), "outputs_off_at_exit": np.array(False),
+                   "recovered": np.array(True)})
     return arrays, config
 
 
