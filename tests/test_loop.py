@@ -219,3 +219,55 @@ def test_a_killed_run_leaves_its_log_up_to_the_last_second_and_no_orphan(tmp_pat
     for c in alive:
         os.kill(c, signal.SIGKILL)
     assert not alive, "the emulated boards outlived the run"
+
+
+def test_a_paced_loop_keeps_the_clock_after_an_overrun(tmp_path):
+    """A period that takes 100 ms: the ticker skips the grid points passed, the loop's time is
+    the grid's (the reference moved on), the skipped periods are logged, and the estimator
+    predicted across them (the plant moved on too)."""
+    import time
+
+    from acouman.runtime.ticker import Ticker
+
+    task, plant, camera = _task(duration=1.0)
+    step = task.controller.step
+    calls = []
+
+    def slow(measured, t):
+        calls.append(t)
+        if len(calls) == 10:
+            time.sleep(0.1)
+        return step(measured, t)
+
+    task.controller.step = slow
+    s = run_task(task, DirectEdges(plant, camera), tmp_path, where="test", array=plant.array,
+                 ticker=Ticker(0.04))
+    a, _ = load_log(tmp_path / "log.npz")
+    k = np.rint(a["t"] / 0.04).astype(int)
+    gaps = np.diff(k)
+    assert gaps[9] >= 3 and (gaps[:9] == 1).all()  # period 9 overran: at least two grid points skipped
+    assert a["missed"][10] == gaps[9] - 1 and a["missed"].sum() == s["missed_periods"] == (gaps - 1).sum()
+    assert np.allclose(a["reference"], np.stack([task.controller.trajectory(t) for t in a["t"]]))
+    assert (a["late_s"] >= 0).all() and (a["late_s"] < 0.04).mean() > 0.9  # each starts at its grid point
+    assert s["overruns"] >= 1
+
+
+def test_coasting_predicts_with_the_held_input_and_keeps_the_objects():
+    """coast(k) is k periods of the predictor's time update with the last input held: the same
+    as k steps without a detection, except that no object counts as missed."""
+    from acouman.control.spheres import SphereController
+    from acouman.control.trajectories import hold
+
+    a, b = (SphereController(2, trajectory=hold(2)) for _ in range(2))
+    y = np.array([[0.01, 0.0], [-0.01, 0.005]])
+    for k in range(6):
+        a.step(y, k * 0.04)
+        b.step(y, k * 0.04)
+    a.coast(3)
+    u = b._last_u.copy()
+    for _ in range(3):
+        b.predictor.update(np.full((2, 2), np.nan))
+        b.predictor.push_input(u)
+    assert np.array_equal(a.predictor.xd, b.predictor.xd) and np.array_equal(a.predictor.u_hist, b.predictor.u_hist)
+    assert (a.predictor.missed == 0).all() and (b.predictor.missed == 3).all()
+    assert not np.allclose(a.predictor.xd, SphereController(2, trajectory=hold(2)).predictor.xd, equal_nan=True)

@@ -71,6 +71,10 @@ class AssemblyController:
                 planner.scale_orientation_weight(scale / tri.config.qr_scale if self._closed else 1.0)
         return tri.targets(*tri.control(t))
 
+    def coast(self, periods: int) -> None:
+        """The triangles' estimators predict across ``periods`` periods (the plan waits)."""
+        self.triangles.coast(periods)
+
     def record(self) -> dict[str, np.ndarray]:
         """The goal (n, 3), goal index (n,; -1 before the assignment) and stage (n,) of each object."""
         sup = self.supervisor

@@ -375,6 +375,7 @@ class TriangleController:
         self.estimate = np.full((n, 3), np.nan)
         self.reference = np.full((n, 3), np.nan)
         self.estimate_s = 0.0  # time of the last estimator step, s
+        self._last_u = np.zeros((n, 3))
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
@@ -409,6 +410,16 @@ class TriangleController:
     def record(self) -> dict[str, np.ndarray]:
         """No task-specific log values."""
         return {}
+
+    def coast(self, periods: int) -> None:
+        """Predict across ``periods`` periods without a measurement or a new input (the last one
+        held); the missed-detection counts are left as they were."""
+        for _ in range(periods):
+            for pred, u, axes in ((self.trans, self._last_u[:, :2], 2), (self.rot, self._last_u[:, 2:3], 1)):
+                missed = pred.missed.copy()
+                pred.update(np.full((self.n, axes), np.nan))
+                pred.missed = missed
+                pred.push_input(u)
 
     def targets(self, objs: np.ndarray, pts: np.ndarray, amps: np.ndarray, u: np.ndarray) -> FieldTargets:
         """The outcome of :meth:`control` as field targets in the object plane."""
@@ -477,4 +488,5 @@ class TriangleController:
             amps.append(min(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE))
         self.trans.push_input(u[:, :2])
         self.rot.push_input(u[:, 2:3])
+        self._last_u = u
         return np.array(objs, int), np.array(pts).reshape(-1, 2), np.array(amps), u

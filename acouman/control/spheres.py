@@ -136,6 +136,7 @@ class SphereController:
         self.estimate = np.full((self.n, 2), np.nan)
         self.reference = np.full((self.n, 2), np.nan)
         self.estimate_s = 0.0  # time of the last estimator step, s
+        self._last_u = np.zeros((self.n, 2))
 
     def describe(self) -> dict:
         c = self.config
@@ -147,6 +148,16 @@ class SphereController:
     def record(self) -> dict[str, np.ndarray]:
         """No task-specific log values."""
         return {}
+
+    def coast(self, periods: int) -> None:
+        """Predict across ``periods`` periods without a measurement or a new input (the last one
+        held); the objects' missed-detection counts are left as they were."""
+        nan = np.full((self.n, 2), np.nan)
+        for _ in range(periods):
+            missed = self.predictor.missed.copy()
+            self.predictor.update(nan)
+            self.predictor.missed = missed
+            self.predictor.push_input(self._last_u)
 
     def step(self, measured: np.ndarray, t: float) -> FieldTargets:
         """One period at loop time ``t``: the measurement (n, 2; NaN where missed, ``delay``
@@ -183,6 +194,7 @@ class SphereController:
         u = saturate_2d(u, cfg.u_max)
         u[~active] = 0.0
         self.predictor.push_input(u)
+        self._last_u = u.copy()
         idx = np.flatnonzero(active)
         z = np.full(idx.size, cfg.z)
         if cfg.mode == "gradient":

@@ -31,3 +31,7 @@ class Controller(Protocol):
 
     def record(self) -> dict[str, np.ndarray]:
         """Task-specific values of this period for the run log (empty for most tasks)."""
+
+    def coast(self, periods: int) -> None:
+        """``periods`` control periods passed without a step (a paced loop's overrun): the
+        estimator predicts across them with the inputs held, as the boards held the field."""

@@ -12,7 +12,8 @@ Every period records ``t`` (s), ``phases`` (rad, as sent), ``phases_deg`` (whole
 ``true`` NaN on a real rig), ``poses`` (n, 3: the measured poses with their angle, NaN where
 the source gives none), ``u`` (the controller's inputs), ``compute_s``, ``solve_ok``,
 ``solve_iterations``, ``generator_ok``, ``stage_s`` (the time of each of
-:data:`acouman.runtime.loop.STAGES`), and a task's own values (assembly: ``goal``,
+:data:`acouman.runtime.loop.STAGES`), ``late_s`` (how late after its grid point the period
+started, paced runs) and ``missed`` (grid points skipped before it), and a task's own values (assembly: ``goal``,
 ``slot``, ``stage``). Once per run: ``transducers``, ``config`` (JSON, with ``task``),
 ``schema_version``, ``periods``, ``complete`` and ``outputs_off_at_exit`` (as measured).
 """

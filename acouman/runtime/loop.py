@@ -30,7 +30,9 @@ class LoopResult:
     """What a run of the loop did, as measured.
 
     ``overruns`` counts the periods whose compute took longer than the period, plus, when
-    paced, the deadlines the ticker found already past. ``failed_periods`` are periods that
+    paced, the deadlines the ticker found already past; ``missed_periods`` the grid points a
+    paced loop skipped after them (its time follows the clock: the reference moves on and the
+    estimator predicts across them). ``failed_periods`` are periods that
     some generator board did not acknowledge, ``solve_failures`` those that kept their last
     phases. ``outputs_off`` is what :meth:`Edges.off` measured at the end.
     """
@@ -42,6 +44,7 @@ class LoopResult:
     overruns: int
     failed_periods: int
     solve_failures: int
+    missed_periods: int
     outputs_off: bool
     wall_s: float
     messages: list[str] = field(default_factory=list)
@@ -57,7 +60,8 @@ class LoopResult:
         pct = (lambda q: float(np.percentile(c, q))) if c.size else (lambda q: None)
         return {"periods": self.periods, "complete": self.complete, "compute_ms_p50": pct(50),
                 "compute_ms_p99": pct(99), "compute_ms_max": float(c.max()) if c.size else None,
-                "overruns": self.overruns, "failed_periods": self.failed_periods,
+                "overruns": self.overruns, "missed_periods": self.missed_periods,
+                "failed_periods": self.failed_periods,
                 "solve_failures": self.solve_failures, "outputs_off_at_exit": self.outputs_off,
                 "realtime_factor": self.realtime_factor, "wall_time_s": self.wall_s,
                 "messages": self.messages[:20], "n_messages": len(self.messages)}
@@ -92,6 +96,8 @@ class Loop:
         self.overruns = 0
         self.failed_periods = 0
         self.solve_failures = 0
+        self.missed_periods = 0
+        self._grid: int | None = None
         self.messages: list[str] = []
         #: what the last :meth:`run` did; set on every exit, an interrupted one included
         self.result: LoopResult | None = None
@@ -101,7 +107,18 @@ class Loop:
     def step(self) -> None:
         """One control period."""
         c = self.controller
-        t = self.k * self.period
+        if self.ticker is not None:  # the loop's time is the clock's grid point
+            grid, late = self.ticker.k, max(0.0, self.ticker.lateness())
+        else:
+            grid, late = self.k, 0.0
+        missed = grid - (self._grid + 1 if self._grid is not None else 0)
+        if missed > 0:  # grid points skipped after an overrun: the world went on, the estimate follows
+            for _ in range(missed):
+                self.edges.advance(self.period)
+            c.coast(missed)
+            self.missed_periods += missed
+        self._grid = grid
+        t = grid * self.period
         clock = time.perf_counter
         t0 = clock()
         measured = self.edges.measure()
@@ -137,7 +154,7 @@ class Loop:
             reference=c.reference, measured=measured, poses=poses,
             true=self._nan_truth if truth is None else truth, estimate=c.estimate, u=targets.u,
             compute_s=compute, solve_ok=res.ok, solve_iterations=res.iterations, generator_ok=acked,
-            stage_s=stages, **c.record())
+            stage_s=stages, late_s=late, missed=max(missed, 0), **c.record())
         t5 = clock()
         self.edges.advance(self.period)
         stages[6:] = (t5 - t4, clock() - t5)
@@ -159,6 +176,8 @@ class Loop:
             # The loop's matrices are small (at most 256 x 48): a second BLAS thread only adds
             # synchronisation (measured 20 % slower here), and on the rig the core is shared.
             with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
+                if self.ticker is not None:
+                    self.ticker.start()
                 for _ in range(periods):
                     self.step()
                     if progress is not None:
@@ -177,6 +196,6 @@ class Loop:
                 self.log.flush(complete=complete)
                 overruns = self.overruns + (self.ticker.overruns if self.ticker is not None else 0)
                 self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s), overruns,
-                                         self.failed_periods, self.solve_failures, outputs_off,
+                                         self.failed_periods, self.solve_failures, self.missed_periods, outputs_off,
                                          time.perf_counter() - t_wall, self.messages)
         return self.result

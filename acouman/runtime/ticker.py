@@ -23,7 +23,18 @@ class Ticker:
         self.overruns = 0
         self.late: list[float] = []
 
+    def start(self) -> None:
+        """Put grid point 0 at now (the loop's first period)."""
+        self.t0 = self.clock()
+        self.k = 0
+
+    def lateness(self) -> float:
+        """Seconds since the current grid point ``t0 + k * period`` (how late this period starts)."""
+        return self.clock() - (self.t0 + self.k * self.period)
+
     def wait(self) -> None:
+        """Sleep to the next grid point; after an overrun, to the next one still ahead (the
+        grid points passed are skipped, and ``k`` says how many)."""
         self.k += 1
         deadline = self.t0 + self.k * self.period
         now = self.clock()
