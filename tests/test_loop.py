@@ -271,3 +271,14 @@ def test_coasting_predicts_with_the_held_input_and_keeps_the_objects():
     assert np.array_equal(a.predictor.xd, b.predictor.xd) and np.array_equal(a.predictor.u_hist, b.predictor.u_hist)
     assert (a.predictor.missed == 0).all() and (b.predictor.missed == 3).all()
     assert not np.allclose(a.predictor.xd, SphereController(2, trajectory=hold(2)).predictor.xd, equal_nan=True)
+
+
+def test_json_output_is_always_valid_json():
+    """NaN and infinities (a run shorter than the settling time, a gradient run's amplitudes)
+    come out as null, which every JSON reader takes; numpy scalars as numbers."""
+    from acouman.runtime.log import json_text
+
+    text = json_text({"a": float("nan"), "b": np.float32("inf"), "c": [np.nan, 1.5], "d": np.int64(3),
+                      "e": np.array([[1.0, np.nan]]), "f": np.bool_(True)})
+    assert json.loads(text) == {"a": None, "b": None, "c": [None, 1.5], "d": 3, "e": [[1.0, None]], "f": True}
+    assert "NaN" not in text and "Infinity" not in text

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS
 from ..errors import InputError
+from ..runtime.log import json_text
 from .common import _float, _load_user_criteria, _Parser
 
 if TYPE_CHECKING:
@@ -27,7 +27,7 @@ def cmd_bench_field(args: argparse.Namespace) -> int:
     res = bench_field(max_points=args.max_points, repeats=args.repeats, seed=args.seed,
                       criteria_names=names, solvers=args.solver, progress=not args.quiet)
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1))
+        Path(args.json).write_text(json_text(res, indent=1))
     plot = Path(args.plot)
     plot_benchmark(res["cases"] + res["peers"], plot)
     print(f"{'criterion':12s} {'n':>2s} {'solver':12s} {'median ms':>10s} {'min':>8s} {'max':>8s} "
@@ -65,7 +65,7 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
     res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None,
                         modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion)
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+        Path(args.json).write_text(json_text(res, indent=1))
     print(f"{'mode':10s} {'seed':>4s} {'RMS error per ball (mm)':>26s} {'min dist':>9s} {'x real time':>11s} "
           f"{'max cmd Pa':>10s} {'field 5 %':>9s}")
     for r in res["runs"]:
@@ -85,7 +85,7 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     res = bench_assembly(args.formation, seeds=range(args.seeds), duration=args.duration, deadline=args.deadline,
                          workers=args.workers, out_root=args.out)
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+        Path(args.json).write_text(json_text(res, indent=1))
     print(f"{'seed':>4} {'assembled':>9} {'time (s)':>8}  worst error (mm, deg)  overlap (mm)")
     for r in res["runs"]:
         t = f"{r['time_s']:.1f}" if r["time_s"] is not None else "-"
@@ -99,7 +99,6 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
 
 def cmd_bench_period(args: argparse.Namespace) -> int:
     from ..experiments.bench import bench_period
-    from ..experiments.runs import _json_safe
 
     if not (math.isfinite(args.duration) and args.duration >= 1.0):
         raise InputError(f"--duration must be at least 1 s, got {args.duration:g}")
@@ -108,7 +107,7 @@ def cmd_bench_period(args: argparse.Namespace) -> int:
     res = bench_period(args.task, duration=args.duration, seed=args.seed, generators=args.generators,
                        formation=args.formation)
     if args.json:
-        Path(args.json).write_text(json.dumps(_json_safe(res), indent=1, allow_nan=False))
+        Path(args.json).write_text(json_text(res, indent=1))
     print(f"{res['task']}: {args.duration:g} s, seed {args.seed}, through {args.generators} generators"
           + (f"; MPC {res['mpc_backend']}" if res.get("mpc_backend") else ""))
     print(f"{'stage':>10} {'p50 (ms)':>9} {'p99 (ms)':>9} {'max (ms)':>9}")
@@ -124,7 +123,7 @@ def cmd_bench_mpc(args: argparse.Namespace) -> int:
 
     res = bench_mpc(instances=args.instances, steps=args.steps)
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1))
+        Path(args.json).write_text(json_text(res, indent=1))
     st = res["step_time_s"]
     comp = "not built (run acouman codegen)" if st["c"] is None else f"{st['c'] * 1e3:.3f} ms"
     print(f"one MPC step ({res['qps_per_step']} QPs + table look-ups): numpy {st['numpy'] * 1e3:.2f} ms median; "

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
+from ..runtime.log import json_text
 from .common import _add_problem_args, _load_user_criteria, _Parser, _problem
 
 if TYPE_CHECKING:
@@ -60,7 +60,7 @@ def cmd_field_solve(args: argparse.Namespace) -> int:
     if args.json:
         d = sol.to_dict(problem.array.positions, problem.array.constants.as_dict())
         d["local_maxima"] = [None if not np.all(np.isfinite(m)) else m.tolist() for m in maxima]
-        print(json.dumps(d))
+        print(json_text(d))
     else:
         print(_summary(problem, sol, maxima))
     return 0
@@ -86,7 +86,7 @@ def cmd_criteria(args: argparse.Namespace) -> int:
     _load_user_criteria(args.criteria)
     items = [c.describe() for c in criteria().values()]
     if args.json:
-        print(json.dumps(items))
+        print(json_text(items))
         return 0
     for d in items:
         tg = ", ".join(f"{t['name']} [{t['unit']}]" for t in d["targets"]) or "none"

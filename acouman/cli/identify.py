@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..runtime.log import json_text
 from .common import _Parser
 
 if TYPE_CHECKING:
@@ -39,7 +39,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             plot_identification(res, out / "identification.png")
             res["figure"] = str(out / "identification.png")
         if args.json:
-            print(json.dumps(res, default=float))
+            print(json_text(res))
         else:
             names = list(res["final"])
             state = "settled" if res["settled"] else f"not settled within {args.tolerance:.0%}"
@@ -52,7 +52,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise IdentificationError("give a run's LOG, or --iterate to run the iterative procedure on the simulated rig")
     res = identify_log(args.log, args.model, args.method)
     if args.json:
-        print(json.dumps(res, default=float))
+        print(json_text(res))
         return 0
     names = [n for n in ("axis", "translation", "rotation") if n in res]
     for n in names:
@@ -76,7 +76,7 @@ def cmd_tune_kalman(args: argparse.Namespace) -> int:
         plot_innovation_autocovariance(curves, args.plot, title=f"innovations of {args.log}")
         out["figure"] = str(args.plot)
     if args.json:
-        print(json.dumps(out))
+        print(json_text(out))
     else:
         for name in curves:
             o = out[name]

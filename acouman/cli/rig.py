@@ -4,7 +4,6 @@ the 25 Hz loop, the rig's set-up procedures and the emulated generator boards.""
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -12,6 +11,7 @@ from typing import TYPE_CHECKING
 
 from ..config import TASKS
 from ..errors import InputError
+from ..runtime.log import json_text
 from .common import _float, _Parser
 
 #: exit code of a run whose outputs were not measured off at its end
@@ -87,9 +87,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         with progress_bar(int(round(cfg.duration / 0.04)), task, args.progress and not args.json) as update:
             s = simulate(cfg, out, formation=form, progress=update, paced=not args.unpaced)
     if args.json:
-        from ..experiments.runs import _json_safe
 
-        print(json.dumps(_json_safe(s), allow_nan=False))
+        print(json_text(s))
     else:
         _print_run_summary(s)
     if not s.get("outputs_off_at_exit"):

@@ -4,7 +4,6 @@ pseudo-forces``: closed-loop runs on the simulated rig and the figures of the mo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -18,6 +17,7 @@ from ..config import (
     SPHERE_TRAJECTORIES,
     TRIANGLE_TRAJECTORIES,
 )
+from ..runtime.log import json_text
 from .common import _Parser, periods_in, progress_bar
 
 if TYPE_CHECKING:
@@ -65,7 +65,7 @@ def _run_spheres(args: argparse.Namespace, mode: str | None = None, out_dir: Pat
 
 
 def cmd_simulate_spheres(args: argparse.Namespace) -> int:
-    from ..experiments.runs import _json_safe, write_summary
+    from ..experiments.runs import write_summary
     from ..figures.runs import plot_comparison, plot_tracking
 
     summary, out = _run_spheres(args, progress=not args.json)
@@ -78,7 +78,7 @@ def cmd_simulate_spheres(args: argparse.Namespace) -> int:
         summary["comparison"] = {"figure": str(out / "comparison.png"), other: s2}
         write_summary(summary, out / "summary.json")
     if args.json:
-        print(json.dumps(_json_safe(summary), allow_nan=False))
+        print(json_text(summary))
     else:
         _print_sphere_summary(summary)
         if args.plot:
@@ -91,7 +91,7 @@ def cmd_simulate_spheres(args: argparse.Namespace) -> int:
 def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..config import from_table
     from ..control.assembly import PlannerConfig, load_formation
-    from ..experiments.runs import _json_safe, default_run_dir, simulate, write_summary
+    from ..experiments.runs import default_run_dir, simulate, write_summary
     from ..experiments.tasks import AssemblyRunConfig
 
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
@@ -113,7 +113,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
         s["figures"] = [str(out / "assembly.png"), str(out / "assembly.gif")]
         write_summary(s, out / "summary.json")
     if args.json:
-        print(json.dumps(_json_safe(s), allow_nan=False))
+        print(json_text(s))
         return 0
     state = f"assembled at t = {s['time_s']:.1f} s" if s["assembled"] else "NOT assembled at the end"
     print(f"{s['formation']}: {s['objects']} triangles, {s['controller']}, seed {s['seed']}: {state}")
@@ -130,7 +130,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate_triangles(args: argparse.Namespace) -> int:
-    from ..experiments.runs import _json_safe, default_run_dir, simulate, write_summary
+    from ..experiments.runs import default_run_dir, simulate, write_summary
     from ..experiments.tasks import TriangleRunConfig
 
     cfg = TriangleRunConfig(controller=args.controller, objects=args.objects, trajectory=args.trajectory,
@@ -153,7 +153,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
         s["comparison"] = {"figure": str(out / "comparison.png"), other: s2}
         write_summary(s, out / "summary.json")
     if args.json:
-        print(json.dumps(_json_safe(s), allow_nan=False))
+        print(json_text(s))
         return 0
     print(f"{s['controller']} control, {s['trajectory']['name']}, {s['objects']} triangle(s), {s['periods']} periods; "
           f"parameters {s['parameters']}, Q_r x {s['qr_scale']:g}")

@@ -9,7 +9,6 @@ estimates settle.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Callable
 
@@ -26,7 +25,7 @@ from ..control.identify import (
     variance_at_rest,
 )
 from ..models import SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
-from ..runtime.log import load_log
+from ..runtime.log import json_text, load_log
 
 __all__ = ["MODELS", "identify_log", "iterate_identification", "known_parameters", "tune_kalman_log"]
 
@@ -246,5 +245,5 @@ def iterate_identification(model: str, out_dir: str | Path, iterations: int = 5,
         result["plant"] = plant
         result["relative_error"] = {n: {k: result["final"][n][k] / plant[n][k] - 1.0 for k in ("d", "g")}
                                     for n in plant}
-    (out / "identification.json").write_text(json.dumps(result, indent=1, default=float))
+    (out / "identification.json").write_text(json_text(result, indent=1))
     return result

@@ -10,9 +10,7 @@ log, its summary and its run folder.
 
 from __future__ import annotations
 
-import json
 import logging
-import math
 from dataclasses import asdict
 from datetime import datetime
 from pathlib import Path
@@ -26,7 +24,7 @@ from ..control.assembly import Formation, load_formation
 from ..errors import ConfigError
 from ..models import CONTROL_PERIOD
 from ..runtime.edges import Edges
-from ..runtime.log import RunLog
+from ..runtime.log import RunLog, json_text
 from ..runtime.loop import STAGES, Loop
 from ..runtime.ticker import Ticker
 from ..simrig.edges import simulated_edges
@@ -64,29 +62,9 @@ def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
             i += 1
 
 
-def _json_safe(obj: Any) -> Any:
-    """``obj`` with NaN and infinities as None and numpy values as Python ones: valid JSON."""
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _json_safe(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
 def write_summary(summary: dict[str, Any], path: Path) -> None:
     """``summary.json``: valid JSON (NaN as null)."""
-    path.write_text(json.dumps(_json_safe(summary), indent=1, allow_nan=False))
+    path.write_text(json_text(summary, indent=1))
 
 
 def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: TransducerArray,

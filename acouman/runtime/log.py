@@ -21,6 +21,7 @@ started, paced runs) and ``missed`` (grid points skipped before it), and a task'
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import shutil
@@ -36,7 +37,7 @@ import numpy as np
 
 from ..errors import AcoumanError, InputError
 
-__all__ = ["RunLog", "LogWriteError", "load_log", "sigterm_as_interrupt", "SCHEMA_VERSION"]
+__all__ = ["RunLog", "LogWriteError", "load_log", "sigterm_as_interrupt", "json_text", "json_safe", "SCHEMA_VERSION"]
 
 #: Version of the log layout above; :func:`load_log` refuses logs of another.
 SCHEMA_VERSION = 1
@@ -196,6 +197,31 @@ def _read_chunks(folder: Path) -> dict[str, np.ndarray]:
             for k in d.files:
                 parts.setdefault(k, []).append(d[k])
     return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as None and numpy values as Python ones: valid JSON."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """``obj`` as JSON text that every JSON reader takes: NaN and infinities as null."""
+    return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
 
 
 def _jsonable(obj: Any) -> Any:
