@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -67,6 +68,8 @@ def cmd_field_solve(args: argparse.Namespace) -> int:
 
 
 def cmd_field_plot(args: argparse.Namespace) -> int:
+    if args.extent is not None and not (math.isfinite(args.extent) and args.extent > 0):
+        raise InputError(f"--extent must be a positive number of metres, got {args.extent:g}")
     from ..figures.field import plot_field
 
     problem, sol = _solve(args)

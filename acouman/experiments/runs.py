@@ -21,7 +21,7 @@ import numpy as np
 from ..array import TransducerArray
 from ..config import TASKS, from_table, read_toml
 from ..control.assembly import Formation, load_formation
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..models import CONTROL_PERIOD
 from ..runtime.edges import Edges
 from ..runtime.log import RunLog, json_text
@@ -62,6 +62,16 @@ def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
             i += 1
 
 
+def _run_folder(out: str | Path) -> Path:
+    """The run folder, made if need be; a one-line error when it cannot be."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot make the run folder {out}: {exc.strerror or exc}") from None
+    return out
+
+
 def write_summary(summary: dict[str, Any], path: Path) -> None:
     """``summary.json``: valid JSON (NaN as null)."""
     path.write_text(json_text(summary, indent=1))
@@ -73,8 +83,7 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
              outcome: Callable[[], dict[str, Any]] | None = None) -> dict[str, Any]:
     """Run ``task`` through the loop on ``edges``; write ``log.npz`` and ``summary.json`` in
     ``out`` (the summary also when the run is interrupted) and return the summary."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _run_folder(out)
     config = {"task": task.name, "where": where, **task.config, "array": array.describe(), "period": CONTROL_PERIOD,
               "stages": list(STAGES), **(extra_config or {})}
     log = RunLog(out / "log.npz", {"transducers": array.positions, **task.static}, config)
@@ -99,6 +108,7 @@ def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = N
     """Run the task of ``cfg`` on the simulated rig: seeded start poses, the plant and camera,
     behind the edges ``cfg.generators`` names; unpaced unless ``paced``."""
     array = array or TransducerArray.acouman16()
+    out = _run_folder(out)  # before any board is started
     task = build_task(cfg, array, formation, "simulated")
     rng = np.random.default_rng(cfg.seed)
     plant, camera = task.simulated_rig(rng)
@@ -192,6 +202,7 @@ def run_on_rig(config: str | Path, out: str | Path, *, task: str | None = None, 
                       "(acouman identify writes them)")
         _log.warning(notes[-1])
     array = TransducerArray.acouman16()
+    out = _run_folder(out)
     t = build_task(cfg, array, form, "rig")
     edges = RigEdges.open(rig, t.controller.n, t.controller.pose_dims, array.n)
     where = f"rig on {', '.join(rig.ports)}"

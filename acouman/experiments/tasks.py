@@ -76,8 +76,8 @@ def start_positions(traj: Trajectory, rng: np.random.Generator) -> np.ndarray:
 
 
 def _check_run(duration: float, generators: str) -> None:
-    if not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"duration must be positive and finite, got {duration}")
+    if not (math.isfinite(duration) and duration >= CONTROL_PERIOD):
+        raise ConfigError(f"duration must be at least one period ({CONTROL_PERIOD:g} s) and finite, got {duration}")
     if generators not in GENERATOR_KINDS:
         raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}, got {generators!r}")
 
