@@ -131,6 +131,9 @@ class GeneratorBus:
             self.close()
             raise
         self._duties_sent: list[list[int] | None] = [None] * len(self.ports)
+        #: frames a board acknowledged during a resynchronisation (it took something not sent)
+        self.unexpected_accepts = 0
+        self.accepted_wrong = [False] * len(self.ports)
         self.master: int | None = None
 
     # --------------------------------------------------------------- low level
@@ -141,14 +144,29 @@ class GeneratorBus:
         r = s.read(1)
         return r[0] if r else None
 
-    def resynchronise(self, b: int, tries: int = 200) -> bool:
-        """Bring board ``b``'s parser back to a frame boundary (single 0x00 bytes until an
-        invalid-code reply comes back), draining its input before and after."""
+    def resynchronise(self, b: int, tries: int = 200, sent: bytes | None = None) -> bool:
+        """Bring board ``b``'s parser back to a frame boundary (single invalid-code bytes until
+        an invalid-code reply comes back), draining its input before and after.
+
+        ``sent`` is the frame the board may hold with a byte lost: the first byte sent is then
+        :func:`~acouman.runtime.protocol.resync_byte`, which completes none of its misaligned
+        forms with a good CRC. A good acknowledgement of a frame during the resynchronisation
+        means the board accepted something it was not sent: it is counted in
+        ``unexpected_accepts`` and ``self.accepted_wrong[b]`` is set, for the caller to send
+        the right frame at once.
+        """
         s = self.ports[b]
         s.reset_input_buffer()
-        for _ in range(tries):
-            r = self._exchange(b, b"\x00")
-            if r is not None and P.reply_kind(r) == P.R_INVALID:
+        first = bytes([P.resync_byte(sent)])
+        for k in range(tries):
+            r = self._exchange(b, first if k == 0 else b"\x00")
+            if r is None:
+                continue
+            if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
+                self.unexpected_accepts += 1
+                self.accepted_wrong[b] = True
+                log.warning("board %d accepted a frame it was not sent during resynchronisation", b)
+            if P.reply_kind(r) == P.R_INVALID:
                 time.sleep(0.001)
                 s.reset_input_buffer()
                 return True
@@ -157,12 +175,18 @@ class GeneratorBus:
     def _send_frame(self, b: int, code: int, data: bytes, expect: int) -> int:
         """Send one frame with retries; return the attempts used, or 0 if the board failed."""
         fr = P.frame(code, data)
-        for attempt in range(1, self.attempts + 1):
+        self.accepted_wrong[b] = False
+        attempts = self.attempts
+        attempt = 0
+        while attempt < attempts:
+            attempt += 1
             r = self._exchange(b, fr)
             if r is not None and P.reply_ok(r) and P.reply_kind(r) == expect:
                 return attempt
             log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
-            self.resynchronise(b)
+            self.resynchronise(b, sent=fr)
+            if self.accepted_wrong[b] and attempt == attempts:
+                attempts += 1  # a wrong frame is on the board: the right one goes now, once more
         return 0
 
     # -------------------------------------------------------------- start-up
@@ -212,9 +236,10 @@ class GeneratorBus:
                 used[b] = 1
             else:
                 log.debug("board %d: bad reply %r to 0x%02x (attempt 1)", b, r, code)
-                self.resynchronise(b)
-                if self.attempts > 1:
-                    saved, self.attempts = self.attempts, self.attempts - 1
+                self.accepted_wrong[b] = False
+                self.resynchronise(b, sent=frames[b])
+                if self.attempts > 1 or self.accepted_wrong[b]:  # a wrong frame on the board is repaired at once
+                    saved, self.attempts = self.attempts, max(self.attempts - 1, 1)
                     try:
                         a = self._send_frame(b, code, payloads[b], expect)
                     finally:

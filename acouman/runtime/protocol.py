@@ -16,7 +16,7 @@ from ..errors import InputError
 __all__ = [
     "SET_PHASES", "SET_DUTIES", "PLL", "INQUIRE", "SYNC", "DATA_LENGTH", "CHANNELS",
     "R_PHASES", "R_DUTIES", "R_PLL", "R_MASTER", "R_SLAVE", "R_SYNC_DONE", "R_SYNC_IGNORED", "R_INVALID",
-    "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind",
+    "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind", "resync_byte",
 ]
 
 SET_PHASES, SET_DUTIES, PLL, INQUIRE, SYNC = 0x01, 0x02, 0x04, 0x08, 0x10
@@ -82,3 +82,21 @@ def reply_ok(reply: int) -> bool:
 def reply_kind(reply: int) -> int:
     """Low nibble of a reply: what the board did."""
     return reply & 0x0F
+
+
+def resync_byte(sent: bytes | None = None) -> int:
+    """The first byte to send to a board that may hold ``sent`` with one byte lost.
+
+    A board that lost byte i of a frame takes the next byte it receives as the frame's last, its
+    CRC. Resynchronising with a fixed byte would complete that frame with a good CRC once in 256
+    times, and the board would apply a frame that was never sent. The byte returned is an
+    invalid command code (so that a board at a frame boundary answers it at once) that matches
+    the CRC of none of the frames ``sent`` becomes with one of its bytes after the code lost.
+    """
+    if not sent:
+        return 0x00
+    taken = {crc8(sent[:i] + sent[i + 1:]) for i in range(1, len(sent))}
+    for b in range(256):
+        if b not in DATA_LENGTH and b not in taken:
+            return b
+    raise InputError("no resynchronisation byte avoids every misaligned CRC")  # pragma: no cover - 256 > 75
