@@ -59,6 +59,20 @@ def _pixels(world: np.ndarray) -> np.ndarray:
     return np.column_stack([(0.06 - w[:, 0]) / PIXEL, (0.06 - w[:, 1]) / PIXEL, (w[:, 2] + np.pi) % (2 * np.pi)])
 
 
+def _silence_after(emu, periods: int) -> threading.Thread:
+    """Silence every emulated board once it has taken ``periods`` periods' phase frames."""
+    def watch() -> None:
+        from acouman.runtime.emulator import Faults
+
+        while sum(s.frames_good for s in emu.states) < 4 * periods + 8:  # discovery and switch-off frames first
+            time.sleep(0.005)
+        emu.faults = Faults(silence=1.0)
+
+    th = threading.Thread(target=watch, daemon=True)
+    th.start()
+    return th
+
+
 class Rig:
     """Boards on pseudo-terminals in one process, a pose service in another, and a rig.toml."""
 
@@ -157,7 +171,7 @@ def test_a_board_that_stops_answering_is_measured_not_off(tmp_path, capsys):
     """The boards answer at start, then go silent: the periods fail, switching off cannot be
     confirmed, the summary says so, and the exit code is 3."""
     from acouman.cli import main
-    from acouman.runtime.emulator import Faults, GeneratorEmulator
+    from acouman.runtime.emulator import GeneratorEmulator
     from acouman.runtime.positions import ShmWriter
 
     key = 0x5B000 + os.getpid() % 4096
@@ -172,13 +186,8 @@ def test_a_board_that_stops_answering_is_measured_not_off(tmp_path, capsys):
                        f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp_path / 'cal.json'}'\n"
                        "[run]\nobjects = 1\ntrajectory = 'hold'\n")
 
-        def go_silent() -> None:
-            emu.faults = Faults(silence=1.0)
-
-        timer = threading.Timer(1.5, go_silent)
-        timer.start()
+        _silence_after(emu, 36)
         code = main(["run", "--config", str(cfg), "--duration", "1.6", "--out", str(tmp_path / "run"), "--json"])
-        timer.cancel()
     finally:
         emu.close()
         w.remove()
@@ -188,3 +197,38 @@ def test_a_board_that_stops_answering_is_measured_not_off(tmp_path, capsys):
     assert s["outputs_off_at_exit"] is False and not bool(a["outputs_off_at_exit"])
     assert code == 3 and "not measured off" in err
     assert s["failed_periods"] >= 1 and not a["generator_ok"][-1]
+
+
+def test_silent_boards_cost_a_period_each_and_stop_the_run(tmp_path, capsys):
+    """Boards that fall silent mid-run: each failed period's serial work ends at its budget
+    (no seconds-long stall), and after stop_after_failed periods in a row the run stops with
+    the outputs switched off as far as the boards let it, the log and summary written."""
+    from acouman.cli import main
+    from acouman.runtime.emulator import GeneratorEmulator
+    from acouman.runtime.positions import ShmWriter
+
+    key = 0x5C000 + os.getpid() % 4096
+    w = ShmWriter(key)
+    w.write(_pixels(np.array([[0.0, 0.0, 0.0]])))
+    emu = GeneratorEmulator(4, chained=False)
+    try:
+        (tmp_path / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text("[generators]\nports = [" + ", ".join(repr(p) for p in emu.paths) + "]\n"
+                       "budget = 0.015\nstop_after_failed = 10\n"
+                       f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp_path / 'cal.json'}'\n"
+                       "[run]\nobjects = 1\ntrajectory = 'hold'\n")
+        _silence_after(emu, 25)
+        t0 = time.monotonic()
+        code = main(["run", "--config", str(cfg), "--duration", "60", "--out", str(tmp_path / "run")])
+        wall = time.monotonic() - t0
+    finally:
+        emu.close()
+        w.remove()
+    err = capsys.readouterr().err
+    a, _ = load_log(tmp_path / "run" / "log.npz")
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert code == 2 and "10 periods in a row" in err
+    assert wall < 6.0  # 25 good periods, 10 failed ones of at most about 40 ms each, four boards switched off
+    assert (~a["generator_ok"][-10:]).all() and a["generator_ok"][:20].all()
+    assert s["failed_periods"] >= 10 and s["outputs_off_at_exit"] is False and not bool(a["complete"])

@@ -37,6 +37,10 @@ class Edges(Protocol):
         """Let one period pass: the simulated rig integrates its plant; on the real rig time
         passes by itself."""
 
+    #: periods in a row without every board's acknowledgement after which the loop stops
+    #: (None: never)
+    stop_after_failed: int | None
+
     def off(self) -> bool:
         """Switch every output off (duty 0) and release the edges; True only when it was
         measured that every board's outputs are off (every board acknowledged duty 0 on every

@@ -105,11 +105,15 @@ class GeneratorBus:
         230400 baud and an FTDI adapter adds its latency timer (set it to 1 ms), so 10 ms.
     board_map : BoardMap, optional
         Transducer to (board, channel); default i -> (i // 64, i % 64).
+    budget : float, optional
+        Seconds a period's serial work (:meth:`send`), and switching one board off, may take:
+        retries and resynchronisation stop there and the boards not yet acknowledged count as
+        failed for the period. None: no deadline (start-up).
     """
 
     def __init__(self, ports: Sequence[str], trigger: Callable[[], None] | None = None, attempts: int = 3,
                  timeout: float = 0.010, board_map: BoardMap | None = None, n_transducers: int = 256,
-                 baudrate: int = 230400) -> None:
+                 baudrate: int = 230400, budget: float | None = None) -> None:
         import serial
 
         if attempts < 1:
@@ -117,6 +121,8 @@ class GeneratorBus:
         self.trigger = trigger
         self.attempts = attempts
         self.timeout = timeout
+        self.budget = budget
+        self._deadline: float | None = None
         self.ports = []
         for p in ports:
             try:
@@ -137,7 +143,12 @@ class GeneratorBus:
         self.master: int | None = None
 
     # --------------------------------------------------------------- low level
+    def _late(self) -> bool:
+        return self._deadline is not None and time.perf_counter() >= self._deadline
+
     def _exchange(self, b: int, data: bytes) -> int | None:
+        if self._late():
+            return None
         s = self.ports[b]
         s.write(data)
         s.flush()
@@ -159,13 +170,16 @@ class GeneratorBus:
         s.reset_input_buffer()
         first = bytes([P.resync_byte(sent)])
         for k in range(tries):
+            if self._late():
+                return False
             r = self._exchange(b, first if k == 0 else b"\x00")
             if r is None:
                 continue
             if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
                 self.unexpected_accepts += 1
                 self.accepted_wrong[b] = True
-                log.warning("board %d accepted a frame it was not sent during resynchronisation", b)
+                log.warning("board %d acknowledged a frame during resynchronisation (a late reply, or a frame "
+                            "it was not sent): the period's frame is sent again", b)
             if P.reply_kind(r) == P.R_INVALID:
                 time.sleep(0.001)
                 s.reset_input_buffer()
@@ -178,7 +192,7 @@ class GeneratorBus:
         self.accepted_wrong[b] = False
         attempts = self.attempts
         attempt = 0
-        while attempt < attempts:
+        while attempt < attempts and not self._late():
             attempt += 1
             r = self._exchange(b, fr)
             if r is not None and P.reply_ok(r) and P.reply_kind(r) == expect:
@@ -252,6 +266,7 @@ class GeneratorBus:
     def send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
         """Write every board (the ports in parallel) and pulse the trigger only when all acknowledged."""
         t0 = time.perf_counter()
+        self._deadline = None if self.budget is None else t0 + self.budget
         nb = len(self.ports)
         ph = self.map.split(np.asarray(phases_deg) % 360, nb, 0)
         du = self.map.split(duties, nb, 0)
@@ -269,6 +284,7 @@ class GeneratorBus:
             if not a:
                 rep.failed_boards.append(b)
         rep.ok = not rep.failed_boards
+        self._deadline = None
         if rep.ok and self.trigger is not None:
             self.trigger()
         rep.seconds = time.perf_counter() - t0
@@ -279,11 +295,14 @@ class GeneratorBus:
         ok = True
         zeros = P.pack9([0] * P.CHANNELS)
         for b in range(len(self.ports)):
+            self._deadline = None if self.budget is None else time.perf_counter() + self.budget
             try:
                 a = self._send_frame(b, P.SET_DUTIES, zeros, P.R_DUTIES)
             except Exception as exc:  # a dead port: keep switching the others off
                 log.error("board %d: could not switch off: %s", b, exc)
                 a = 0
+            finally:
+                self._deadline = None
             ok = ok and bool(a)
             self._duties_sent[b] = [0] * P.CHANNELS if a else None
         if self.trigger is not None:

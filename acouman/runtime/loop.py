@@ -10,6 +10,7 @@ from typing import Callable
 import numpy as np
 
 from ..control.targets import Controller
+from ..errors import GeneratorError
 from ..models import CONTROL_PERIOD
 from ..phases import degrees_to_phases
 from ..shaping import FieldShaper
@@ -97,6 +98,7 @@ class Loop:
         self.failed_periods = 0
         self.solve_failures = 0
         self.missed_periods = 0
+        self._failed_in_a_row = 0
         self._grid: int | None = None
         self.messages: list[str] = []
         #: what the last :meth:`run` did; set on every exit, an interrupted one included
@@ -140,6 +142,9 @@ class Loop:
             self.overruns += 1
         if not acked:
             self.failed_periods += 1
+            self._failed_in_a_row += 1
+        else:
+            self._failed_in_a_row = 0
         if not res.ok:
             self.solve_failures += 1
         if res.message:
@@ -159,6 +164,10 @@ class Loop:
         self.edges.advance(self.period)
         stages[6:] = (t5 - t4, clock() - t5)
         self.k += 1
+        limit = self.edges.stop_after_failed
+        if limit is not None and self._failed_in_a_row >= limit:
+            raise GeneratorError(f"{self._failed_in_a_row} periods in a row not acknowledged by every generator "
+                                 "board: the run stops with every output off")
 
     def run(self, periods: int, progress: Callable[[int], None] | None = None,
             until: Callable[[], bool] | None = None) -> LoopResult:

@@ -26,16 +26,24 @@ __all__ = ["GeneratorsConfig", "PositionsConfig", "RigConfig", "load_rig_config"
 @dataclass
 class GeneratorsConfig:
     """``[generators]``: the boards' serial ports (board 0 first), the trigger (``none`` for
-    standalone boards, or ``gpiod:CHIP:LINE``), tries per frame, the reply timeout (s) and an
-    optional board map file."""
+    standalone boards, or ``gpiod:CHIP:LINE``), tries per frame, the reply timeout (s), an
+    optional board map file, the time a period's serial work may take (``budget``, s) and how
+    many periods in a row may go unacknowledged before the run stops with every output off
+    (``stop_after_failed``)."""
 
     ports: list[str] = field(default_factory=list)
     trigger: str = "none"
     attempts: int = 3
     timeout: float = 0.010
     board_map: str | None = None
+    budget: float = 0.020
+    stop_after_failed: int = 25
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.budget) and 0.001 <= self.budget <= 0.040):
+            raise ConfigError(f"[generators] budget must be between 0.001 and 0.040 s (the period), got {self.budget}")
+        if self.stop_after_failed < 1:
+            raise ConfigError("[generators] stop_after_failed must be at least 1 period")
         if not self.ports:
             raise ConfigError("[generators] ports: give at least one serial port")
         if self.attempts < 1:
@@ -112,6 +120,8 @@ class RigEdges:
     def __init__(self, reader: Any, calibration: Any, bus: Any, pose_dims: int = 2) -> None:
         self.reader, self.calibration, self.bus = reader, calibration, bus
         self.pose_dims = pose_dims
+        #: periods in a row without every board's acknowledgement after which the loop stops
+        self.stop_after_failed: int | None = None
 
     @classmethod
     def open(cls, cfg: RigConfig, objects: int, pose_dims: int, n_transducers: int) -> "RigEdges":
@@ -146,7 +156,10 @@ class RigEdges:
             bus.close()
             getattr(reader, "close", lambda: None)()
             raise
-        return cls(reader, cal, bus, pose_dims)
+        bus.budget = g.budget  # from here on every period's serial work has its deadline
+        edges = cls(reader, cal, bus, pose_dims)
+        edges.stop_after_failed = g.stop_after_failed
+        return edges
 
     def measure(self) -> np.ndarray:
         raw = self.reader.read()

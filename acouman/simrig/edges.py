@@ -24,6 +24,8 @@ __all__ = ["GENERATOR_KINDS", "DirectEdges", "EmulatedEdges", "PortsEdges", "sim
 class _PlantEdges:
     """Measure through the camera, drive the plant with what the boards took, report the truth."""
 
+    stop_after_failed: int | None = None  # a simulated run goes on through failed periods
+
     def __init__(self, plant: Any, camera: Any) -> None:
         self.plant = plant
         self.camera = camera
