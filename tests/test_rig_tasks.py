@@ -8,6 +8,7 @@ carries a logged period's phases, and every board's outputs are off at the end.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -167,30 +168,36 @@ def test_every_task_runs_paced_on_the_rig_path(tmp_path, task, poses, extra):
         assert s["notes"] and "thesis" in s["notes"][0]  # no parameters of the rig's own: said so
 
 
-def test_a_board_that_stops_answering_is_measured_not_off(tmp_path, capsys):
-    """The boards answer at start, then go silent: the periods fail, switching off cannot be
-    confirmed, the summary says so, and the exit code is 3."""
-    from acouman.cli import main
+@contextlib.contextmanager
+def _boards_in_this_process(tmp: Path, key: int, generators: str):
+    """Four emulated boards in this process (their faults can be changed mid-run), one ball's
+    pose in shared memory, and a rig.toml with ``generators`` added to its [generators] table."""
     from acouman.runtime.emulator import GeneratorEmulator
     from acouman.runtime.positions import ShmWriter
 
-    key = 0x5B000 + os.getpid() % 4096
     w = ShmWriter(key)
     w.write(_pixels(np.array([[0.0, 0.0, 0.0]])))
     emu = GeneratorEmulator(4, chained=False)
     try:
-        (tmp_path / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
-        cfg = tmp_path / "rig.toml"
-        cfg.write_text("[generators]\nports = [" + ", ".join(repr(p) for p in emu.paths) + "]\nattempts = 1\n"
-                       "timeout = 0.002\n"
-                       f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp_path / 'cal.json'}'\n"
+        (tmp / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
+        cfg = tmp / "rig.toml"
+        cfg.write_text("[generators]\nports = [" + ", ".join(repr(p) for p in emu.paths) + "]\n" + generators
+                       + f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp / 'cal.json'}'\n"
                        "[run]\nobjects = 1\ntrajectory = 'hold'\n")
-
-        _silence_after(emu, 36)
-        code = main(["run", "--config", str(cfg), "--duration", "1.6", "--out", str(tmp_path / "run"), "--json"])
+        yield emu, cfg
     finally:
         emu.close()
         w.remove()
+
+
+def test_a_board_that_stops_answering_is_measured_not_off(tmp_path, capsys):
+    """The boards answer at start, then go silent: the periods fail, switching off cannot be
+    confirmed, the summary says so, and the exit code is 3."""
+    from acouman.cli import main
+
+    with _boards_in_this_process(tmp_path, 0x5B000 + os.getpid() % 4096, "attempts = 1\ntimeout = 0.002\n") as (emu, cfg):
+        _silence_after(emu, 36)
+        code = main(["run", "--config", str(cfg), "--duration", "1.6", "--out", str(tmp_path / "run"), "--json"])
     out, err = capsys.readouterr()
     s = json.loads(out)
     a, _ = load_log(tmp_path / "run" / "log.npz")
@@ -204,27 +211,13 @@ def test_silent_boards_cost_a_period_each_and_stop_the_run(tmp_path, capsys):
     (no seconds-long stall), and after stop_after_failed periods in a row the run stops with
     the outputs switched off as far as the boards let it, the log and summary written."""
     from acouman.cli import main
-    from acouman.runtime.emulator import GeneratorEmulator
-    from acouman.runtime.positions import ShmWriter
 
-    key = 0x5C000 + os.getpid() % 4096
-    w = ShmWriter(key)
-    w.write(_pixels(np.array([[0.0, 0.0, 0.0]])))
-    emu = GeneratorEmulator(4, chained=False)
-    try:
-        (tmp_path / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
-        cfg = tmp_path / "rig.toml"
-        cfg.write_text("[generators]\nports = [" + ", ".join(repr(p) for p in emu.paths) + "]\n"
-                       "budget = 0.015\nstop_after_failed = 10\n"
-                       f"[positions]\nsource = 'shm:{key}'\ncalibration = '{tmp_path / 'cal.json'}'\n"
-                       "[run]\nobjects = 1\ntrajectory = 'hold'\n")
+    with _boards_in_this_process(tmp_path, 0x5C000 + os.getpid() % 4096,
+                                 "budget = 0.015\nstop_after_failed = 10\n") as (emu, cfg):
         _silence_after(emu, 25)
         t0 = time.monotonic()
         code = main(["run", "--config", str(cfg), "--duration", "60", "--out", str(tmp_path / "run")])
         wall = time.monotonic() - t0
-    finally:
-        emu.close()
-        w.remove()
     err = capsys.readouterr().err
     a, _ = load_log(tmp_path / "run" / "log.npz")
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
