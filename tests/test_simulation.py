@@ -20,8 +20,9 @@ from acouman.simrig.plants import PlantConfig, SpherePlant, footprint_gradient, 
 from .conftest import TOL_SIMULATION, colour_mask, crop, distance_to_curve, near, read_gif, read_png
 
 #: the arrays every run log holds (README, "Simulated runs"); the configuration comes back separately
-LOG_KEYS = {"t", "phases", "points", "amplitudes", "gradients", "reference", "measured", "true", "estimate", "u",
-            "transducers", "compute_s", "solve_ok"}
+LOG_KEYS = {"t", "phases", "phases_deg", "duties", "points", "amplitudes", "gradients", "reference", "measured",
+            "true", "estimate", "poses", "u", "compute_s", "stage_s", "solve_ok", "generator_ok", "late_s", "missed",
+            "transducers", "outputs_off_at_exit"}
 
 
 def test_waterline_radius():
