@@ -204,11 +204,14 @@ class FieldShaper:
         A solve that stops short of the tolerance is still used below this residual.
     start : {"blur", "detune"}
         Cold start of the first solve (see :class:`acouman.problems.FieldProblem`).
+    keep_last : int
+        Periods in a row a failed solve may keep the last good phases on; from the next one
+        every output is off until a solve succeeds again.
     """
 
     def __init__(self, array: TransducerArray, criteria: Mapping[str, str] | None = None,
                  backend: str = "auto", tolerance: float = 1e-4, max_iterations: int = 30,
-                 accept_residual: float = 1e-2, start: str = "blur") -> None:
+                 accept_residual: float = 1e-2, start: str = "blur", keep_last: int = 25) -> None:
         from .problems import get_criterion
 
         self.array = array
@@ -224,6 +227,8 @@ class FieldShaper:
         self.start = start
         self.phases = np.zeros(array.n)
         self.has_solution = False
+        self.keep_last = int(keep_last)
+        self._failed_in_a_row = 0
         self._on = duty_values(array.enabled)
         self._off = np.zeros(array.n, dtype=np.int64)
 
@@ -248,7 +253,9 @@ class FieldShaper:
                               f"{', '.join(self.criteria)}")
         if len(points) == 0:  # the last phases stay, every enabled output on (phases 0 before any solve)
             return self._result("idle", self.phases.copy(), self._on, t0, ok=True, status="idle", iterations=0, message="")
-        on = self._on if self.has_solution else self._off
+        self._failed_in_a_row += 1  # until this solve succeeds
+        stale = self._failed_in_a_row > self.keep_last
+        on = self._on if self.has_solution and not stale else self._off
         if mode == "amplitude":
             targets = np.minimum(targets, AMPLITUDE_CAP)
         try:
@@ -257,13 +264,17 @@ class FieldShaper:
                         tolerance=self.tolerance, max_iterations=self.max_iterations, backend=self.backend)
         except AcoumanError as exc:
             return self._result("lm", self.phases.copy(), on, t0, ok=False, status="failed", iterations=0,
-                                message=str(exc))
+                                message=str(exc) + (f"; {self._failed_in_a_row} failed solves in a row: outputs off"
+                                                    if stale else ""))
         ok = bool(np.all(np.isfinite(sol.phases))) and (sol.success or sol.max_residual <= self.accept_residual)
         if ok:
             self.phases = sol.phases.copy()
             self.has_solution = True
-        msg = "" if ok else f"solve {sol.status}, max residual {sol.max_residual:.2g}: kept the last phases"
-        return self._result("lm", self.phases.copy(), self._on if self.has_solution else self._off, t0, ok=ok,
+            self._failed_in_a_row = 0
+            on = self._on
+        msg = "" if ok else (f"solve {sol.status}, max residual {sol.max_residual:.2g}: " + (
+            f"{self._failed_in_a_row} failed solves in a row, outputs off" if stale else "kept the last phases"))
+        return self._result("lm", self.phases.copy(), on, t0, ok=ok,
                             status=sol.status, iterations=sol.iterations, message=msg, backend=sol.backend,
                             achieved=sol.amplitudes if ok else None, solution=sol)
 

@@ -46,3 +46,53 @@ def test_a_rig_config_with_bad_types_names_the_table_and_key(tmp_path):
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert main(["run", "--config", str(tmp_path / "missing.toml")]) == 2
+
+
+def test_a_criterion_that_gives_nan_never_succeeds(tmp_path, monkeypatch):
+    """Residuals that are NaN at run time (a square root of a negative number): the numpy and
+    the compiled LM both report a failed solve (the compiled one said converged before), the
+    shaper never sends NaN and keeps no outputs on without a solution, and codegen's
+    comparison says NaN instead of a difference of 0."""
+    import casadi as ca
+    import numpy as np
+
+    from acouman.array import TransducerArray
+    from acouman.codegen import codegen, compare, load
+    from acouman.problems import TargetSpec, criteria, criterion
+    from acouman.shaping import FieldShaper, shape_field
+
+    if "nan_at_run_time" not in criteria():
+        @criterion("nan_at_run_time", features=("p",), targets=[TargetSpec("amplitude", "Pa", "amplitude")])
+        def nan_at_run_time(f, t, o):
+            """A square root of a negative number."""
+            return [ca.sqrt(-f.abs2 - 1.0)]
+
+    s = shape_field([[0, 0, 0.075]], [2000.0], "nan_at_run_time", backend="numpy")
+    assert s.status == "failed" and not s.success
+    shaper = FieldShaper(TransducerArray.acouman16(), {"amplitude": "nan_at_run_time"}, backend="numpy")
+    r = shaper.solve("amplitude", np.array([[0, 0, 0.075]]), np.array([2000.0]))
+    assert not r.ok and not r.duties.any() and np.isfinite(r.phases).all()
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    rep = codegen(out=tmp_path)
+    c = shape_field([[0, 0, 0.075]], [2000.0], "nan_at_run_time", backend="c")
+    assert c.backend == "c" and c.status == "failed" and not c.success
+    cmp = compare(load(rep.out, "double", "native"), "nan_at_run_time")
+    assert cmp["finite"] is False
+
+
+def test_failed_solves_keep_the_last_phases_for_a_while_then_switch_off():
+    """A good solve, then solves that fail: the last good phases stay on for keep_last periods,
+    then every output is off until a solve succeeds again."""
+    import numpy as np
+
+    from acouman.array import TransducerArray
+    from acouman.shaping import FieldShaper
+
+    sh = FieldShaper(TransducerArray.acouman16(), {"amplitude": "local_max"}, backend="numpy", keep_last=3)
+    good = sh.solve("amplitude", np.array([[0.0, 0.0, 0.075]]), np.array([2000.0]))
+    assert good.ok and good.duties.any()
+    bad = [sh.solve("amplitude", np.array([[0.0, 0.0, 0.075]]), np.array([np.nan])) for _ in range(5)]
+    assert [b.duties.any() for b in bad] == [True, True, True, False, False]
+    assert all(np.array_equal(b.phases, good.phases) for b in bad) and "outputs off" in bad[-1].message
+    again = sh.solve("amplitude", np.array([[0.0, 0.0, 0.075]]), np.array([2000.0]))
+    assert again.ok and again.duties.any()

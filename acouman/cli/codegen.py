@@ -33,12 +33,17 @@ def cmd_codegen(args: argparse.Namespace) -> int:
         bad = []
         for name in sorted(lib.functions):
             cmp = compare(lib, name)
+            if not cmp["finite"]:
+                print(f"compare   {name:14s} NaN or infinite values at the sampled inputs: not compared")
+                bad.append(name)
+                continue
             worst = max(cmp["residual_rel_diff"], cmp["jacobian_rel_diff"])
             print(f"compare   {name:14s} max rel. difference to CasADi {worst:.2e}")
             if worst > tol:
                 bad.append(name)
         if bad:
-            raise AcoumanError(f"compiled code differs from its CasADi source beyond {tol:g}: {', '.join(bad)}")
+            raise AcoumanError(f"compiled code differs from its CasADi source beyond {tol:g}, or gives NaN: "
+                               f"{', '.join(bad)}")
     return 0
 
 

@@ -336,7 +336,10 @@ class FieldProblem:
         js: list[float] = []
         point, o, k = self._point, self._o_list, self._k_list
         for zi, ti in zip(z.tolist(), self._t_lists):
-            r, j = point(zi, ti, o, k)
+            try:
+                r, j = point(zi, ti, o, k)
+            except (ValueError, ZeroDivisionError, OverflowError):  # a domain error: NaN, as CasADi and C give
+                r, j = [math.nan] * self._nr, [math.nan] * (self._nr * self._split)
             rs += r
             js += j
         return np.array(rs + js)

@@ -60,6 +60,9 @@ def make_solution(
     amps, grads = achieved(phi)
     amps_q, grads_q = achieved(degrees_to_phases(deg))
     warn = list(warnings or [])
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(phi))):  # NaN is never a solution
+        status = "failed"
+        warn.append(f"{solver}: the criterion's residuals are not finite (NaN or infinite): no solution")
     for i in np.flatnonzero(amps > AMPLITUDE_CAP * (1.0 + CAP_SLACK)):
         warn.append(
             f"achieved amplitude {amps[i]:.0f} Pa at point {i} exceeds the {AMPLITUDE_CAP:g} Pa cap"
