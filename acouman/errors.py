@@ -12,6 +12,7 @@ __all__ = [
     "CriterionDefinitionError",
     "SolverError",
     "GeneratorError",
+    "BoardLostError",
     "VisionError",
     "PositionSourceError",
     "IdentificationError",
@@ -59,6 +60,10 @@ class SolverError(AcoumanError):
 
 class GeneratorError(AcoumanError):
     """A generator port cannot be opened or a board does not answer."""
+
+
+class BoardLostError(GeneratorError):
+    """A generator board's port went away mid-run (cable pulled, pseudo-terminal closed)."""
 
 
 class VisionError(AcoumanError):

@@ -225,3 +225,27 @@ def test_silent_boards_cost_a_period_each_and_stop_the_run(tmp_path, capsys):
     assert wall < 6.0  # 25 good periods, 10 failed ones of at most about 40 ms each, four boards switched off
     assert (~a["generator_ok"][-10:]).all() and a["generator_ok"][:20].all()
     assert s["failed_periods"] >= 10 and s["outputs_off_at_exit"] is False and not bool(a["complete"])
+
+
+def test_a_board_whose_port_vanishes_stops_the_run_in_one_line(tmp_path, capsys):
+    """Board 2's pseudo-terminal goes away mid-run (its cable pulled): the run stops at once
+    with one line naming the board and exit code 3; the others are switched off, which the
+    summary reports per board; the log is complete up to then."""
+    from acouman.cli import main
+
+    with _boards_in_this_process(tmp_path, 0x5E000 + os.getpid() % 4096, "") as (emu, cfg):
+        def pull() -> None:
+            while sum(s.frames_good for s in emu.states) < 4 * 20 + 8:
+                time.sleep(0.005)
+            os.close(emu._fds[2][0])  # the board's end of its line: the host's port fails
+
+        threading.Thread(target=pull, daemon=True).start()
+        code = main(["run", "--config", str(cfg), "--duration", "30", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    a, _ = load_log(tmp_path / "run" / "log.npz")
+    assert code == 3 and len(err) == 1 and "board 2" in err[0] and "is gone" in err[0]
+    assert 18 <= s["periods"] < 40 and len(a["t"]) == s["periods"]
+    g = s["generators"]
+    assert g["outputs_off_per_board"] == [True, True, False, True] and s["outputs_off_at_exit"] is False
+    assert g["mode"] == "standalone" and g["periods_acknowledged"] >= 18

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..config import TASKS
-from ..errors import InputError
+from ..errors import BoardLostError, InputError
 from ..runtime.log import json_text
 from .common import _float, _Parser
 
@@ -58,36 +58,19 @@ def _print_run_summary(s: dict) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from ..control.assembly import load_formation
-    from ..experiments.runs import default_run_dir, load_run_config, run_on_rig, simulate
-    from .common import progress_bar
-
     if args.config and args.unpaced:
         raise InputError("--unpaced is for the simulated rig only: the real rig runs at 25 Hz")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.04):
         raise InputError(f"--duration must be at least one period (0.04 s) and finite, got {args.duration:g}")
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
-    task = args.task
-    if args.config:
-        # the rig's [run] task, unless given here; checked once by the loader
-        out = Path(args.out) if args.out else default_run_dir(f"run-{task or 'rig'}")
-        s = run_on_rig(args.config, out, task=task, duration=args.duration, formation=args.formation,
-                       trajectory=args.trajectory, seed=args.seed)
-    else:
-        task = task or "spheres"
-        if args.formation and task != "assembly":
-            raise InputError("--formation goes with --task assembly")
-        form = None
-        if task == "assembly":
-            form = load_formation(args.formation or "examples/formations/four-triangles.toml")
-        overrides = {"duration": args.duration, "seed": args.seed, "trajectory": args.trajectory}
-        cfg = load_run_config(args.sim_config, task, **overrides)
-        out = Path(args.out) if args.out else default_run_dir(f"run-{task}")
-        with progress_bar(int(round(cfg.duration / 0.04)), task, args.progress and not args.json) as update:
-            s = simulate(cfg, out, formation=form, progress=update, paced=not args.unpaced)
+    try:
+        s = _run(args)
+    except BoardLostError as exc:
+        print(f"acouman: error: {exc}; the other boards were switched off and the log is complete",
+              file=sys.stderr)
+        return EXIT_OUTPUTS_ON
     if args.json:
-
         print(json_text(s))
     else:
         _print_run_summary(s)
@@ -95,6 +78,31 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("acouman: error: the outputs were not measured off at exit: check the boards", file=sys.stderr)
         return EXIT_OUTPUTS_ON
     return 0
+
+
+def _run(args: argparse.Namespace) -> dict:
+    """The run of ``acouman run``: on the rig of --config, else on the simulated rig."""
+    from ..control.assembly import load_formation
+    from ..experiments.runs import default_run_dir, load_run_config, run_on_rig, simulate
+    from .common import progress_bar
+
+    task = args.task
+    if args.config:
+        # the rig's [run] task, unless given here; checked once by the loader
+        out = Path(args.out) if args.out else default_run_dir(f"run-{task or 'rig'}")
+        return run_on_rig(args.config, out, task=task, duration=args.duration, formation=args.formation,
+                          trajectory=args.trajectory, seed=args.seed)
+    task = task or "spheres"
+    if args.formation and task != "assembly":
+        raise InputError("--formation goes with --task assembly")
+    form = None
+    if task == "assembly":
+        form = load_formation(args.formation or "examples/formations/four-triangles.toml")
+    overrides = {"duration": args.duration, "seed": args.seed, "trajectory": args.trajectory}
+    cfg = load_run_config(args.sim_config, task, **overrides)
+    out = Path(args.out) if args.out else default_run_dir(f"run-{task}")
+    with progress_bar(int(round(cfg.duration / 0.04)), task, args.progress and not args.json) as update:
+        return simulate(cfg, out, formation=form, progress=update, paced=not args.unpaced)
 
 
 def cmd_rig_map(args: argparse.Namespace) -> int:

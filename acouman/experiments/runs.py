@@ -95,7 +95,8 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
         if loop.result is not None and len(log):
             summary = summarise(out / "log.npz", array)
             summary.update(loop.result.summary())
-            summary.update({"task": task.name, "where": where, "log": str(out / "log.npz")})
+            summary.update({"task": task.name, "where": where, "log": str(out / "log.npz"),
+                            "generators": edges.report()})
             if outcome is not None:
                 summary.update(outcome())
             write_summary(summary, out / "summary.json")

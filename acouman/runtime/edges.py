@@ -41,6 +41,11 @@ class Edges(Protocol):
     #: (None: never)
     stop_after_failed: int | None
 
+    def report(self) -> dict:
+        """What the edges measured over the run, for its summary: the generators' periods sent,
+        acknowledged and applied, the periods each board failed, each board's switch-off
+        (empty where there are no boards)."""
+
     def off(self) -> bool:
         """Switch every output off (duty 0) and release the edges; True only when it was
         measured that every board's outputs are off (every board acknowledged duty 0 on every

@@ -11,13 +11,15 @@ ever applies new registers while another keeps old ones.
 from __future__ import annotations
 
 import logging
+import termios
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import serial
 
-from ..errors import ConfigError, GeneratorError
+from ..errors import BoardLostError, ConfigError, GeneratorError
 from . import protocol as P
 
 __all__ = ["GeneratorError", "GeneratorBus", "BoardMap", "PeriodReport"]
@@ -140,6 +142,13 @@ class GeneratorBus:
         #: frames a board acknowledged during a resynchronisation (it took something not sent)
         self.unexpected_accepts = 0
         self.accepted_wrong = [False] * len(self.ports)
+        self.port_names = [str(p) for p in ports]
+        self._current = 0
+        #: periods sent, acknowledged by every board, triggered; periods each board failed
+        self.periods = self.acknowledged = self.triggered = 0
+        self.failed_by_board = [0] * len(self.ports)
+        #: whether each board acknowledged duty 0 at the last :meth:`off`
+        self.off_by_board: list[bool] = [False] * len(self.ports)
         self.master: int | None = None
 
     # --------------------------------------------------------------- low level
@@ -240,11 +249,14 @@ class GeneratorBus:
         (0 = failed)."""
         frames = {b: P.frame(code, payloads[b]) for b in boards}
         for b in boards:
+            self._current = b
             self.ports[b].write(frames[b])
         for b in boards:
+            self._current = b
             self.ports[b].flush()
         used: dict[int, int] = {}
         for b in boards:
+            self._current = b
             r = self.ports[b].read(1)
             if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
                 used[b] = 1
@@ -264,7 +276,29 @@ class GeneratorBus:
         return used
 
     def send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
-        """Write every board (the ports in parallel) and pulse the trigger only when all acknowledged."""
+        """Write every board (the ports in parallel) and pulse the trigger only when all acknowledged.
+
+        Raises
+        ------
+        BoardLostError
+            When a board's port has gone (its device vanished): the message names the board.
+        """
+        try:
+            rep = self._send(phases_deg, duties)
+        except (OSError, serial.SerialException, termios.error) as exc:  # tcdrain's error is no OSError
+            self._deadline = None
+            b = self._current
+            raise BoardLostError(f"generator board {b} ({self.port_names[b]}) is gone: {exc}") from None
+        self.periods += 1
+        for b in rep.failed_boards:
+            self.failed_by_board[b] += 1
+        if rep.ok:
+            self.acknowledged += 1
+            if self.trigger is not None:
+                self.triggered += 1
+        return rep
+
+    def _send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
         t0 = time.perf_counter()
         self._deadline = None if self.budget is None else t0 + self.budget
         nb = len(self.ports)
@@ -304,10 +338,21 @@ class GeneratorBus:
             finally:
                 self._deadline = None
             ok = ok and bool(a)
+            self.off_by_board[b] = bool(a)
             self._duties_sent[b] = [0] * P.CHANNELS if a else None
         if self.trigger is not None:
             self.trigger()
         return ok
+
+    def report(self) -> dict:
+        """Per run: periods sent, acknowledged by every board, applied (triggered; in standalone
+        mode every acknowledged frame applies on receipt, so acknowledged), the periods each
+        board failed, and each board's measured switch-off."""
+        applied = self.triggered if self.trigger is not None else self.acknowledged
+        return {"periods_sent": self.periods, "periods_acknowledged": self.acknowledged, "periods_applied": applied,
+                "mode": "triggered" if self.trigger is not None else "standalone",
+                "failed_periods_per_board": list(self.failed_by_board), "outputs_off_per_board": list(self.off_by_board),
+                "unexpected_accepts": self.unexpected_accepts}
 
     def close(self) -> None:
         for s in self.ports:

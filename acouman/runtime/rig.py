@@ -180,6 +180,9 @@ class RigEdges:
     def truth(self) -> None:
         return None
 
+    def report(self) -> dict:
+        return self.bus.report()
+
     def advance(self, period: float) -> None:
         """Time passes by itself on the rig; the ticker paces the loop."""
 

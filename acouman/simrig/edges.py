@@ -49,6 +49,10 @@ class _PlantEdges:
     def advance(self, period: float) -> None:
         self.plant.step_driven(self.applied, self.duties, period)
 
+    def report(self) -> dict:
+        """No boards behind the plant: nothing to report."""
+        return {}
+
 
 class DirectEdges(_PlantEdges):
     """No serial path: the plant takes the phases and duties as sent (the fastest)."""
@@ -81,6 +85,9 @@ class EmulatedEdges(_PlantEdges):
             raise
         #: the boards' final (phases, duties) as they reported them, after :meth:`off`
         self.final_outputs: list | None = None
+
+    def report(self) -> dict:
+        return self.bus.report()
 
     def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
         ok = self.bus.send(phases_deg, duties).ok
@@ -116,6 +123,9 @@ class PortsEdges(_PlantEdges):
         except Exception:
             self.bus.close()
             raise
+
+    def report(self) -> dict:
+        return self.bus.report()
 
     def apply(self, phases_deg: np.ndarray, duties: np.ndarray) -> bool:
         self._take(phases_deg, duties)
