@@ -194,3 +194,18 @@ def test_emulator_process_from_a_script_without_main_guard(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["2", "0"]
     assert mark.read_text() == "x"  # the script ran once
+
+
+def test_emulated_boards_take_their_mode_from_the_rigs_trigger(tmp_path):
+    """trigger = 'none' needs boards that apply frames on receipt: emulate-generators --config
+    starts them standalone, chained for a trigger line, and refuses --standalone with a trigger."""
+    for trigger, mode in [("none", "standalone"), ("gpiod:/dev/gpiochip0:17", "chained")]:
+        cfg = tmp_path / f"{mode}.toml"
+        cfg.write_text(f"[generators]\nports = ['/dev/ttyUSB0']\ntrigger = '{trigger}'\n")
+        r = subprocess.run([sys.executable, "-m", "acouman.cli", "emulate-generators", "--config", str(cfg),
+                            "--boards", "1", "--duration", "0.2"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and f"{mode} mode" in r.stdout.splitlines()[0], r.stderr
+    r = subprocess.run([sys.executable, "-m", "acouman.cli", "emulate-generators", "--config",
+                        str(tmp_path / "chained.toml"), "--standalone", "--duration", "0.2"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "chained" in r.stderr

@@ -165,7 +165,8 @@ def test_every_task_runs_paced_on_the_rig_path(tmp_path, task, poses, extra):
     with pytest.raises(AssertionError):
         _check_applied(applied, wrong)
     if task == "spheres":
-        assert s["notes"] and "thesis" in s["notes"][0]  # no parameters of the rig's own: said so
+        assert any("thesis" in n for n in s["notes"])  # no parameters of the rig's own: said so
+    assert any("standalone" in n for n in s["notes"])  # trigger none: the boards must run standalone
 
 
 @contextlib.contextmanager

@@ -149,10 +149,18 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
         setattr(faults, k, p)
     if not 1 <= args.boards <= 16:
         raise InputError("--boards must be between 1 and 16")
-    emu = GeneratorEmulator(args.boards, chained=not args.standalone, faults=faults)
+    standalone = args.standalone
+    if args.config:  # the mode the rig's trigger needs: no trigger line, boards standalone
+        from ..runtime.rig import load_rig_config
+
+        trigger = load_rig_config(args.config).generators.trigger
+        if args.standalone and trigger != "none":
+            raise InputError(f"{args.config} pulses a trigger ({trigger}): its boards run chained, not --standalone")
+        standalone = trigger == "none"
+    emu = GeneratorEmulator(args.boards, chained=not standalone, faults=faults)
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
-    print(f"{args.boards} emulated generator board(s), {'standalone' if args.standalone else 'chained'} mode "
+    print(f"{args.boards} emulated generator board(s), {'standalone' if standalone else 'chained'} mode "
           f"(board 0 is the master); ports:", flush=True)
     for p in emu.paths:
         print(p, flush=True)
@@ -236,6 +244,8 @@ def _register_emulate_generators(sub: Subparsers) -> None:
     p.add_argument("--boards", type=int, default=4)
     p.add_argument("--faults", help="e.g. lost=0.05,corrupt=0.05,silence=0.01 (per-frame probabilities)")
     p.add_argument("--standalone", action="store_true", help="apply frames on receipt (no trigger line)")
+    p.add_argument("--config", metavar="rig.toml", help="take the mode from the rig's trigger: standalone for "
+                   "trigger = 'none', chained otherwise")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until stopped)")
     p.add_argument("--record", metavar="FILE.npz", help="at exit, write every board's applications (time, phases, "

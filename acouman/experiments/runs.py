@@ -198,6 +198,9 @@ def run_on_rig(config: str | Path, out: str | Path, *, task: str | None = None, 
             raise ConfigError(f"{config}: the assembly task needs a formation ([run] formation or --formation)")
         form = load_formation(fpath)
     notes = []
+    if rig.generators.trigger == "none":
+        notes.append("trigger = 'none': the boards must run standalone (applying each frame on receipt); chained "
+                     "boards would acknowledge every frame and apply none, which the host cannot see")
     if not rig.controller:
         notes.append(f"{config} has no [controller] parameters identified on this rig: the thesis's are used "
                       "(acouman identify writes them)")
