@@ -54,18 +54,28 @@ def test_a_criterion_that_gives_nan_never_succeeds(tmp_path, monkeypatch):
     shaper never sends NaN and keeps no outputs on without a solution, and codegen's
     comparison says NaN instead of a difference of 0."""
     import casadi as ca
+
+    from acouman.codegen import codegen, compare, load
+    from acouman.problems import TargetSpec, criterion
+    from acouman.problems.registry import unregister
+    from acouman.shaping import FieldShaper, shape_field
+
+    @criterion("nan_at_run_time", features=("p",), targets=[TargetSpec("amplitude", "Pa", "amplitude")],
+               replace=True)
+    def nan_at_run_time(f, t, o):
+        """A square root of a negative number."""
+        return [ca.sqrt(-f.abs2 - 1.0)]
+
+    try:
+        _check_nan_criterion(tmp_path, monkeypatch, shape_field, FieldShaper, codegen, compare, load)
+    finally:
+        unregister("nan_at_run_time")  # the other tests see the registered criteria only
+
+
+def _check_nan_criterion(tmp_path, monkeypatch, shape_field, FieldShaper, codegen, compare, load):
     import numpy as np
 
     from acouman.array import TransducerArray
-    from acouman.codegen import codegen, compare, load
-    from acouman.problems import TargetSpec, criteria, criterion
-    from acouman.shaping import FieldShaper, shape_field
-
-    if "nan_at_run_time" not in criteria():
-        @criterion("nan_at_run_time", features=("p",), targets=[TargetSpec("amplitude", "Pa", "amplitude")])
-        def nan_at_run_time(f, t, o):
-            """A square root of a negative number."""
-            return [ca.sqrt(-f.abs2 - 1.0)]
 
     s = shape_field([[0, 0, 0.075]], [2000.0], "nan_at_run_time", backend="numpy")
     assert s.status == "failed" and not s.success
