@@ -172,12 +172,22 @@ def test_every_task_runs_paced_on_the_rig_path(tmp_path, task, poses, extra):
 @contextlib.contextmanager
 def _boards_in_this_process(tmp: Path, key: int, generators: str):
     """Four emulated boards in this process (their faults can be changed mid-run), one ball's
-    pose in shared memory, and a rig.toml with ``generators`` added to its [generators] table."""
+    moving pose in shared memory, and a rig.toml with ``generators`` added to its [generators]
+    table."""
     from acouman.runtime.emulator import GeneratorEmulator
     from acouman.runtime.positions import ShmWriter
 
     w = ShmWriter(key)
     w.write(_pixels(np.array([[0.0, 0.0, 0.0]])))
+    done = threading.Event()
+
+    def service() -> None:  # a live service: the pose moves a little every period
+        k = 0
+        while not done.wait(0.04):
+            k += 1
+            w.write(_pixels(np.array([[1e-4 * np.sin(k / 5), 0.0, 0.0]])))
+
+    threading.Thread(target=service, daemon=True).start()
     emu = GeneratorEmulator(4, chained=False)
     try:
         (tmp / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
@@ -187,6 +197,7 @@ def _boards_in_this_process(tmp: Path, key: int, generators: str):
                        "[run]\nobjects = 1\ntrajectory = 'hold'\n")
         yield emu, cfg
     finally:
+        done.set()
         emu.close()
         w.remove()
 
@@ -250,3 +261,81 @@ def test_a_board_whose_port_vanishes_stops_the_run_in_one_line(tmp_path, capsys)
     g = s["generators"]
     assert g["outputs_off_per_board"] == [True, True, False, True] and s["outputs_off_at_exit"] is False
     assert g["mode"] == "standalone" and g["periods_acknowledged"] >= 18
+
+
+def test_a_pose_service_that_stops_writing_releases_the_objects_then_stops_the_run(tmp_path):
+    """The shared-memory service is killed mid-run, its last poses left in the segment: after
+    stale_after the poses count as missed, the objects release their field points, and after
+    stop_after the run stops with every output off (measured), in one line."""
+    rig = Rig(tmp_path, np.array([[0.0, 0.0, 0.0]]), 0x5F000 + os.getpid() % 4096,
+              "[run]\nobjects = 1\ntrajectory = 'hold'\n")
+    try:
+        p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--config", str(rig.config), "--duration",
+                              "30", "--out", str(tmp_path / "run")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+        while not (tmp_path / "run" / "log.npz.d").exists():
+            time.sleep(0.05)
+        time.sleep(1.0)
+        rig.service.kill()  # SIGKILL: the segment keeps its last poses, nobody updates them
+        out, err = p.communicate(timeout=60)
+    finally:
+        applied = rig.stop()
+    a, _ = load_log(tmp_path / "run" / "log.npz")
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    errors = [line for line in err.splitlines() if line.startswith("acouman: error")]
+    assert p.returncode == 2 and len(errors) == 1 and "have not changed" in errors[0], err
+    assert s["outputs_off_at_exit"] is True and s["periods"] < 30 / 0.04
+    lost = ~np.isfinite(a["measured"][:, 0, 0])
+    assert lost[-12:].all() and not lost[10:20].any()  # the stale stretch at the end, fresh poses before
+    assert np.isnan(a["points"][-3:]).all() and np.isfinite(a["points"][10:20]).all()  # the point released
+    assert not applied["board0_duties"][-1].any()
+
+
+def test_a_position_service_that_goes_down_stops_the_run(tmp_path, capsys):
+    """The HTTP position service answers, then goes away: the reads fail, the objects are
+    missed, and after stop_after the run stops with one line, the outputs measured off."""
+    import http.server
+
+    from acouman.cli import main
+    from acouman.runtime.emulator import GeneratorEmulator
+
+    pose = _pixels(np.array([[0.0, 0.0, 0.0]]))[0].tolist()
+
+    class Centers(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - the http.server name
+            pose[0] += 0.01  # the poses change, as a camera's do
+            body = json.dumps([pose]).encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Centers)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    emu = GeneratorEmulator(4, chained=False)
+
+    def down() -> None:
+        while sum(s.frames_good for s in emu.states) < 4 * 20 + 8:
+            time.sleep(0.005)
+        server.shutdown()
+        server.server_close()
+
+    try:
+        (tmp_path / "cal.json").write_text(json.dumps({"H": H, "correction": 1.0}))
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text("[generators]\nports = [" + ", ".join(repr(p) for p in emu.paths) + "]\n"
+                       f"[positions]\nsource = 'http://127.0.0.1:{server.server_address[1]}/centers'\n"
+                       f"calibration = '{tmp_path / 'cal.json'}'\n[run]\nobjects = 1\ntrajectory = 'hold'\n")
+        threading.Thread(target=down, daemon=True).start()
+        code = main(["run", "--config", str(cfg), "--duration", "30", "--out", str(tmp_path / "run")])
+    finally:
+        emu.close()
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("acouman: error")]
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    a, _ = load_log(tmp_path / "run" / "log.npz")
+    assert code == 2 and len(err) == 1 and "unreachable" in err[0] and "stops" in err[0]
+    assert s["outputs_off_at_exit"] is True and 40 <= s["periods"] < 100
+    assert (~np.isfinite(a["measured"][-20:, 0, 0])).all() and np.isfinite(a["measured"][5:15, 0, 0]).all()

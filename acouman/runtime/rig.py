@@ -16,7 +16,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..config import read_toml
-from ..errors import ConfigError
+from ..errors import ConfigError, PositionSourceError
 
 _log = logging.getLogger("acouman.rig")
 
@@ -55,12 +55,21 @@ class GeneratorsConfig:
 @dataclass
 class PositionsConfig:
     """``[positions]``: where poses come from (``shm``, ``http://HOST:PORT/centers``, or the
-    built-in detector on ``camera:DEVICE``) and the camera calibration file."""
+    built-in detector on ``camera:DEVICE``) and the camera calibration file. Poses that do not
+    change for ``stale_after`` seconds (a service that stopped writing) or a source that cannot
+    be read count as missed: the objects release their field points; after ``stop_after``
+    seconds of that the run stops with every output off."""
 
     source: str = "shm"
     calibration: str | None = None
+    stale_after: float = 0.5
+    stop_after: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.stale_after) and self.stale_after > 0):
+            raise ConfigError(f"[positions] stale_after must be positive (s), got {self.stale_after}")
+        if not (math.isfinite(self.stop_after) and self.stop_after >= self.stale_after):
+            raise ConfigError(f"[positions] stop_after must be at least stale_after (s), got {self.stop_after}")
         if not self.source.startswith(("shm", "http", "camera:")):
             raise ConfigError("[positions] source must be 'shm', 'http://HOST:PORT/centers' or 'camera:DEVICE'")
 
@@ -117,9 +126,17 @@ class RigEdges:
         2 for balls (x, y), 3 for planar objects (x, y, theta).
     """
 
-    def __init__(self, reader: Any, calibration: Any, bus: Any, pose_dims: int = 2) -> None:
+    def __init__(self, reader: Any, calibration: Any, bus: Any, pose_dims: int = 2, stale_after: float = 0.5,
+                 stop_after: float = 1.0, period: float = 0.040) -> None:
         self.reader, self.calibration, self.bus = reader, calibration, bus
         self.pose_dims = pose_dims
+        self.period = period
+        self._stale = max(1, int(round(stale_after / period)))
+        self._stop = max(self._stale, int(round(stop_after / period)))
+        self._last_raw: np.ndarray | None = None
+        self._same = 0  # periods the source gave the very same values
+        self._bad = 0  # periods in a row without usable poses (unreadable or stale)
+        self.source_problems = 0
         #: periods in a row without every board's acknowledgement after which the loop stops
         self.stop_after_failed: int | None = None
 
@@ -157,12 +174,35 @@ class RigEdges:
             getattr(reader, "close", lambda: None)()
             raise
         bus.budget = g.budget  # from here on every period's serial work has its deadline
-        edges = cls(reader, cal, bus, pose_dims)
+        edges = cls(reader, cal, bus, pose_dims, stale_after=cfg.positions.stale_after,
+                    stop_after=cfg.positions.stop_after)
         edges.stop_after_failed = g.stop_after_failed
         return edges
 
     def measure(self) -> np.ndarray:
-        raw = self.reader.read()
+        """World poses; NaN rows for missed objects. A source that cannot be read, or whose
+        values have not changed for ``stale_after``, gives NaN for every object; after
+        ``stop_after`` of that a :class:`PositionSourceError` stops the run."""
+        problem = ""
+        try:
+            raw = np.asarray(self.reader.read(), float)
+        except PositionSourceError as exc:
+            raw, problem = None, str(exc)
+        if raw is not None:
+            same = self._last_raw is not None and np.array_equal(raw, self._last_raw, equal_nan=True)
+            self._same = self._same + 1 if same and np.isfinite(raw).any() else 0
+            self._last_raw = raw.copy()
+            if self._same >= self._stale:
+                problem = f"the position service's poses have not changed for {self._same * self.period:.2f} s"
+        if problem:
+            self._bad += 1
+            self.source_problems += 1
+            if self._bad >= self._stop:
+                raise PositionSourceError(f"{problem}; no usable poses for {self._bad * self.period:.2f} s: the run "
+                                          "stops with every output off")
+            n = self._last_raw.shape[0] if self._last_raw is not None else self.reader.objects
+            return np.full((n, self.pose_dims), np.nan)
+        self._bad = 0
         out = np.full((raw.shape[0], self.pose_dims), np.nan)
         for i, (u, v, th) in enumerate(raw[:, :3]):
             if np.isfinite(u) and np.isfinite(v):
