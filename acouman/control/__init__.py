@@ -1,10 +1,11 @@
 """Control: models, discretisation, LQR, Kalman predictor, saturation, collision avoidance,
 the sphere controller and reference trajectories."""
 
+from ..shaping import FieldTargets
 from .kalman import DelayedKalmanPredictor, steady_state_gain
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
 from .spheres import SphereController, SphereControllerConfig, repulsion, saturate_2d
-from .targets import Controller, FieldTargets
+from .targets import Controller
 from .trajectories import Trajectory, double_link, hold, infinity, switching
 
 __all__ = [

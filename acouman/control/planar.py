@@ -26,9 +26,9 @@ from ..problems.mpc import (
     mpc_problem,
     prediction_matrices,
 )
+from ..shaping import FieldTargets
 from ..solvers.agp import agp
 from ..solvers.pso import pso_indices
-from .targets import FieldTargets
 from .trajectories import Trajectory
 from .triangles import LookupTable, rotation
 

@@ -12,9 +12,9 @@ import numpy as np
 from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z, GRADIENT_CAP
 from ..errors import ConfigError
 from ..models import DEAD_ZONE, SPHERE_AMPLITUDE, SPHERE_GRADIENT, AxisModel
+from ..shaping import FieldTargets
 from .kalman import THESIS_V, THESIS_W_AMPLITUDE, THESIS_W_GRADIENT, DelayedKalmanPredictor
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
-from .targets import FieldTargets
 from .trajectories import Trajectory
 
 __all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController"]

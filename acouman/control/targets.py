@@ -8,7 +8,7 @@ import numpy as np
 
 from ..shaping import FieldTargets
 
-__all__ = ["FieldTargets", "Controller"]
+__all__ = ["Controller"]
 
 class Controller(Protocol):
     """One task's controller: estimator, control law and field targets for ``n`` objects.

@@ -122,7 +122,7 @@ class RunLog:
         self._rows = {}
 
     def _meta(self, complete: bool) -> dict[str, np.ndarray]:
-        return {**self.static, "config": np.array(json.dumps(self.config, default=_jsonable)),
+        return {**self.static, "config": np.array(json_text(self.config)),
                 "schema_version": np.array(SCHEMA_VERSION), "complete": np.array(complete)}
 
     def _write(self) -> None:
@@ -222,16 +222,6 @@ def json_safe(obj: Any) -> Any:
 def json_text(obj: Any, indent: int | None = None) -> str:
     """``obj`` as JSON text that every JSON reader takes: NaN and infinities as null."""
     return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
