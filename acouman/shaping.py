@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping
 
 import numpy as np
 
-from .array import AMPLITUDE_CAP, TransducerArray
+from .array import AMPLITUDE_CAP, GRADIENT_CAP, TransducerArray
 from .config import MODES, SHAPING
 from .errors import AcoumanError, AmplitudeCapError, ConfigError, InputError
 from .field import DirectivityModel, as_points, propagators
@@ -18,6 +19,8 @@ from .problems import FieldProblem
 from .solvers import FieldSolution, solve
 
 __all__ = ["shape_field", "FieldShaper", "FieldTargets", "ShapingResult", "subaperture_foci"]
+
+_log = logging.getLogger("acouman.shaping")
 
 
 
@@ -231,6 +234,44 @@ class FieldShaper:
         self._failed_in_a_row = 0
         self._on = duty_values(array.enabled)
         self._off = np.zeros(array.n, dtype=np.int64)
+        #: periods shaped by each backend (``c``, ``c-float``, ``numpy``; ``subaperture``)
+        self.backends: dict[str, int] = {}
+        #: one line per fallback from the compiled path (also logged as a warning)
+        self.notes: list[str] = []
+        #: periods shaped end to end by one compiled call (the rest: problem built in numpy)
+        self.compiled_calls = 0
+        self._compiled: dict[str, Any] = {}
+
+    def report(self) -> dict[str, Any]:
+        """Which backends shaped the periods, and why any fell back: for a run's summary."""
+        return {"backends": dict(self.backends), "compiled_calls": self.compiled_calls, "notes": list(self.notes)}
+
+    def _count(self, backend: str) -> None:
+        self.backends[backend] = self.backends.get(backend, 0) + 1
+
+    def compiled(self, mode: str):
+        """The compiled criterion of ``mode`` for the end-to-end shaping call, or None when the
+        backend is ``numpy``, or the build is missing or stale (a note then says why, once)."""
+        if mode in self._compiled:
+            return self._compiled[mode]
+        cc = None
+        if self.backend != "numpy":
+            from .codegen import CodegenError, load
+
+            try:
+                cc = load(precision="float" if self.backend == "c-float" else "double").get(self.criteria[mode])
+                if cc._shape is None:
+                    raise CodegenError(f"the build of {self.criteria[mode]!r} has no end-to-end shaping call; "
+                                       "run `acouman codegen`")
+            except CodegenError as exc:
+                if self.backend != "auto":
+                    raise
+                note = f"field shaping ({mode}) on the numpy path: {exc}"
+                self.notes.append(note)
+                _log.warning(note)
+                cc = None
+        self._compiled[mode] = cc
+        return cc
 
     def shape(self, targets: FieldTargets) -> ShapingResult:
         """The field for a controller's targets, by the strategy they ask for."""
@@ -258,6 +299,11 @@ class FieldShaper:
         on = self._on if self.has_solution and not stale else self._off
         if mode == "amplitude":
             targets = np.minimum(targets, AMPLITUDE_CAP)
+        cc = self.compiled(mode) if self.has_solution else None  # the cold start is the numpy path's
+        if cc is not None:
+            done = self._solve_compiled(cc, mode, points, targets, on, stale, t0)
+            if done is not None:
+                return done
         try:
             problem = FieldProblem(self.criteria[mode], self.array, points, targets, start=self.start)
             sol = solve(problem, "lm", self.phases if self.has_solution else None,
@@ -274,9 +320,61 @@ class FieldShaper:
             on = self._on
         msg = "" if ok else (f"solve {sol.status}, max residual {sol.max_residual:.2g}: " + (
             f"{self._failed_in_a_row} failed solves in a row, outputs off" if stale else "kept the last phases"))
+        self._count(sol.backend)
         return self._result("lm", self.phases.copy(), on, t0, ok=ok,
                             status=sol.status, iterations=sol.iterations, message=msg, backend=sol.backend,
                             achieved=sol.amplitudes if ok else None, solution=sol)
+
+    def _solve_compiled(self, cc, mode: str, points: np.ndarray, targets: np.ndarray, on: np.ndarray,
+                        stale: bool, t0: float) -> ShapingResult | None:
+        """One period in one compiled call (propagators, LM, achieved field, whole degrees).
+
+        Returns None when the numpy path must take the period: input that
+        :class:`~acouman.problems.FieldProblem` refuses (it then raises the one-line reason),
+        or a point the compiled reach check finds unreachable or coincident with a transducer.
+        """
+        from .codegen import LM_STATUS
+
+        pts = np.asarray(points, dtype=float)
+        tg = np.asarray(targets, dtype=float)
+        crit = cc.n_targets
+        if tg.ndim == 1:
+            tg = tg[:, None] if crit == 1 else tg[None, :]
+        K = pts.shape[0] if pts.ndim == 2 else -1
+        if (pts.ndim != 2 or pts.shape[1] != 3 or tg.shape != (K, crit) or not np.isfinite(pts).all()
+                or not np.isfinite(tg).all() or not _checked_targets(mode, tg) or _too_close(pts)):
+            return None  # FieldProblem gives the reason
+        from .problems import get_criterion
+
+        options = self.__dict__.setdefault("_options", {}).get(mode)
+        if options is None:
+            options = get_criterion(self.criteria[mode]).option_values({})
+            self._options[mode] = options
+        out = cc.shape(self.array, pts, tg, options, self.phases, max_iterations=self.max_iterations,
+                       tolerance=self.tolerance)
+        if out.code in (-3, -5, -6):  # unreachable, coincident, out of range: the numpy path says why
+            return None
+        status = LM_STATUS.get(out.code, "failed")
+        finite = out.code != -4
+        max_r = float(np.abs(out.residual).max()) if finite and out.residual.size else float("nan")
+        ok = finite and out.code >= 0 and (out.code == 0 or max_r <= self.accept_residual)
+        backend = "c-float" if cc.dtype == np.float32 else "c"
+        self._count(backend)
+        self.compiled_calls += 1
+        if ok:
+            self.phases = out.phases.astype(float)
+            self.has_solution = True
+            self._failed_in_a_row = 0
+            on = self._on
+            deg = out.degrees.astype(np.int64)
+        else:
+            deg = quantise_phases(self.phases)
+        msg = "" if ok else (f"solve {status}, max residual {max_r:.2g}: " + (
+            f"{self._failed_in_a_row} failed solves in a row, outputs off" if stale else "kept the last phases"))
+        t1 = time.perf_counter()
+        return ShapingResult("lm", self.phases.copy(), deg, on, ok=ok, status=status, iterations=out.iterations,
+                             message=msg, time_s=t1 - t0, backend=backend,
+                             achieved=out.achieved[:, 0].astype(float) if ok else None, quantise_s=0.0)
 
     def subaperture(self, points: np.ndarray, amplitudes: np.ndarray) -> ShapingResult:
         """High-pressure points from sub-apertures (:func:`subaperture_foci`); with no points
@@ -286,8 +384,29 @@ class FieldShaper:
             return self._result("subaperture", np.zeros(self.array.n), self._off, t0, ok=True, status="idle",
                                 iterations=0, message="", backend="numpy", achieved=np.zeros(0))
         ph, on, achieved = subaperture_foci(self.array, points, np.minimum(amplitudes, AMPLITUDE_CAP))
+        self._count("subaperture")
         return self._result("subaperture", ph, np.where(on, DUTY_ON, DUTY_OFF).astype(np.int64), t0, ok=True,
                             status="subaperture", iterations=0, message="", backend="numpy", achieved=achieved)
+
+
+def _checked_targets(mode: str, targets: np.ndarray) -> bool:
+    """Whether the targets pass :class:`~acouman.problems.FieldProblem`'s value checks (the
+    reach check is the compiled call's)."""
+    if mode == "amplitude":
+        return bool(np.all(targets > 0.0) and np.all(targets <= AMPLITUDE_CAP))
+    return bool(np.all(np.hypot(targets[:, 0], targets[:, 1]) <= GRADIENT_CAP)) if targets.shape[1] == 2 else False
+
+
+def _too_close(points: np.ndarray) -> bool:
+    """Whether two points are closer than :data:`~acouman.problems.MIN_POINT_SPACING`."""
+    from .problems.field_problem import MIN_POINT_SPACING
+
+    if points.shape[0] < 2:
+        return False
+    d = points[:, None, :] - points[None, :, :]
+    d2 = np.einsum("ijk,ijk->ij", d, d)
+    np.fill_diagonal(d2, np.inf)
+    return bool(d2.min() < MIN_POINT_SPACING**2)
 
 
 def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray

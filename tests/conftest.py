@@ -83,7 +83,11 @@ TOL_CODEGEN = {
     "mpc": 1e-10,  # compiled MPC cost (rel to |J|) and amplitudes (times DP_MAX) against numpy and CasADi
     "mpc_float": 1e-4,  # the float MPC build against the CasADi source, the same way
     "cost_floor": 1e-12,  # floor of |J| above, for a cost that is 0
-    "mpc_planner_pa": 1.0,  # Pa: the compiled and numpy planners pick amplitudes this close (PSO on each)
+    "mpc_planner_pa": 1.0,
+    "rows_double": 1e-12,  # compiled propagator rows (rel to each row's max) against acouman.field.propagators
+    "rows_float": 1e-5,  # the float build's rows: float32 storage (6e-8) of the double geometry
+    "shape_rad": 1e-12,  # rad: the end-to-end compiled shaping's phases against the numpy path (measured 2.4e-13)
+    "shape_field": 1e-12,  # achieved |P| and grad |P|^2 of the compiled call against the numpy solution's, rel  # Pa: the compiled and numpy planners pick amplitudes this close (PSO on each)
 }
 
 #: Axis models, LQR, Kalman prediction, trajectories (test_control.py).

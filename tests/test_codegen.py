@@ -375,3 +375,109 @@ def test_compiled_mpc_serves_only_the_problem_its_manifest_names(use_build):
                                                               rotation=TRIANGLE_SIM_RIG_ROTATION))
     assert c.mpc_backend == "numpy" and "another problem" in c.describe()["mpc"]["backend_note"]
     assert TriangleController(1).mpc_backend == "c"
+
+
+# ------------------------------------------------------------------ field shaping end to end
+def _wrapped(a, b):
+    return np.abs(np.angle(np.exp(1j * (np.asarray(a, float) - np.asarray(b, float))))).max()
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+@pytest.mark.parametrize("name", BUILTIN_CRITERIA)
+def test_compiled_propagator_rows_equal_numpy(use_build, precision, name, array16, rng):
+    """The propagators inside the compiled shaping call, at random points over and beside the
+    array (some behind no transducer's axis), against acouman.field.propagators."""
+    cc = cg.load(precision=precision).get(name)
+    tol = TOL_CODEGEN["rows_double" if precision == "double" else "rows_float"]
+    for _ in range(5):
+        pts = np.column_stack([rng.uniform(-0.12, 0.12, (4, 2)), rng.uniform(0.005, 0.25, 4)])
+        rows, frows = cc.rows(array16, pts)
+        pb = FieldProblem(name, array16, pts, np.ones((4, cc.n_targets)), validate=False)
+        for got, want in ((rows, pb.rows), (frows, pb.field_rows)):
+            scale = np.abs(want).max(axis=2, keepdims=True)
+            assert (np.abs(got - want) / scale).max() < tol
+    # a disabled transducer contributes nothing; a point on a transducer is refused
+    enabled = np.ones(array16.n, bool)
+    enabled[[0, 17]] = False
+    rows, _ = cc.rows(array16.with_enabled(enabled), pts)
+    assert not rows[:, :, [0, 17]].any() and rows[:, :, 1].any()
+    with pytest.raises(cg.CodegenError, match="coincides"):
+        cc.rows(array16, array16.positions[:1])
+
+
+@pytest.mark.parametrize("K", [1, 2, 4])
+@pytest.mark.parametrize("name", BUILTIN_CRITERIA)
+def test_compiled_shaping_call_equals_the_numpy_path(use_build, name, K, array16, rng):
+    """Points, targets and a start in; phases, whole degrees, achieved field out, in one call,
+    against FieldProblem + the numpy LM + quantise_phases."""
+    from acouman.phases import quantise_phases
+
+    cc = cg.load().get(name)
+    pts = random_plane_points(rng, K)
+    tg = targets_for(name, rng, K)
+    pb = FieldProblem(name, array16, pts, tg)
+    phi0 = pb.initial_phases()
+    ref = solve_lm(pb, phi0, backend="numpy", tolerance=1e-6, max_iterations=60)
+    out = cc.shape(array16, pts, tg, pb.options, phi0, max_iterations=60, tolerance=1e-6)
+    assert cg.LM_STATUS[out.code] == ref.status and out.iterations == ref.iterations
+    assert _wrapped(out.phases, ref.phases) < TOL_CODEGEN["shape_rad"]
+    assert (out.degrees == quantise_phases(ref.phases)).all()
+    tol = TOL_CODEGEN["shape_field"]
+    assert np.allclose(out.achieved[:, 0], ref.amplitudes, rtol=tol, atol=0)
+    # grad |P|^2 cancels near a maximum: compared on the scale of the gradient bound
+    assert np.allclose(out.achieved[:, 1:], ref.gradients[:, :2], rtol=0, atol=tol * GRADIENT_CAP)
+    assert abs(np.abs(out.residual).max() - ref.max_residual) < 1e-9
+
+
+def test_compiled_shaping_reports_unreachable_and_nan(use_build, array16):
+    cc = cg.load().get("local_max")
+    pts = np.array([[0.0, 0.0, 0.075]])
+    opts = FieldProblem("local_max", array16, pts, [2000.0]).options
+    out = cc.shape(array16, pts, np.array([[2400.0]]), opts, np.zeros(array16.n), max_iterations=20, tolerance=1e-4)
+    assert out.code >= 0
+    far = np.array([[0.0, 0.0, 3.0]])  # 3 m up: at most a few hundred Pa reachable
+    out = cc.shape(array16, far, np.array([[2400.0]]), opts, np.zeros(array16.n), max_iterations=20, tolerance=1e-4)
+    assert cg.LM_STATUS[out.code] == "unreachable" and out.bad_point == 0 and out.reach[0, 0] < 2400
+
+
+def _moving(k, n=3):
+    ang = 0.05 * k + np.arange(n) * 2 * np.pi / n
+    return np.column_stack([0.03 * np.cos(ang), 0.03 * np.sin(ang), np.full(n, 0.075)])
+
+
+@pytest.mark.parametrize("mode", ["amplitude", "gradient"])
+def test_shaper_runs_each_period_in_one_compiled_call_as_the_numpy_path_does(use_build, array16, mode):
+    """Thirty periods of three moving points: the compiled shaper (after the cold start) sends
+    what the numpy shaper sends, degree for degree, and says which path ran."""
+    from acouman.shaping import FieldShaper
+
+    c, n = FieldShaper(array16), FieldShaper(array16, backend="numpy")
+    targets = (np.array([1500.0, 1800.0, 2100.0]) if mode == "amplitude"
+               else np.array([[-4e8, 2e8], [3e8, 3e8], [1e8, -5e8]]))
+    for k in range(30):
+        a, b = c.solve(mode, _moving(k), targets), n.solve(mode, _moving(k), targets)
+        assert a.ok and b.ok and a.status == b.status and a.iterations == b.iterations
+        assert (a.phases_deg == b.phases_deg).all() and (a.duties == b.duties).all()
+        assert _wrapped(a.phases, b.phases) < TOL_CODEGEN["shape_rad"]
+        assert np.allclose(a.achieved, b.achieved, rtol=TOL_CODEGEN["shape_field"], atol=0)
+    assert c.report() == {"backends": {"c": 30}, "compiled_calls": 29, "notes": []}
+    assert n.report() == {"backends": {"numpy": 30}, "compiled_calls": 0, "notes": []}
+
+
+def test_compiled_shaper_refuses_what_the_numpy_shaper_refuses(use_build, array16):
+    from acouman.shaping import FieldShaper
+
+    c, n = FieldShaper(array16, keep_last=2), FieldShaper(array16, backend="numpy", keep_last=2)
+    for sh in (c, n):
+        assert sh.solve("amplitude", _moving(0), np.full(3, 1500.0)).ok
+    bad = [
+        (np.array([[0.0, 0.0, 3.0]]), np.array([2400.0])),  # unreachable 3 m up
+        (np.array([[0.0, 0.0, 0.075], [0.0005, 0.0, 0.075]]), np.array([1000.0, 1000.0])),  # 0.5 mm apart
+        (np.array([[0.0, 0.0, 0.075]]), np.array([np.nan])),
+        (np.array([[np.nan, 0.0, 0.075]]), np.array([1000.0])),
+    ]
+    for pts, tg in bad:
+        a, b = c.solve("amplitude", pts, tg), n.solve("amplitude", pts, tg)
+        assert not a.ok and not b.ok and a.message == b.message and a.message
+        assert (a.phases_deg == b.phases_deg).all() and (a.duties == b.duties).all()
+    assert not a.duties.any()  # keep_last = 2 failed periods, then every output off

@@ -137,7 +137,7 @@ def test_every_period_logs_the_time_of_each_stage(logs, task):
     assert (s >= 0).all() and (s[:, STAGES.index("log")] > 0).all() and (s[:, STAGES.index("advance")] > 0).all()
     compute = s[:, : STAGES.index("send")].sum(axis=1)  # measure to quantise is what compute_s times
     assert np.allclose(compute, a["compute_s"], rtol=0, atol=1e-9)
-    assert (s[:, STAGES.index("shape")] > s[:, STAGES.index("quantise")]).mean() > 0.9
+    assert (s[:, STAGES.index("shape")] > 0).all()  # the compiled call quantises inside the shape stage
 
 
 def test_bench_period_reports_every_stage(tmp_path, capsys):

@@ -14,10 +14,55 @@ import numpy as np
 from ..problems import get_criterion
 from .pipeline import CodegenError, Precision, Target, build_dir, default_out_dir, describe, read_manifest
 
-__all__ = ["CompiledLibrary", "CompiledCriterion", "load", "LM_STATUS"]
+__all__ = ["CompiledLibrary", "CompiledCriterion", "ShapeOutput", "load", "LM_STATUS"]
 
 #: Status codes of the generated LM, mapped onto :data:`acouman.solvers.STATUSES`.
-LM_STATUS = {0: "converged", 1: "stationary", 2: "small_step", 3: "max_iterations", -2: "failed"}
+LM_STATUS = {0: "converged", 1: "stationary", 2: "small_step", 3: "max_iterations", -2: "failed",
+             -3: "unreachable", -4: "not_finite", -5: "coincident", -6: "out_of_range"}
+
+
+@dataclass
+class ShapeOutput:
+    """What one compiled end-to-end shaping call returns (arrays are reused by the next call).
+
+    Attributes
+    ----------
+    code : int
+        Status code (:data:`LM_STATUS`): negative when there is no solution.
+    phases : (N,) rad, as solved (not wrapped)
+    degrees : (N,) int, whole degrees of delay 0..359, as sent to the generators
+    achieved : (K, 3)
+        |P| (Pa) and d|P|^2/dx, d|P|^2/dy (Pa^2/m) at the points with the solved phases.
+    reach : (K, 2)
+        The most any phases can reach at each point: amplitude (Pa) and |grad |P|^2| (Pa^2/m).
+    residual : (K * nr,)
+    iterations, evaluations : int
+    bad_point : int
+        The point an ``unreachable`` or ``coincident`` code refers to, else -1.
+    """
+
+    code: int
+    phases: np.ndarray
+    degrees: np.ndarray
+    achieved: np.ndarray
+    reach: np.ndarray
+    residual: np.ndarray
+    iterations: int
+    evaluations: int
+    bad_point: int
+
+
+class _Geometry:
+    """An array's geometry as the compiled shaping call takes it (double in every build)."""
+
+    def __init__(self, array) -> None:
+        self.positions = np.ascontiguousarray(array.positions, dtype=np.float64)
+        self.normals = np.ascontiguousarray(array.normals, dtype=np.float64)
+        self.enabled = np.ascontiguousarray(array.enabled, dtype=np.int32)
+        c = array.constants
+        self.k, self.ka, self.P0 = float(c.wavenumber), float(c.wavenumber * c.radius), float(c.P0)
+        self.key = (self.positions.tobytes(), self.normals.tobytes(), self.enabled.tobytes(), self.k, self.ka,
+                    self.P0)
 
 
 @dataclass
@@ -34,6 +79,11 @@ class CompiledCriterion:
     _lm: Any = field(repr=False)
     _work_size: Any = field(repr=False)
     _work: np.ndarray | None = field(default=None, repr=False)
+    _shape: Any = field(default=None, repr=False)
+    _shape_work_size: Any = field(default=None, repr=False)
+    _rows: Any = field(default=None, repr=False)
+    _geometry: dict = field(default_factory=dict, repr=False)
+    _buffers: dict = field(default_factory=dict, repr=False)
 
     def point(self, features: np.ndarray, targets: np.ndarray, options: np.ndarray, k: float):
         """Residuals (nr,) and feature Jacobian (nr, 2nf) at one point."""
@@ -74,6 +124,83 @@ class CompiledCriterion:
             work.ctypes.data, work.shape[0],
         )
         return int(status), it.value, ev.value
+
+    def geometry(self, array) -> _Geometry:
+        """The packed geometry of ``array``, kept per array object."""
+        g = self._geometry.get(id(array))
+        if g is None or g[0] is not array:
+            g = (array, _Geometry(array))
+            self._geometry[id(array)] = g
+        return g[1]
+
+    def _bufs(self, K: int, N: int) -> dict[str, np.ndarray]:
+        b = self._buffers.get((K, N))
+        if b is None:
+            dt = self.dtype
+            b = {"phi": np.empty(N, dt), "deg": np.empty(N, np.int32), "ach": np.empty((K, 3), dt),
+                 "reach": np.empty((K, 2), dt), "r": np.empty(K * self.n_residuals, dt),
+                 "work": np.empty(int(self._shape_work_size(K, N)), dt),
+                 "it": ctypes.c_int(0), "ev": ctypes.c_int(0), "bad": ctypes.c_int(-1)}
+            b["refs"] = (ctypes.byref(b["it"]), ctypes.byref(b["ev"]), ctypes.byref(b["bad"]))
+            self._buffers[(K, N)] = b
+        return b
+
+    def shape(self, array, points: np.ndarray, targets: np.ndarray, options: np.ndarray, phi0: np.ndarray, *,
+              max_iterations: int, tolerance: float, mu0: float = 0.0, gtol: float = 1e-12,
+              xtol: float = 1e-10) -> ShapeOutput:
+        """Field shaping end to end in one compiled call: propagators, reach check, LM, the
+        achieved field and whole-degree phases.
+
+        Parameters
+        ----------
+        array : TransducerArray
+        points : (K, 3) m, finite, at least 1 mm apart (checked by the caller)
+        targets : (K, n_targets) in the criterion's order and SI units
+        options : (n_options,)
+        phi0 : (N,) rad, the start (warm start, or the problem's cold start)
+
+        Returns
+        -------
+        ShapeOutput
+            Its arrays are buffers reused by the next call with the same sizes: copy what you keep.
+        """
+        if self._shape is None:
+            raise CodegenError(f"{self.name}: the build has no end-to-end shaping call; run `acouman codegen`")
+        g = self.geometry(array)
+        dt = self.dtype
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        K, N = pts.shape[0], g.positions.shape[0]
+        t = np.ascontiguousarray(targets, dtype=dt).reshape(-1)
+        o = np.ascontiguousarray(options, dtype=dt).reshape(-1)
+        p0 = np.ascontiguousarray(phi0, dtype=dt)
+        if t.size != K * self.n_targets or o.size != self.n_options or p0.shape != (N,):
+            raise CodegenError(f"{self.name}: shaping inputs of the wrong size")
+        b = self._bufs(K, N)
+        work = b["work"]
+        code = self._shape(K, N, g.positions.ctypes.data, g.normals.ctypes.data, g.enabled.ctypes.data, g.k, g.ka,
+                           g.P0, pts.ctypes.data, t.ctypes.data if t.size else work.ctypes.data,
+                           o.ctypes.data if o.size else work.ctypes.data, p0.ctypes.data, int(max_iterations),
+                           tolerance, mu0, gtol, xtol, b["phi"].ctypes.data, b["deg"].ctypes.data,
+                           b["ach"].ctypes.data, b["reach"].ctypes.data, b["r"].ctypes.data, *b["refs"],
+                           work.ctypes.data, work.shape[0])
+        return ShapeOutput(int(code), b["phi"], b["deg"], b["ach"], b["reach"], b["r"], b["it"].value,
+                           b["ev"].value, b["bad"].value)
+
+    def rows(self, array, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled propagator rows: the criterion's features (K, nf, N) and P, dP/dx,
+        dP/dy (K, 3, N), complex; for comparison with :func:`acouman.field.propagators`."""
+        g = self.geometry(array)
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        K, N = pts.shape[0], g.positions.shape[0]
+        dt = self.dtype
+        rre, rim = np.empty((K, self.n_features, N), dt), np.empty((K, self.n_features, N), dt)
+        fre, fim = np.empty((K, 3, N), dt), np.empty((K, 3, N), dt)
+        code = self._rows(K, N, g.positions.ctypes.data, g.normals.ctypes.data, g.enabled.ctypes.data, g.k, g.ka,
+                          g.P0, pts.ctypes.data, rre.ctypes.data, rim.ctypes.data, fre.ctypes.data, fim.ctypes.data)
+        if code != 0:
+            raise CodegenError(f"{self.name}: " + ("a point coincides with a transducer" if code == -5 else
+                                                   "the piston's ka is above 8, beyond the compiled Bessel series"))
+        return rre + 1j * rim.astype(np.float64), fre + 1j * fim.astype(np.float64)
 
 
 @dataclass
@@ -172,8 +299,22 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
         ws = getattr(lib, f"acouman_{name}_lm_work_size")
         ws.restype = ctypes.c_long
         ws.argtypes = [ctypes.c_int, ctypes.c_int]
-        functions[name] = CompiledCriterion(name, dtype, c.n_features, c.n_targets, len(c.options),
-                                            c.n_residuals, point, lm, ws)
+        cc = CompiledCriterion(name, dtype, c.n_features, c.n_targets, len(c.options), c.n_residuals, point, lm, ws)
+        if hasattr(lib, f"acouman_{name}_shape"):
+            sh = getattr(lib, f"acouman_{name}_shape")
+            sh.restype = ctypes.c_int
+            d = ctypes.c_double
+            pi = ctypes.POINTER(ctypes.c_int)
+            sh.argtypes = [ctypes.c_int, ctypes.c_int, p, p, p, d, d, d, p, p, p, p, ctypes.c_int, real, real, real,
+                           real, p, p, p, p, p, pi, pi, pi, p, ctypes.c_long]
+            sws = getattr(lib, f"acouman_{name}_shape_work_size")
+            sws.restype = ctypes.c_long
+            sws.argtypes = [ctypes.c_int, ctypes.c_int]
+            rows = getattr(lib, f"acouman_{name}_rows")
+            rows.restype = ctypes.c_int
+            rows.argtypes = [ctypes.c_int, ctypes.c_int, p, p, p, d, d, d, p, p, p, p, p]
+            cc._shape, cc._shape_work_size, cc._rows = sh, sws, rows
+        functions[name] = cc
     out_lib = CompiledLibrary(lib_path, precision, target, functions, stale,
                               dict(record.get("problems", {})), checked)
     _CACHE[key] = (mtime, out_lib)

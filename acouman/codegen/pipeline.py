@@ -103,8 +103,11 @@ def describe(c: Criterion, precision: Precision = "double") -> dict[str, Any]:
         "template_version": templates.TEMPLATE_VERSION,
         "casadi_version": ca.__version__,
     })
+    # the template's text is part of the hash: an edited template regenerates every problem
     d["hash"] = _sha(json.dumps({"fn": fn.serialize(), "precision": precision,
                                  "template": templates.TEMPLATE_VERSION,
+                                 "template_sha": _sha(templates.LM_C + templates.CHECK_AMPLITUDE
+                                                      + templates.CHECK_GRADIENT),
                                  "casadi": ca.__version__}, sort_keys=True))
     return d
 
@@ -135,6 +138,25 @@ def validate(c: Criterion) -> None:
 
 
 # ------------------------------------------------------------------------------------ generate
+def _shape_values(c: Criterion) -> dict[str, str]:
+    """The end-to-end shaping call's constants for ``c``: its feature indices, the derivative
+    order its propagators need (at least 1: the reach check takes dP/dx, dP/dy), and the
+    reachability checks of its target columns."""
+    from ..field import _FEATURE_ORDER, FEATURES
+
+    kinds = [t.kind for t in c.targets]
+    checks = [templates.render(templates.CHECK_AMPLITUDE, COL=i) for i, kd in enumerate(kinds) if kd == "amplitude"]
+    if "gradient_x" in kinds and "gradient_y" in kinds:
+        checks.append(templates.render(templates.CHECK_GRADIENT, GX=kinds.index("gradient_x"),
+                                       GY=kinds.index("gradient_y")))
+    return {
+        "FEAT": ", ".join(str(FEATURES.index(f)) for f in c.features),
+        "NEED": ", ".join("1" if f in c.features or f in ("p", "px", "py") else "0" for f in FEATURES),
+        "ORDER": str(max(1, max(_FEATURE_ORDER[f] for f in c.features))),
+        "CHECKS": "\n".join(checks),
+    }
+
+
 def _manifest_path(out: Path, precision: Precision) -> Path:
     return sources_dir(out, precision) / "manifest.json"
 
@@ -197,7 +219,7 @@ def generate(
             os.chdir(cwd)
         lm = templates.render(
             templates.LM_C, NAME=name, NF=c.n_features, NT=max(c.n_targets, 0), NO=len(c.options),
-            NR=c.n_residuals, FLOAT=int(precision == "float"), HASH=desc["hash"],
+            NR=c.n_residuals, FLOAT=int(precision == "float"), HASH=desc["hash"], **_shape_values(c),
         )
         (src / f"{name}_lm.c").write_text(lm)
         problems[name] = {

@@ -96,7 +96,7 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
             summary = summarise(out / "log.npz", array)
             summary.update(loop.result.summary())
             summary.update({"task": task.name, "where": where, "log": str(out / "log.npz"),
-                            "generators": edges.report()})
+                            "generators": edges.report(), "shaping": task.shaper.report()})
             if outcome is not None:
                 summary.update(outcome())
             write_summary(summary, out / "summary.json")

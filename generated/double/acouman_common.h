@@ -14,4 +14,8 @@ typedef casadi_real acouman_real;
 #define ACOUMAN_MAX_ITERATIONS 3
 #define ACOUMAN_BAD_WORKSPACE (-1)
 #define ACOUMAN_NOT_POSITIVE_DEFINITE (-2)
+#define ACOUMAN_UNREACHABLE (-3)
+#define ACOUMAN_NOT_FINITE (-4)
+#define ACOUMAN_COINCIDENT (-5)
+#define ACOUMAN_OUT_OF_RANGE (-6)
 #endif

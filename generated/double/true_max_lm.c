@@ -1,6 +1,5 @@
 /* acouman generated code: Levenberg-Marquardt with the kernel trick for criterion `true_max`.
- * Do not edit; run `acouman codegen`. Problem hash 43119c83f299c8bd2b00108bdcad21cf1d470949b9c02ac0d82e19378f3aed42. */
-#define _GNU_SOURCE /* sincos */
+ * Do not edit; run `acouman codegen`. Problem hash 6c0cea4bce5e288de9173d7f8e4abd5d138fea87483eb2a51e836c14c692df3c. */
 #include <math.h>
 #include <string.h>
 #include "acouman_common.h"
@@ -17,11 +16,9 @@
 #define SZ_W acouman_true_max_SZ_W
 
 #if 0
-#define R_SINCOS sincosf
 #define R_SQRT sqrtf
 #define R_FABS fabsf
 #else
-#define R_SINCOS sincos
 #define R_SQRT sqrt
 #define R_FABS fabs
 #endif
@@ -43,6 +40,37 @@ int acouman_true_max_point(const real* z, const real* t, const real* o, real k, 
 long acouman_true_max_lm_work_size(int K, int N) {
   long n = (long)K * NR;
   return 2L * N + 4L * K * NF * N + 2 * n + 4L * K * NR * NF + n * N + 2 * n * n + n + 3L * N;
+}
+
+/* sin and cos of n values at once, in double whatever the build's precision: reduction by
+ * multiples of pi/2 (Cody-Waite, pi/2 split in three parts whose products with the multiple
+ * are exact below 2^20 quadrants) and Taylor polynomials on [-pi/4, pi/4] by Horner's rule.
+ * Fixed operations, no library call: the same bits on every IEEE machine, about 1 ulp, and
+ * the loop vectorises. Phases and k d in acouman are far below 2^20 pi/2. */
+static const double SIN_C[10] = {1.0, -0.16666666666666666, 0.008333333333333333, -0.0001984126984126984, 2.7557319223985893e-06, -2.505210838544172e-08, 1.6059043836821613e-10, -7.647163731819816e-13, 2.8114572543455206e-15, -8.22063524662433e-18};
+static const double COS_C[11] = {1.0, -0.5, 0.041666666666666664, -0.001388888888888889, 2.48015873015873e-05, -2.755731922398589e-07, 2.08767569878681e-09, -1.1470745597729725e-11, 4.779477332387385e-14, -1.5619206968586225e-16, 4.110317623312165e-19};
+static inline void sincos1(double xv, double* s, double* c) {
+  const double two_over_pi = 0.63661977236758134308, p1 = 1.57079632673412561417e+00,
+               p2 = 6.07710050630396597660e-11, p3 = 2.02226624871116645580e-21;
+  double q = rint(xv * two_over_pi);
+  double r = ((xv - q * p1) - q * p2) - q * p3, r2 = r * r, ps = SIN_C[9], pc = COS_C[10];
+  long quad = (long)q & 3;
+  int m;
+  for (m = 8; m >= 0; --m) ps = ps * r2 + SIN_C[m];
+  for (m = 9; m >= 0; --m) pc = pc * r2 + COS_C[m];
+  ps *= r;
+  *s = quad == 0 ? ps : quad == 1 ? pc : quad == 2 ? -ps : -pc;
+  *c = quad == 0 ? pc : quad == 1 ? -ps : quad == 2 ? -pc : ps;
+}
+
+static void sincos_n(int n, const real* x, real* s, real* c) {
+  int j;
+  for (j = 0; j < n; ++j) { double sv, cv; sincos1((double)x[j], &sv, &cv); s[j] = (real)sv; c[j] = (real)cv; }
+}
+
+static void sincos_d(int n, const double* x, double* s, double* c) {
+  int j;
+  for (j = 0; j < n; ++j) sincos1(x[j], s + j, c + j);
 }
 
 /* Sums with eight independent accumulators: breaks the add-latency chain and lets the
@@ -75,7 +103,7 @@ static void evaluate(int K, int N, const real* rre, const real* rim, const real*
                      real* wre, real* wim, real* r, real* jf) {
   int j, kk, f;
   real z[2 * NF];
-  for (j = 0; j < N; ++j) R_SINCOS(phi[j], s + j, c + j);
+  sincos_n(N, phi, s, c);
   for (kk = 0; kk < K; ++kk) {
     for (f = 0; f < NF; ++f) {
       long off = ((long)kk * NF + f) * N;
@@ -169,10 +197,10 @@ static real dot(int n, const real* x, const real* y) {
   return acc;
 }
 
-int acouman_true_max_lm(int K, int N, const real* rre, const real* rim, const real* t, const real* o,
-                      real k, const real* phi0, real* phi, real* r_out, int max_iter, real tol,
-                      real mu0, real gtol, real xtol, int* iterations, int* evaluations,
-                      real* work, long work_len) {
+static int lm_core(int K, int N, const real* rre, const real* rim, const real* t, const real* o,
+                   real k, const real* phi0, real* phi, real* r_out, int max_iter, real tol,
+                   real mu0, real gtol, real xtol, int* iterations, int* evaluations,
+                   real* work, long work_len) {
   long n = (long)K * NR;
   int status = ACOUMAN_MAX_ITERATIONS, it = 0, evals = 0;
   long KFN = (long)K * NF * N, KJ = (long)K * NR * 2 * NF;
@@ -238,5 +266,227 @@ int acouman_true_max_lm(int K, int N, const real* rre, const real* rim, const re
   memcpy(r_out, r, sizeof(real) * n);
   *iterations = it;
   *evaluations = evals;
+  return status;
+}
+
+int acouman_true_max_lm(int K, int N, const real* rre, const real* rim, const real* t, const real* o,
+                      real k, const real* phi0, real* phi, real* r_out, int max_iter, real tol,
+                      real mu0, real gtol, real xtol, int* iterations, int* evaluations,
+                      real* work, long work_len) {
+  return lm_core(K, N, rre, rim, t, o, k, phi0, phi, r_out, max_iter, tol, mu0, gtol, xtol,
+                 iterations, evaluations, work, work_len);
+}
+
+/* ------------------------------------------------------------------ field shaping end to end
+ * Propagators (exact piston directivity, only the derivatives this criterion needs), the
+ * reachability check, the LM iterations, the achieved field and the whole-degree phases in one
+ * call: the same formulas as acouman.field.propagators, acouman.problems.FieldProblem and
+ * acouman.phases.quantise_phases. The geometry is computed in double in every build. */
+
+/* Features of acouman.field.FEATURES: p px py pz pxx pyy pzz pxy pxz pyz. */
+static const int FEAT[NF] = {0, 1, 2, 4, 5, 7};
+/* Which of the ten features are computed: the criterion's and P, dP/dx, dP/dy. */
+static const int NEED[10] = {1, 1, 1, 0, 1, 1, 0, 1, 0, 0};
+#define ORDER 2
+
+/* J_n(s) / s^n for n = 1, 2, 3 as polynomials in s^2: the power series
+ * sum_m (-1)^m (s/2)^(2m) / (2^n m! (m+n)!), finite at s = 0, evaluated by Horner's rule in a
+ * fixed order (the same bits on every IEEE machine). With s = ka sin(theta) <= ka, 17 terms
+ * reach the double's round-off for ka <= 4 (the 40 kHz, 5 mm piston has ka = 3.66) and 26
+ * terms for ka <= 8; larger pistons are refused (ACOUMAN_OUT_OF_RANGE). */
+#define BESSEL_TERMS 26
+static const double BJ1[BESSEL_TERMS] = {0.5, -0.0625, 0.0026041666666666665, -5.425347222222222e-05, 6.781684027777778e-07, -5.651403356481481e-09, 3.363930569334215e-11, -1.5017547184527747e-13, 5.214426105738801e-16, -1.4484516960385557e-18, 3.2919356728148996e-21, -6.234726653058522e-24, 9.991549123491221e-27, -1.3724655389411017e-29, 1.6338875463584545e-32, -1.7019661941233902e-35, 1.564307163716351e-38, -1.2780287285264307e-41, 9.342315267006072e-45, -6.146260044082942e-48, 3.658488121477942e-51, -1.9797013644361157e-54, 9.781133223498595e-58, -4.4298610613671176e-61, 1.845775442236299e-64, -7.099136316293458e-68};
+static const double BJ2[BESSEL_TERMS] = {0.125, -0.010416666666666666, 0.0003255208333333333, -5.4253472222222224e-06, 5.651403356481482e-08, -4.0367166832010584e-10, 2.1024566058338843e-12, -8.343081769182082e-15, 2.6072130528694005e-17, -6.583871345629799e-20, 1.3716398636728748e-22, -2.397971789637893e-25, 3.5684104012468646e-28, -4.574885129803673e-31, 5.10589858237017e-34, -5.0057829238923235e-37, 4.345297676989864e-40, -3.363233496122186e-43, 2.335578816751518e-46, -1.4633952485911768e-49, 8.314745730631686e-53, -4.303698618339382e-56, 2.037736088228874e-59, -8.859722122734235e-63, 3.549568158146729e-66, -1.3146548733876772e-69};
+static const double BJ3[BESSEL_TERMS] = {0.020833333333333332, -0.0013020833333333333, 3.255208333333333e-05, -4.5211226851851854e-07, 4.0367166832010585e-09, -2.5229479270006615e-11, 1.1680314476854914e-13, -4.171540884591041e-16, 1.1850968422133638e-18, -2.7432797273457494e-21, 5.275537937203364e-24, -8.564184962992475e-27, 1.1894701337489549e-29, -1.4296516030636477e-32, 1.501734877167697e-35, -1.3904952566367566e-38, 1.1434993886815433e-41, -8.408083740305465e-45, 5.560901944646472e-48, -3.325898292252674e-51, 1.8075534197025406e-54, -8.966038788207045e-58, 4.075472176457748e-61, -1.7037927159104298e-64, 6.5732743669383866e-68, -2.347597988192281e-71};
+/* The three ratios at n values of s at once (Horner's rule over each; the loops over the values
+ * vectorise). */
+static void bessel_ratios(int n, const double* s, int terms, double* r1, double* r2, double* r3) {
+  int m, j;
+  for (j = 0; j < n; ++j) { r1[j] = BJ1[terms - 1]; r2[j] = BJ2[terms - 1]; r3[j] = BJ3[terms - 1]; }
+  for (m = terms - 2; m >= 0; --m) {
+    double c1 = BJ1[m], c2 = BJ2[m], c3 = BJ3[m];
+    for (j = 0; j < n; ++j) {
+      double q = s[j] * s[j];
+      r1[j] = r1[j] * q + c1;
+      if (ORDER >= 1) r2[j] = r2[j] * q + c2;
+      if (ORDER >= 2) r3[j] = r3[j] * q + c3;
+    }
+  }
+}
+
+/* sin(theta) of the direction from a transducer to a point (0 behind or level with it). */
+static double sin_theta(const double* x, const double* pos, const double* nv) {
+  double r0 = x[0] - pos[0], r1 = x[1] - pos[1], r2 = x[2] - pos[2];
+  double d2 = r0 * r0 + r1 * r1 + r2 * r2, c = r0 * nv[0] + r1 * nv[1] + r2 * nv[2], cos2;
+  if (!(c > 0.0)) return 0.0;
+  cos2 = c * c * (1.0 / d2);
+  if (cos2 > 1.0) cos2 = 1.0;
+  return sqrt(1.0 - cos2);
+}
+
+/* The propagator M of one transducer at one point and its derivatives, as re/im of the ten
+ * features. Returns 0 when the point is not in front of the transducer (all zeros), 1 else. */
+static int propagator(const double* x, const double* pos, const double* nv, double k, double ka,
+                      double P0, double r1, double r2, double r3, double sn, double cs, double* fre,
+                      double* fim) {
+  double r[3], d2, d, c, D, Ds, Dss, inv_d, inv_d2, gre, gim, pgr, pgi;
+  double w, gs[3], rh[3];
+  int i;
+  for (i = 0; i < 10; ++i) { fre[i] = 0.0; fim[i] = 0.0; }
+  r[0] = x[0] - pos[0]; r[1] = x[1] - pos[1]; r[2] = x[2] - pos[2];
+  d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+  c = r[0] * nv[0] + r[1] * nv[1] + r[2] * nv[2];
+  if (!(c > 0.0)) return 0;
+  d = sqrt(d2);
+  inv_d = 1.0 / d;
+  inv_d2 = inv_d * inv_d;
+  D = 2.0 * r1;
+  Ds = -(ka * ka) * r2;
+  Dss = 0.5 * (ka * ka * ka * ka) * r3;
+  gre = cs * inv_d; gim = sn * inv_d;
+  pgr = P0 * gre; pgi = P0 * gim;
+  fre[0] = pgr * D; fim[0] = pgi * D;
+  if (ORDER < 1) return 1;
+  w = 2.0 * c * inv_d2;
+  for (i = 0; i < 3; ++i) {
+    gs[i] = w * (c * r[i] * inv_d2 - nv[i]);
+    rh[i] = r[i] * inv_d;
+  }
+  for (i = 0; i < 3; ++i) {
+    double re = Ds * gs[i] - D * inv_d * rh[i];
+    double im = k * D * rh[i];
+    fre[1 + i] = pgr * re - pgi * im;
+    fim[1 + i] = pgr * im + pgi * re;
+  }
+  if (ORDER < 2) return 1;
+  {
+    static const int PA[6] = {0, 1, 2, 0, 0, 1}, PB[6] = {0, 1, 2, 1, 2, 2};
+    double ar = -inv_d, ai = k;                       /* j k - 1/d */
+    double g1r = gre * ar - gim * ai, g1i = gre * ai + gim * ar;
+    double sqr = ar * ar - ai * ai + inv_d * inv_d, sqi = ar * ai + ai * ar;
+    double g2r = gre * sqr - gim * sqi, g2i = gre * sqi + gim * sqr;
+    double i4 = inv_d2 * inv_d2, i6 = i4 * inv_d2;
+    int idx;
+    for (idx = 0; idx < 6; ++idx) {
+      int a = PA[idx], b = PB[idx];
+      if (!NEED[4 + idx]) continue;
+      {
+      double delta = a == b ? 1.0 : 0.0;
+      double ra = r[a], rb = r[b], na = nv[a], nb = nv[b];
+      double hs = -2.0 * na * nb * inv_d2 + 4.0 * c * (na * rb + ra * nb) * i4 + 2.0 * c * c * delta * i4
+                  - 8.0 * c * c * ra * rb * i6;
+      double e = ra * rb * inv_d2, f = (delta - e) * inv_d;
+      double hgr = g2r * e + g1r * f, hgi = g2i * e + g1i * f;
+      double gga_r = g1r * rh[a], gga_i = g1i * rh[a], ggb_r = g1r * rh[b], ggb_i = g1i * rh[b];
+      double t_r = Dss * gs[a] * gs[b] * gre + Ds * hs * gre + Ds * (gs[a] * ggb_r + gga_r * gs[b]) + D * hgr;
+      double t_i = Dss * gs[a] * gs[b] * gim + Ds * hs * gim + Ds * (gs[a] * ggb_i + gga_i * gs[b]) + D * hgi;
+      fre[4 + idx] = P0 * t_r; fim[4 + idx] = P0 * t_i;
+      }
+    }
+  }
+  return 1;
+}
+
+long acouman_true_max_shape_work_size(int K, int N) {
+  return acouman_true_max_lm_work_size(K, N) + 2L * K * NF * N + 6L * K * N;
+}
+
+/* Rows of the criterion's features (K x NF x N) and of P, dP/dx, dP/dy (K x 3 x N), re and im.
+ * Returns the first point that coincides with a transducer, or -1. */
+static int rows_of(int K, int N, const double* pos, const double* nrm, const int* enabled, double k,
+                   double ka, double P0, const double* pts, real* rre, real* rim, real* fre, real* fim) {
+  double vre[10], vim[10], sv[N], b1[N], b2[N], b3[N], kd[N], skd[N], ckd[N];
+  int kk, j, f, terms = ka <= 4.0 ? 17 : BESSEL_TERMS;
+  for (kk = 0; kk < K; ++kk) {
+    const double* x = pts + 3L * kk;
+    for (j = 0; j < N; ++j) {
+      const double* p = pos + 3L * j;
+      double dx = x[0] - p[0], dy = x[1] - p[1], dz = x[2] - p[2];
+      if (dx * dx + dy * dy + dz * dz < 1e-12) return kk;
+      sv[j] = ka * sin_theta(x, p, nrm + 3L * j);
+      kd[j] = k * sqrt(dx * dx + dy * dy + dz * dz);
+    }
+    bessel_ratios(N, sv, terms, b1, b2, b3);
+    sincos_d(N, kd, skd, ckd);
+    for (j = 0; j < N; ++j) {
+      const double* p = pos + 3L * j;
+      if (!enabled[j] || !propagator(x, p, nrm + 3L * j, k, ka, P0, b1[j], b2[j], b3[j], skd[j], ckd[j], vre, vim)) {
+        for (f = 0; f < 10; ++f) { vre[f] = 0.0; vim[f] = 0.0; }
+      }
+      for (f = 0; f < NF; ++f) {
+        rre[((long)kk * NF + f) * N + j] = (real)vre[FEAT[f]];
+        rim[((long)kk * NF + f) * N + j] = (real)vim[FEAT[f]];
+      }
+      for (f = 0; f < 3; ++f) {
+        fre[((long)kk * 3 + f) * N + j] = (real)vre[f];
+        fim[((long)kk * 3 + f) * N + j] = (real)vim[f];
+      }
+    }
+  }
+  return -1;
+}
+
+/* The criterion's propagator rows alone (for tests against acouman.field.propagators). */
+int acouman_true_max_rows(int K, int N, const double* pos, const double* nrm, const int* enabled, double k,
+                        double ka, double P0, const double* pts, real* rre, real* rim, real* fre, real* fim) {
+  if (!(ka <= 8.0)) return ACOUMAN_OUT_OF_RANGE;
+  return rows_of(K, N, pos, nrm, enabled, k, ka, P0, pts, rre, rim, fre, fim) < 0 ? 0 : ACOUMAN_COINCIDENT;
+}
+
+int acouman_true_max_shape(int K, int N, const double* pos, const double* nrm, const int* enabled, double k,
+                         double ka, double P0, const double* pts, const real* t, const real* o,
+                         const real* phi0, int max_iter, real tol, real mu0, real gtol, real xtol,
+                         real* phi, int* deg, real* achieved, real* reach, real* r_out,
+                         int* iterations, int* evaluations, int* bad_point, real* work, long work_len) {
+  long KFN = (long)K * NF * N, n = (long)K * NR, lw = acouman_true_max_lm_work_size(K, N);
+  real *rre, *rim, *fre, *fim, *c, *s;
+  int kk, j, status, bad;
+  *iterations = 0; *evaluations = 0; *bad_point = -1;
+  if (work_len < acouman_true_max_shape_work_size(K, N)) return ACOUMAN_BAD_WORKSPACE;
+  if (!(ka <= 8.0)) return ACOUMAN_OUT_OF_RANGE;
+  rre = work + lw; rim = rre + KFN; fre = rim + KFN; fim = fre + 3L * K * N;
+  bad = rows_of(K, N, pos, nrm, enabled, k, ka, P0, pts, rre, rim, fre, fim);
+  if (bad >= 0) { *bad_point = bad; return ACOUMAN_COINCIDENT; }
+  for (kk = 0; kk < K; ++kk) {  /* the best any phases can do: one focus (FieldProblem._validate) */
+    double am = 0.0, gx = 0.0, gy = 0.0, rg;
+    for (j = 0; j < N; ++j) {
+      long o0 = ((long)kk * 3) * N + j, o1 = o0 + N, o2 = o1 + N;
+      double a0 = fre[o0], b0 = fim[o0], a1 = fre[o1], b1 = fim[o1], a2 = fre[o2], b2 = fim[o2];
+      am += sqrt(a0 * a0 + b0 * b0);
+      gx += sqrt(a1 * a1 + b1 * b1);
+      gy += sqrt(a2 * a2 + b2 * b2);
+    }
+    rg = 2.0 * am * (gx > gy ? gx : gy);
+    reach[2 * kk] = (real)am; reach[2 * kk + 1] = (real)rg;
+    if (!(am > 0.0)) { *bad_point = kk; return ACOUMAN_UNREACHABLE; }
+    if ((double)t[(long)kk * NT + 0] > am) { *bad_point = kk; return ACOUMAN_UNREACHABLE; }
+  }
+  status = lm_core(K, N, rre, rim, t, o, (real)k, phi0, phi, r_out, max_iter, tol, mu0, gtol, xtol,
+                   iterations, evaluations, work, lw);
+  if (status < 0) return status;
+  for (j = 0; j < N; ++j) if (!isfinite(phi[j])) return ACOUMAN_NOT_FINITE;
+  for (j = 0; j < n; ++j) if (!isfinite(r_out[j])) return ACOUMAN_NOT_FINITE;
+  c = work; s = c + N;  /* the LM's scratch is free again */
+  sincos_n(N, phi, s, c);
+  for (kk = 0; kk < K; ++kk) {
+    real v[6];
+    int q;
+    for (q = 0; q < 3; ++q) {
+      const real* a = fre + ((long)kk * 3 + q) * N;
+      const real* b = fim + ((long)kk * 3 + q) * N;
+      real pr = 0, pi = 0;
+      for (j = 0; j < N; ++j) { pr += a[j] * c[j] - b[j] * s[j]; pi += a[j] * s[j] + b[j] * c[j]; }
+      v[2 * q] = pr; v[2 * q + 1] = pi;
+    }
+    achieved[3 * kk] = (real)hypot((double)v[0], (double)v[1]);
+    achieved[3 * kk + 1] = 2 * (v[0] * v[2] + v[1] * v[3]);
+    achieved[3 * kk + 2] = 2 * (v[0] * v[4] + v[1] * v[5]);
+  }
+  for (j = 0; j < N; ++j) {  /* acouman.phases.quantise_phases: rint(degrees(mod(phi, 2 pi))) % 360 */
+    const double two_pi = 6.283185307179586;
+    double wv = fmod((double)phi[j], two_pi);
+    if (wv < 0) wv += two_pi;
+    deg[j] = (int)((long)rint(wv * (180.0 / 3.141592653589793)) % 360);
+  }
   return status;
 }
