@@ -226,9 +226,13 @@ def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
     assert nat.returncode == 0 and arm.returncode == 0, arm.stderr
     a, b = parse_driver_output(nat.stdout), parse_driver_output(arm.stdout)
     assert a["status"] == b["status"] == 0 and a["iterations"] == b["iterations"]
-    for key in ("point_r", "point_j", "lm_r", "lm_phi"):
+    assert a["shape_status"] == b["shape_status"] == 0 and a["shape_iterations"] == b["shape_iterations"]
+    for key in ("point_r", "point_j", "lm_r", "lm_phi", "shape_phi", "shape_ach"):
         tol = TOL_CODEGEN["cross_build"]
         assert np.allclose(a[key], b[key], rtol=tol, atol=tol * np.abs(a[key]).max()), key
+    assert (a["shape_deg"] == b["shape_deg"]).all()
+    identical = {k: bool(np.array_equal(a[k], b[k])) for k in ("lm_phi", "shape_phi", "shape_ach", "shape_deg")}
+    assert all(identical.values()), f"not bit-identical under qemu-aarch64: {identical}"
     # and the native driver computes what the Python-loaded library computes
     sol = solve_lm(pb, backend="numpy")
     assert np.abs(np.angle(np.exp(1j * (a["lm_phi"] - sol.phases)))).max() < TOL_CODEGEN["driver_vs_python_rad"]

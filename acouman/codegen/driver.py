@@ -30,6 +30,9 @@ def write_driver_input(path: str | Path, problem: FieldProblem, phi0: np.ndarray
         rre.ravel(), rim.ravel(), problem.targets.ravel(), problem.options.ravel(),
         [problem.array.constants.wavenumber], np.asarray(phi0, float).ravel(), [tolerance],
         np.asarray(z, float).ravel(), np.asarray(zt, float).ravel(),
+        problem.points.ravel(), problem.array.positions.ravel(), problem.array.normals.ravel(),
+        problem.array.enabled.astype(float), [problem.array.constants.wavenumber * problem.array.constants.radius,
+                                               problem.array.constants.P0],
     ]).astype("<f8")
     Path(path).write_bytes(head + body.tobytes())
 
@@ -42,5 +45,6 @@ def parse_driver_output(text: str) -> dict[str, np.ndarray | int]:
         vals.setdefault(key, []).append(float(value))
     out: dict[str, np.ndarray | int] = {}
     for key, v in vals.items():
-        out[key] = int(v[0]) if key in ("status", "iterations", "evaluations") else np.array(v)
+        out[key] = int(v[0]) if key in ("status", "iterations", "evaluations", "shape_status",
+                                        "shape_iterations") else np.array(v)
     return out
