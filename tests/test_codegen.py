@@ -485,3 +485,43 @@ def test_compiled_shaper_refuses_what_the_numpy_shaper_refuses(use_build, array1
         assert not a.ok and not b.ok and a.message == b.message and a.message
         assert (a.phases_deg == b.phases_deg).all() and (a.duties == b.duties).all()
     assert not a.duties.any()  # keep_last = 2 failed periods, then every output off
+
+
+def test_first_use_builds_the_committed_sources_for_this_machine(tmp_path, monkeypatch, caplog, array16):
+    """A fresh checkout has sources but no build: the first call that needs the library builds
+    it, with a one-line note, into a directory keyed by this machine; later calls reuse it."""
+    import logging
+
+    from acouman.codegen import library as lib_mod
+    from acouman.shaping import FieldShaper
+
+    shutil.copytree(ROOT / "generated" / "double", tmp_path / "double")
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    monkeypatch.setattr(lib_mod, "_TRIED", set())
+    with caplog.at_level(logging.WARNING, logger="acouman.codegen"):
+        sh = FieldShaper(array16)
+        for k in range(3):
+            assert sh.solve("amplitude", _moving(k), np.full(3, 1500.0)).ok
+    notes = [r.getMessage() for r in caplog.records if "compiling the generated kernels" in r.getMessage()]
+    assert len(notes) == 1 and str(tmp_path) in notes[0]
+    assert sh.report()["backends"] == {"c": 3} and sh.report()["compiled_calls"] == 2
+    bdir = cg.build_dir(tmp_path, "double", "native")
+    assert bdir.name == f"native-double-{cg.machine_key('native')}" and (bdir / "build.json").is_file()
+    caplog.clear()
+    assert not cg.ensure_built(tmp_path, "double", "native")  # cached: nothing to do
+    assert not caplog.records
+
+
+def test_no_autobuild_refuses_and_the_shaper_says_it_fell_back(tmp_path, monkeypatch, array16):
+    from acouman.codegen import library as lib_mod
+    from acouman.shaping import FieldShaper
+
+    shutil.copytree(ROOT / "generated" / "double", tmp_path / "double")
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    monkeypatch.setenv("ACOUMAN_NO_AUTOBUILD", "1")
+    monkeypatch.setattr(lib_mod, "_TRIED", set())
+    sh = FieldShaper(array16)
+    for k in range(2):
+        assert sh.solve("amplitude", _moving(k), np.full(3, 1500.0)).ok
+    rep = sh.report()
+    assert rep["backends"] == {"numpy": 2} and len(rep["notes"]) == 1 and "acouman codegen" in rep["notes"][0]

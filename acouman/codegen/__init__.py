@@ -20,7 +20,9 @@ from .pipeline import (
     codegen,
     default_out_dir,
     describe,
+    ensure_built,
     generate,
+    machine_key,
     read_manifest,
     sources_dir,
     validate,
@@ -28,6 +30,8 @@ from .pipeline import (
 
 __all__ = [
     "LM_STATUS",
+    "ensure_built",
+    "machine_key",
     "TARGETS",
     "CodegenError",
     "CodegenReport",

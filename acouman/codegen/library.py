@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 
 from ..problems import get_criterion
-from .pipeline import CodegenError, Precision, Target, build_dir, default_out_dir, describe, read_manifest
+from .pipeline import (CodegenError, Precision, Target, build_dir, default_out_dir, describe, ensure_built,
+                       read_manifest)
 
 __all__ = ["CompiledLibrary", "CompiledCriterion", "ShapeOutput", "load", "LM_STATUS"]
 
@@ -245,6 +246,17 @@ def _stale_message(name: str) -> str:
 
 
 _CACHE: dict[tuple[str, str, str], tuple[int, CompiledLibrary]] = {}
+_TRIED: set[tuple[str, str, str]] = set()
+
+
+def _autobuilt(out: str, precision: str, target: str) -> bool:
+    """Build the committed sources on first use (once per process); whether a build is there now."""
+    key = (out, precision, target)
+    if key in _TRIED:
+        return False
+    _TRIED.add(key)
+    ensure_built(Path(out), precision, target)  # type: ignore[arg-type]
+    return (build_dir(Path(out), precision, target) / "build.json").is_file()  # type: ignore[arg-type]
 
 
 def load(out: Path | None = None, precision: Precision = "double", target: Target = "native") -> CompiledLibrary:
@@ -254,12 +266,15 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
     it raises with the reason); a missing build raises :class:`CodegenError`.
     """
     out_s = str(out if out is not None else default_out_dir())
-    rec_s = f"{out_s}/build/{target}-{precision}/build.json"
+    rec_s = str(build_dir(Path(out_s), precision, target) / "build.json")
     key = (rec_s, precision, target)
     try:
         mtime = os.stat(rec_s).st_mtime_ns
     except OSError:
-        raise CodegenError(f"no {target}-{precision} build in {out_s}; run `acouman codegen`") from None
+        if not _autobuilt(out_s, precision, target):
+            raise CodegenError(f"no {target}-{precision} build for this machine in {out_s}; run `acouman codegen`"
+                               ) from None
+        mtime = os.stat(rec_s).st_mtime_ns
     cached = _CACHE.get(key)
     if cached is not None and cached[0] == mtime:  # one stat per call on the real-time path
         return cached[1]

@@ -239,6 +239,12 @@ def load_mpc(out: Path | None = None, precision: str = "double", target: str = "
                            f"({'models ' + json.dumps([made['translation'], made['rotation']]) if made else 'no description: run acouman codegen'}); "
                            "these models and weights run in numpy")
     lib = build_dir(out, precision, target) / f"libacouman_mpc-{man['hash'][:12]}.so"
+    if not lib.is_file() and man.get("precision", precision) == precision and not os.environ.get("ACOUMAN_NO_AUTOBUILD"):
+        import logging
+
+        logging.getLogger("acouman.codegen").warning(
+            "acouman: compiling the generated MPC for this machine (first use) into %s", lib.parent)
+        lib = build_mpc(out, precision, target)
     if not lib.is_file():
         raise CodegenError(f"the MPC library {lib.name} is not built; run `acouman codegen`")
     key = str(lib)

@@ -37,6 +37,8 @@ __all__ = [
     "codegen",
     "sources_dir",
     "build_dir",
+    "machine_key",
+    "ensure_built",
 ]
 
 log = logging.getLogger("acouman.codegen")
@@ -80,8 +82,65 @@ def sources_dir(out: Path, precision: Precision) -> Path:
     return Path(out) / precision
 
 
+_KEYS: dict[str, str] = {}
+
+
+def machine_key(target: Target) -> str:
+    """What a build depends on besides its sources: the CPU (``-march=native`` code must not
+    move to another one), the compiler and its version, the flags, and CasADi's version.
+
+    A build is cached per key (:func:`build_dir`), so machines that share a checkout (a
+    network home, a laptop and the rig's Pi) keep their own builds side by side.
+    """
+    if target not in TARGETS:
+        raise CodegenError(f"unknown target {target!r}; choose one of {', '.join(TARGETS)}")
+    if target not in _KEYS:
+        spec = TARGETS[target]
+        cc = shutil.which(spec.compiler) or spec.compiler
+        parts = [target, _machine() if target == "native" else target, cc, _compiler_version(cc),
+                 " ".join(spec.flags), ca.__version__]
+        _KEYS[target] = _sha("\n".join(parts))[:10]
+    return _KEYS[target]
+
+
 def build_dir(out: Path, precision: Precision, target: Target) -> Path:
-    return Path(out) / "build" / f"{target}-{precision}"
+    """``out/build/<target>-<precision>-<machine key>/``: the build of this machine."""
+    return Path(out) / "build" / f"{target}-{precision}-{machine_key(target)}"
+
+
+def ensure_built(out: Path | None = None, precision: Precision = "double", target: Target = "native") -> bool:
+    """Build the generated sources for this machine if they are not built yet (the first
+    command that needs them on a fresh machine), with a one-line note; True if it built.
+
+    Set ``ACOUMAN_NO_AUTOBUILD=1`` to refuse instead (then :func:`acouman.codegen.load`
+    raises and says to run ``acouman codegen``).
+    """
+    out = Path(out or default_out_dir())
+    manifest = read_manifest(out, precision)
+    if not manifest.get("problems") or os.environ.get("ACOUMAN_NO_AUTOBUILD"):
+        return False
+    bdir = build_dir(out, precision, target)
+    rec = bdir / "build.json"
+    if rec.is_file():
+        try:
+            if json.loads(rec.read_text()).get("sources_hash") == _sources_hash(manifest, manifest["problems"]):
+                return False
+        except json.JSONDecodeError:
+            pass
+    import fcntl
+    import time
+
+    bdir.mkdir(parents=True, exist_ok=True)
+    with open(bdir / ".lock", "w") as lock:  # two processes starting at once build once
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        t0 = time.perf_counter()
+        log.warning("acouman: compiling the generated kernels for this machine (first use) into %s", bdir)
+        before = rec.read_text() if rec.is_file() else None
+        record = build(out, precision, target)
+        if before is None or json.loads(before).get("sources_hash") != record["sources_hash"]:
+            log.warning("acouman: built %s in %.0f s (cached for this machine)", record["library"],
+                        time.perf_counter() - t0)
+    return True
 
 
 def _sha(text: str | bytes) -> str:
