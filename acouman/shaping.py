@@ -16,11 +16,13 @@ from .field import DirectivityModel, as_points, propagators
 from .phases import DUTY_OFF, DUTY_ON, quantise_phases
 from .phases import duties as duty_values
 from .problems import FieldProblem
+from .problems.field_problem import MIN_POINT_SPACING
 from .solvers import FieldSolution, solve
 
 __all__ = ["shape_field", "FieldShaper", "FieldTargets", "ShapingResult", "subaperture_foci"]
 
 _log = logging.getLogger("acouman.shaping")
+_MIN_SPACING2 = MIN_POINT_SPACING**2
 
 
 
@@ -241,10 +243,17 @@ class FieldShaper:
         #: periods shaped end to end by one compiled call (the rest: problem built in numpy)
         self.compiled_calls = 0
         self._compiled: dict[str, Any] = {}
+        self._options: dict[str, np.ndarray] = {}
 
     def report(self) -> dict[str, Any]:
         """Which backends shaped the periods, and why any fell back: for a run's summary."""
         return {"backends": dict(self.backends), "compiled_calls": self.compiled_calls, "notes": list(self.notes)}
+
+    def prepare(self) -> None:
+        """Load (and on a machine's first use, build) the compiled shaping of every mode now,
+        before the first period, so that no period waits for it."""
+        for mode in self.criteria:
+            self.compiled(mode)
 
     def _count(self, backend: str) -> None:
         self.backends[backend] = self.backends.get(backend, 0) + 1
@@ -333,8 +342,6 @@ class FieldShaper:
         :class:`~acouman.problems.FieldProblem` refuses (it then raises the one-line reason),
         or a point the compiled reach check finds unreachable or coincident with a transducer.
         """
-        from .codegen import LM_STATUS
-
         pts = np.asarray(points, dtype=float)
         tg = np.asarray(targets, dtype=float)
         crit = cc.n_targets
@@ -344,17 +351,17 @@ class FieldShaper:
         if (pts.ndim != 2 or pts.shape[1] != 3 or tg.shape != (K, crit) or not np.isfinite(pts).all()
                 or not np.isfinite(tg).all() or not _checked_targets(mode, tg) or _too_close(pts)):
             return None  # FieldProblem gives the reason
-        from .problems import get_criterion
-
-        options = self.__dict__.setdefault("_options", {}).get(mode)
+        options = self._options.get(mode)
         if options is None:
+            from .problems import get_criterion
+
             options = get_criterion(self.criteria[mode]).option_values({})
             self._options[mode] = options
         out = cc.shape(self.array, pts, tg, options, self.phases, max_iterations=self.max_iterations,
                        tolerance=self.tolerance)
         if out.code in (-3, -5, -6):  # unreachable, coincident, out of range: the numpy path says why
             return None
-        status = LM_STATUS.get(out.code, "failed")
+        status = _LM_STATUS.get(out.code, "failed")
         finite = out.code != -4
         max_r = float(np.abs(out.residual).max()) if finite and out.residual.size else float("nan")
         ok = finite and out.code >= 0 and (out.code == 0 or max_r <= self.accept_residual)
@@ -389,24 +396,33 @@ class FieldShaper:
                             status="subaperture", iterations=0, message="", backend="numpy", achieved=achieved)
 
 
+#: Status codes of the compiled calls (acouman.codegen.LM_STATUS, kept here to keep the
+#: period free of imports).
+_LM_STATUS = {0: "converged", 1: "stationary", 2: "small_step", 3: "max_iterations", -2: "failed",
+              -3: "unreachable", -4: "not_finite", -5: "coincident", -6: "out_of_range"}
+
+
 def _checked_targets(mode: str, targets: np.ndarray) -> bool:
     """Whether the targets pass :class:`~acouman.problems.FieldProblem`'s value checks (the
-    reach check is the compiled call's)."""
+    reach check is the compiled call's); a handful of values: plain Python is the fastest."""
     if mode == "amplitude":
-        return bool(np.all(targets > 0.0) and np.all(targets <= AMPLITUDE_CAP))
-    return bool(np.all(np.hypot(targets[:, 0], targets[:, 1]) <= GRADIENT_CAP)) if targets.shape[1] == 2 else False
+        return all(0.0 < v <= AMPLITUDE_CAP for v in targets.ravel().tolist())
+    if targets.shape[1] != 2:
+        return False
+    return all(gx * gx + gy * gy <= GRADIENT_CAP * GRADIENT_CAP for gx, gy in targets.tolist())
 
 
 def _too_close(points: np.ndarray) -> bool:
     """Whether two points are closer than :data:`~acouman.problems.MIN_POINT_SPACING`."""
-    from .problems.field_problem import MIN_POINT_SPACING
-
-    if points.shape[0] < 2:
-        return False
-    d = points[:, None, :] - points[None, :, :]
-    d2 = np.einsum("ijk,ijk->ij", d, d)
-    np.fill_diagonal(d2, np.inf)
-    return bool(d2.min() < MIN_POINT_SPACING**2)
+    p = points.tolist()
+    lim = _MIN_SPACING2
+    for i in range(1, len(p)):
+        xi, yi, zi = p[i]
+        for j in range(i):
+            xj, yj, zj = p[j]
+            if (xi - xj) ** 2 + (yi - yj) ** 2 + (zi - zj) ** 2 < lim:
+                return True
+    return False
 
 
 def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray

@@ -525,3 +525,9 @@ def test_no_autobuild_refuses_and_the_shaper_says_it_fell_back(tmp_path, monkeyp
         assert sh.solve("amplitude", _moving(k), np.full(3, 1500.0)).ok
     rep = sh.report()
     assert rep["backends"] == {"numpy": 2} and len(rep["notes"]) == 1 and "acouman codegen" in rep["notes"][0]
+
+
+def test_the_shapers_status_table_is_the_codegen_one():
+    from acouman.shaping import _LM_STATUS
+
+    assert _LM_STATUS == cg.LM_STATUS

@@ -118,6 +118,24 @@ def cmd_bench_period(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_shaping(args: argparse.Namespace) -> int:
+    from ..experiments.bench import bench_shaping
+
+    if args.periods < 2:
+        raise InputError(f"--periods must be at least 2, got {args.periods}")
+    res = bench_shaping(periods=args.periods, seed=args.seed)
+    if args.json:
+        Path(args.json).write_text(json_text(res, indent=1))
+    print(f"FieldShaper.shape per period, warm, points moving 3 mm/s ({args.periods} periods, seed {args.seed})")
+    print(f"{'mode':>9} {'K':>2} {'compiled p50/p99 (us)':>22} {'numpy p50/p99 (us)':>20} {'ratio':>6} {'iter':>5}")
+    for c in res["cases"]:
+        print(f"{c['mode']:>9} {c['points']:>2} {c['c']['p50_us']:>10.0f} / {c['c']['p99_us']:<9.0f} "
+              f"{c['numpy']['p50_us']:>8.0f} / {c['numpy']['p99_us']:<9.0f} {c['ratio_p50']:>6.1f} "
+              f"{c['iterations_mean']:>5.1f}" + ("" if c["ok"] else "  (a period failed)")
+              + ("" if c["compiled_calls"] == args.periods - 1 else f"  (compiled in {c['compiled_calls']} periods)"))
+    return 0
+
+
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
     from ..experiments.bench import bench_mpc
 
@@ -161,6 +179,11 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--json", metavar="FILE", help="write task, stages {name: {p50_ms, p99_ms, max_ms}}, period, "
                    "overruns, realtime_factor")
     p.set_defaults(func=cmd_bench_period)
+    p = bsub.add_parser("shaping", help="field shaping per period, compiled end to end against numpy")
+    p.add_argument("--periods", type=int, default=400)
+    p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_bench_shaping)
     p = bsub.add_parser("mpc", help="one MPC step, AGP against OSQP and an exact solver")
     p.add_argument("--instances", type=int, default=200)
     p.add_argument("--steps", type=int, default=50)

@@ -62,6 +62,8 @@ class _Geometry:
         self.enabled = np.ascontiguousarray(array.enabled, dtype=np.int32)
         c = array.constants
         self.k, self.ka, self.P0 = float(c.wavenumber), float(c.wavenumber * c.radius), float(c.P0)
+        self.pointers = (self.positions.ctypes.data, self.normals.ctypes.data, self.enabled.ctypes.data,
+                         self.k, self.ka, self.P0)
         self.key = (self.positions.tobytes(), self.normals.tobytes(), self.enabled.tobytes(), self.k, self.ka,
                     self.P0)
 
@@ -143,6 +145,9 @@ class CompiledCriterion:
                  "work": np.empty(int(self._shape_work_size(K, N)), dt),
                  "it": ctypes.c_int(0), "ev": ctypes.c_int(0), "bad": ctypes.c_int(-1)}
             b["refs"] = (ctypes.byref(b["it"]), ctypes.byref(b["ev"]), ctypes.byref(b["bad"]))
+            b["out"] = (b["phi"].ctypes.data, b["deg"].ctypes.data, b["ach"].ctypes.data, b["reach"].ctypes.data,
+                        b["r"].ctypes.data)
+            b["w"] = (b["work"].ctypes.data, b["work"].shape[0])
             self._buffers[(K, N)] = b
         return b
 
@@ -177,13 +182,10 @@ class CompiledCriterion:
         if t.size != K * self.n_targets or o.size != self.n_options or p0.shape != (N,):
             raise CodegenError(f"{self.name}: shaping inputs of the wrong size")
         b = self._bufs(K, N)
-        work = b["work"]
-        code = self._shape(K, N, g.positions.ctypes.data, g.normals.ctypes.data, g.enabled.ctypes.data, g.k, g.ka,
-                           g.P0, pts.ctypes.data, t.ctypes.data if t.size else work.ctypes.data,
-                           o.ctypes.data if o.size else work.ctypes.data, p0.ctypes.data, int(max_iterations),
-                           tolerance, mu0, gtol, xtol, b["phi"].ctypes.data, b["deg"].ctypes.data,
-                           b["ach"].ctypes.data, b["reach"].ctypes.data, b["r"].ctypes.data, *b["refs"],
-                           work.ctypes.data, work.shape[0])
+        w = b["w"]
+        code = self._shape(K, N, *g.pointers, pts.ctypes.data, t.ctypes.data if t.size else w[0],
+                           o.ctypes.data if o.size else w[0], p0.ctypes.data, int(max_iterations),
+                           tolerance, mu0, gtol, xtol, *b["out"], *b["refs"], *w)
         return ShapeOutput(int(code), b["phi"], b["deg"], b["ach"], b["reach"], b["r"], b["it"].value,
                            b["ev"].value, b["bad"].value)
 

@@ -479,3 +479,57 @@ def bench_period(task: str = "spheres", *, duration: float = 20.0, seed: int = 0
     if task == "triangles":
         res["mpc_backend"] = s.get("mpc_backend")
     return res
+
+
+def bench_shaping(*, periods: int = 400, points: Sequence[int] = (1, 2, 4), seed: int = 100,
+                  modes: Sequence[str] = ("amplitude", "gradient")) -> dict[str, Any]:
+    """Field shaping as the loop does it: ``FieldShaper.shape`` each period with warm starts
+    and slowly moving points (3 mm/s orbits of 30 mm), end to end (targets in, whole degrees
+    and duties out), compiled and numpy interleaved in one run so that their ratio holds on a
+    loaded machine. The cold start (first period) is left out of the statistics.
+
+    Returns
+    -------
+    dict
+        Per mode and number of points: ``c`` and ``numpy`` {p50_us, p99_us, max_us}, ``ratio_p50``
+        (numpy / compiled), mean LM iterations, and whether every period was made (``ok``).
+    """
+    from ..array import TransducerArray
+    from ..shaping import FieldShaper
+
+    array = TransducerArray.acouman16()
+    rng = np.random.default_rng(seed)
+    res: dict[str, Any] = {"benchmark": "shaping", "machine": machine_info(),
+                           "settings": {"periods": periods, "seed": seed, "points": list(points)}, "cases": []}
+    clock = time.perf_counter
+    for mode in modes:
+        for K in points:
+            phase0 = rng.uniform(0, 2 * np.pi)
+            radius = 0.03
+            step = 0.003 * 0.04 / radius  # rad per 40 ms period at 3 mm/s
+            tg = (rng.uniform(1200, 2200, K) if mode == "amplitude"
+                  else rng.uniform(-4e8, 4e8, (K, 2)))
+            shapers = {"c": FieldShaper(array), "numpy": FieldShaper(array, backend="numpy")}
+            times: dict[str, list[float]] = {"c": [], "numpy": []}
+            iters: list[int] = []
+            ok = True
+            for k in range(periods):
+                ang = phase0 + k * step + np.arange(K) * 2 * np.pi / K
+                pts = np.column_stack([radius * np.cos(ang), radius * np.sin(ang), np.full(K, 0.075)])
+                for name, sh in shapers.items():
+                    t0 = clock()
+                    r = sh.solve(mode, pts, tg)
+                    dt = clock() - t0
+                    ok &= r.ok
+                    if k:
+                        times[name].append(dt)
+                        if name == "c":
+                            iters.append(r.iterations)
+            st = {n: {"p50_us": float(np.median(v)) * 1e6, "p99_us": float(np.percentile(v, 99)) * 1e6,
+                      "max_us": float(np.max(v)) * 1e6} for n, v in times.items()}
+            res["cases"].append({"mode": mode, "points": K, **st,
+                                 "ratio_p50": st["numpy"]["p50_us"] / st["c"]["p50_us"],
+                                 "iterations_mean": float(np.mean(iters)), "ok": bool(ok),
+                                 "backends": shapers["c"].report()["backends"],
+                                 "compiled_calls": shapers["c"].compiled_calls})
+    return res

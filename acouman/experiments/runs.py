@@ -88,6 +88,7 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
               "stages": list(STAGES), **(extra_config or {})}
     log = RunLog(out / "log.npz", {"transducers": array.positions, **task.static}, config)
     loop = Loop(task.controller, task.shaper, edges, log, CONTROL_PERIOD, ticker)
+    task.shaper.prepare()  # a first-use build happens here, not in a period
     summary: dict[str, Any] = {}
     try:
         loop.run(task.periods, progress, until)
