@@ -1,4 +1,4 @@
-"""``acouman bench field|mpc|assembly|spheres``: the benchmarks behind docs/benchmarks.md."""
+"""``acouman bench field|period|shaping|mpc|assembly|spheres|triangles``: the benchmarks behind docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS
+from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS, TRIANGLE_TRAJECTORIES
+from ..experiments.sweeps import parallel_backend, parse_seeds
 from ..errors import InputError
 from ..runtime.log import json_text
 from .common import _float, _load_user_criteria, _Parser
@@ -62,8 +63,9 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
         ctrl[k] = _float(v, f"--controller {item!r}")
     if args.parameters:
         ctrl["parameters"] = args.parameters
-    res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None,
-                        modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion)
+    res = bench_spheres(seeds=parse_seeds(args.seeds), duration=args.duration, controller=ctrl or None,
+                        modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion, jobs=args.jobs,
+                        backend=parallel_backend(args.parallel_backend, args.scheduler))
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
     print(f"{'mode':10s} {'seed':>4s} {'RMS error per ball (mm)':>26s} {'min dist':>9s} {'x real time':>11s} "
@@ -82,8 +84,9 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     from ..experiments.bench import bench_assembly
 
     load_formation(args.formation)  # a bad file fails here, once
-    res = bench_assembly(args.formation, seeds=range(args.seeds), duration=args.duration, deadline=args.deadline,
-                         workers=args.workers, out_root=args.out)
+    res = bench_assembly(args.formation, seeds=parse_seeds(args.seeds), duration=args.duration,
+                         deadline=args.deadline, jobs=args.jobs, out_root=args.out,
+                         backend=parallel_backend(args.parallel_backend, args.scheduler))
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
     print(f"{'seed':>4} {'assembled':>9} {'time (s)':>8}  worst error (mm, deg)  overlap (mm)")
@@ -95,6 +98,39 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     print(f"success (assembled within {args.deadline:.0f} s): {res['success_rate'] * 100:.0f} % of {len(res['runs'])} "
           f"seeds" + (f"; time median {tm['median']:.1f} s, range {tm['min']:.1f}-{tm['max']:.1f} s" if tm else ""))
     return 0
+
+
+def cmd_bench_triangles(args: argparse.Namespace) -> int:
+    from ..experiments.bench import bench_triangles
+
+    if not (math.isfinite(args.duration) and args.duration >= 1.0):
+        raise InputError(f"--duration must be at least 1 s, got {args.duration:g}")
+    res = bench_triangles(seeds=parse_seeds(args.seeds), trajectory=args.trajectory, duration=args.duration,
+                          parameters=args.parameters, jobs=args.jobs, out_root=args.out,
+                          backend=parallel_backend(args.parallel_backend, args.scheduler))
+    if args.json:
+        Path(args.json).write_text(json_text(res, indent=1))
+    print(f"{'seed':>5} {'RMS position (mm)':>18} {'RMS angle (deg)':>16} {'p99 (ms)':>9} {'x real time':>11}  MPC")
+    def worst(v: list | None) -> str:
+        v = [x for x in (v or []) if x is not None]
+        return f"{max(v):.2f}" if v else "-"
+
+    for r in res["runs"]:
+        print(f"{r['seed']:>5} {worst(r['rms_position_mm']):>18} {worst(r['rms_orientation_deg']):>16} "
+              f"{r['compute_ms_p99']:9.2f} {r['realtime_factor']:11.1f}  {r['mpc_backend']}")
+    print("(RMS after the settling time; '-' for a run shorter than it)")
+    return 0
+
+
+def _sweep_options(p: argparse.ArgumentParser) -> None:
+    from ..experiments.sweeps import default_jobs
+
+    p.add_argument("--jobs", type=int, default=None,
+                   help=f"runs in parallel (default every core: {default_jobs()} here)")
+    p.add_argument("--parallel-backend", choices=["loky", "threading", "dask", "ray"], default=None,
+                   help="joblib backend (default loky: processes on this machine); dask and ray run on a cluster")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="with --parallel-backend dask: the scheduler, e.g. "
+                   "tcp://10.0.0.5:8786")
 
 
 def cmd_bench_period(args: argparse.Namespace) -> int:
@@ -191,15 +227,16 @@ def _register_bench(sub: Subparsers) -> None:
     p.set_defaults(func=cmd_bench_mpc)
     p = bsub.add_parser("assembly", help="issue target for assembly: success rate and time over seeds")
     p.add_argument("--formation", default="examples/formations/four-triangles.toml")
-    p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10)")
+    p.add_argument("--seeds", default="10", help="N (seeds 0..N-1, default 10), A-B (inclusive) or A,B,C")
     p.add_argument("--duration", type=float, default=35.0)
     p.add_argument("--deadline", type=float, default=30.0, help="success: assembled by this time (s)")
-    p.add_argument("--workers", type=int, default=2, help="processes in parallel")
+    _sweep_options(p)
     p.add_argument("--out", help="folder for the runs (default a temporary one)")
     p.add_argument("--json", help="write the results to this file")
     p.set_defaults(func=cmd_bench_assembly)
     p = bsub.add_parser("spheres", help="issue targets for spheres: 3 balls on Infinity, both modes")
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", default="3", help="N (seeds 0..N-1, default 3), A-B (inclusive) or A,B,C")
+    _sweep_options(p)
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--controller", action="append", metavar="NAME=VALUE",
                    help="controller setting, e.g. g=9.4e-5 for an identified gain (applies to every mode run)")
@@ -210,6 +247,15 @@ def _register_bench(sub: Subparsers) -> None:
                    "`acouman identify --iterate` (default) or the thesis's")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_spheres)
+    p = bsub.add_parser("triangles", help="one triangle on a trajectory per seed: tracking and pace")
+    p.add_argument("--seeds", default="3", help="N (seeds 0..N-1, default 3), A-B (inclusive) or A,B,C")
+    p.add_argument("--trajectory", choices=TRIANGLE_TRAJECTORIES, default="orbit")
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--parameters", default=None, choices=PARAMETER_SETS)
+    p.add_argument("--out", help="folder for the runs (default a temporary one)")
+    p.add_argument("--json", metavar="FILE")
+    _sweep_options(p)
+    p.set_defaults(func=cmd_bench_triangles)
 
 
 #: the top-level commands of this module and how each adds itself to ``acouman``

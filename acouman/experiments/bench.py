@@ -272,35 +272,45 @@ def _compiled_efficiency(array: TransducerArray, criterion: str = "local_max", n
             "fraction_of_dgemm": flops / slope / 1e9 / peak if peak == peak else None}
 
 
-def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, objects: int = 3,
-                  trajectory: str = "infinity", period: float = 20.0, modes: Sequence[str] = ("amplitude", "gradient"),
-                  out_root: str | None = None, controller: dict | None = None,
-                  criterion: str | None = None) -> dict[str, Any]:
-    """Issue targets for spheres: tracking, spacing, speed and amplitude safety per mode and seed."""
-    import tempfile
+def _spheres_run(mode: str, seed: int, objects: int, trajectory: str, period: float, duration: float,
+                 criterion: str | None, controller: dict | None, root: str, generators: str) -> dict[str, Any]:
+    """One seeded sphere run of :func:`bench_spheres` (a module-level function: sweeps pickle it)."""
     from pathlib import Path
 
     from ..config import from_table
     from .runs import load_run_config, simulate
     from .tasks import SphereControllerSettings
 
+    cfg = load_run_config(None, objects=objects, trajectory=trajectory, period=period, mode=mode,
+                          duration=duration, seed=seed, generators=generators,
+                          criterion=criterion if mode == "amplitude" else None)
+    if controller:
+        cfg.controller = from_table(SphereControllerSettings, controller, "--controller")
+    s = simulate(cfg, Path(root) / f"{mode}-{seed}")
+    return {"mode": mode, "seed": seed, "rms_error_mm": s["rms_error_mm"],
+            "max_error_mm": s["max_error_mm"], "min_distance_mm": s["min_distance_mm"],
+            "realtime_factor": s["realtime_factor"], "compute_ms_p50": s["compute_ms_p50"],
+            "compute_ms_p99": s["compute_ms_p99"], "overruns": s["overruns"], "failed_periods": s["failed_periods"],
+            "max_commanded_amplitude_pa": s.get("max_commanded_amplitude_pa"),
+            "field_match_fraction": s.get("field_match_fraction"),
+            "shaping": s.get("shaping"), "log": s["log"]}
+
+
+def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, objects: int = 3,
+                  trajectory: str = "infinity", period: float = 20.0, modes: Sequence[str] = ("amplitude", "gradient"),
+                  out_root: str | None = None, controller: dict | None = None,
+                  criterion: str | None = None, jobs: int | None = None, backend: dict | None = None,
+                  generators: str = "emulated") -> dict[str, Any]:
+    """Issue targets for spheres: tracking, spacing, speed and amplitude safety per mode and seed,
+    the runs spread over ``jobs`` workers (:func:`acouman.experiments.sweeps.sweep`)."""
+    import tempfile
+    from pathlib import Path
+
+    from .sweeps import sweep
+
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-spheres-"))
-    runs = []
-    for mode in modes:
-        for seed in seeds:
-            cfg = load_run_config(None, objects=objects, trajectory=trajectory, period=period, mode=mode,
-                                  duration=duration, seed=seed,
-                                  criterion=criterion if mode == "amplitude" else None)
-            if controller:
-                cfg.controller = from_table(SphereControllerSettings, controller, "--controller")
-            s = simulate(cfg, root / f"{mode}-{seed}")
-            runs.append({"mode": mode, "seed": seed, "rms_error_mm": s["rms_error_mm"],
-                         "max_error_mm": s["max_error_mm"], "min_distance_mm": s["min_distance_mm"],
-                         "realtime_factor": s["realtime_factor"], "compute_ms_p50": s["compute_ms_p50"],
-                         "compute_ms_p99": s["compute_ms_p99"], "overruns": s["overruns"],
-                         "max_commanded_amplitude_pa": s.get("max_commanded_amplitude_pa"),
-                         "field_match_fraction": s.get("field_match_fraction"),
-                         "backend": "see log", "log": s["log"]})
+    runs = sweep(_spheres_run, [(m, int(s), objects, trajectory, period, duration, criterion, controller, str(root),
+                                 generators) for m in modes for s in seeds], jobs, backend)
     return {"benchmark": "spheres", "machine": machine_info(),
             "settings": {"objects": objects, "trajectory": trajectory, "period": period, "duration": duration,
                          "seeds": list(seeds), "controller": controller or "thesis defaults",
@@ -410,24 +420,22 @@ def _assembly_run(job: tuple) -> dict[str, Any]:
 
 
 def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), duration: float = 35.0,
-                   deadline: float = 30.0, workers: int = 2, out_root: str | None = None,
-                   overrides: dict | None = None) -> dict[str, Any]:
-    """Assemble ``formation`` once per seed on the simulated rig (``workers`` processes).
+                   deadline: float = 30.0, jobs: int | None = None, out_root: str | None = None,
+                   overrides: dict | None = None, backend: dict | None = None) -> dict[str, Any]:
+    """Assemble ``formation`` once per seed on the simulated rig, the seeds spread over ``jobs``
+    workers (default every core; :func:`acouman.experiments.sweeps.sweep`).
 
     A seed succeeds when the formation is assembled (every triangle within the tolerances
     from ``time_s`` to the end of the run) with ``time_s <= deadline``.
     """
     import tempfile
-    from concurrent.futures import ProcessPoolExecutor
     from pathlib import Path
 
+    from .sweeps import sweep
+
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-assembly-"))
-    jobs = [(str(formation), int(s), float(duration), str(root), dict(overrides or {})) for s in seeds]
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            runs = list(ex.map(_assembly_run, jobs))
-    else:
-        runs = [_assembly_run(j) for j in jobs]
+    runs = sweep(_assembly_run, [((str(formation), int(s), float(duration), str(root), dict(overrides or {})),)
+                                 for s in seeds], jobs, backend)
     for r in runs:
         r["success"] = bool(r["assembled"] and r["time_s"] is not None and r["time_s"] <= deadline)
     ok = [r for r in runs if r["success"]]
@@ -533,3 +541,37 @@ def bench_shaping(*, periods: int = 400, points: Sequence[int] = (1, 2, 4), seed
                                  "backends": shapers["c"].report()["backends"],
                                  "compiled_calls": shapers["c"].compiled_calls})
     return res
+
+
+def _triangles_run(seed: int, trajectory: str, duration: float, parameters: str | None, root: str,
+                   generators: str) -> dict[str, Any]:
+    """One seeded triangle run of :func:`bench_triangles`."""
+    from pathlib import Path
+
+    from .runs import load_run_config, simulate
+
+    cfg = load_run_config(None, "triangles", trajectory=trajectory, duration=duration, seed=seed,
+                          parameters=parameters, generators=generators)
+    s = simulate(cfg, Path(root) / f"seed-{seed}")
+    return {"seed": seed, **{k: s.get(k) for k in ("rms_position_mm", "rms_orientation_deg", "mpc_backend",
+                                                   "compute_ms_p50", "compute_ms_p99", "overruns",
+                                                   "failed_periods", "realtime_factor", "shaping", "log")}}
+
+
+def bench_triangles(*, seeds: Sequence[int] = (0, 1, 2), trajectory: str = "orbit", duration: float = 60.0,
+                    parameters: str | None = None, out_root: str | None = None, jobs: int | None = None,
+                    backend: dict | None = None, generators: str = "emulated") -> dict[str, Any]:
+    """One triangle on ``trajectory`` per seed: tracking (RMS after settling), compute and pace,
+    the seeds spread over ``jobs`` workers."""
+    import tempfile
+    from pathlib import Path
+
+    from .sweeps import sweep
+
+    root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-triangles-"))
+    runs = sweep(_triangles_run, [(int(s), trajectory, duration, parameters, str(root), generators) for s in seeds],
+                 jobs, backend)
+    return {"benchmark": "triangles", "machine": machine_info(),
+            "settings": {"seeds": list(seeds), "trajectory": trajectory, "duration": duration,
+                         "parameters": parameters or "simulated-rig (default)", "generators": generators},
+            "runs": runs}

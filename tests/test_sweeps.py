@@ -1,0 +1,63 @@
+"""Seed sweeps through joblib: seed ranges, and the same results on any number of workers."""
+
+import numpy as np
+import pytest
+
+from acouman.errors import InputError
+from acouman.experiments.sweeps import parse_seeds, sweep
+
+
+@pytest.mark.parametrize("text, seeds", [("3", [0, 1, 2]), ("1000-1003", [1000, 1001, 1002, 1003]),
+                                         ("4, 7,9", [4, 7, 9]), (2, [0, 1])])
+def test_seed_ranges(text, seeds):
+    assert parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["0", "5-3", "-1", "1.5", "a-b", "3,3", ""])
+def test_bad_seed_ranges_are_refused_in_one_line(text):
+    with pytest.raises(InputError) as e:
+        parse_seeds(text)
+    assert "\n" not in str(e.value)
+
+
+def _square(x, y):
+    return {"x": x, "y": y, "v": x * x + y}
+
+
+def test_sweep_keeps_the_order_of_its_jobs():
+    jobs = [(i, 10 * i) for i in range(7)]
+    assert sweep(_square, jobs, n_jobs=2) == [_square(*j) for j in jobs] == sweep(_square, jobs, n_jobs=1)
+    with pytest.raises(InputError):
+        sweep(_square, jobs, n_jobs=0)
+
+
+def test_a_sweep_on_two_workers_gives_each_seed_what_one_worker_gives(tmp_path):
+    """The spheres benchmark, two seeds, serially and on two processes: the same logged
+    phases and the same true trajectories, seed by seed (idealised edges: no serial timing)."""
+    from acouman.experiments.bench import bench_spheres
+    from acouman.runtime.log import load_log
+
+    kw = dict(seeds=[3, 4], duration=2.0, modes=("amplitude",), generators="direct")
+    one = bench_spheres(out_root=str(tmp_path / "one"), jobs=1, **kw)
+    two = bench_spheres(out_root=str(tmp_path / "two"), jobs=2, **kw)
+    assert [r["seed"] for r in one["runs"]] == [r["seed"] for r in two["runs"]] == [3, 4]
+    for a, b in zip(one["runs"], two["runs"]):
+        la, lb = load_log(a["log"])[0], load_log(b["log"])[0]
+        assert np.array_equal(la["phases_deg"], lb["phases_deg"]) and np.array_equal(la["true"], lb["true"])
+        assert a["min_distance_mm"] == b["min_distance_mm"]
+    l3, l4 = load_log(one["runs"][0]["log"])[0], load_log(one["runs"][1]["log"])[0]
+    assert not np.array_equal(l3["true"], l4["true"])  # the seeds differ, so the check can fail
+
+
+def test_cli_bench_triangles_takes_a_seed_range_and_jobs(tmp_path, capsys):
+    import json
+
+    from acouman.cli import main
+
+    js = tmp_path / "t.json"
+    assert main(["bench", "triangles", "--seeds", "5-6", "--duration", "1", "--jobs", "2", "--json", str(js),
+                 "--out", str(tmp_path / "runs")]) == 0
+    res = json.loads(js.read_text())
+    assert [r["seed"] for r in res["runs"]] == [5, 6] and all(r["mpc_backend"] for r in res["runs"])
+    assert main(["bench", "assembly", "--seeds", "5-3"]) == 2
+    assert "range ends before it starts" in capsys.readouterr().err
