@@ -67,6 +67,13 @@ def test_other_shipped_formations():
     assert two.order == [0, 1] and not any(two.inside(i) for i in range(2)) and len(two.contacts) == 1
     three = load_formation(FORMATIONS / "three-triangles.toml")
     assert three.order[0] == 0 and len(three.contacts) == 2  # the centre touches both: it goes first
+    square = load_formation(FORMATIONS / "square.toml")  # four right isosceles triangles, apexes at the centre
+    assert len(square.contacts) == 4 and all(c.length == pytest.approx(0.015 * 2**0.5) for c in square.contacts)
+    hexagon = load_formation(FORMATIONS / "hexagon.toml")  # six equilateral triangles round the centre
+    assert len(hexagon.contacts) == 6 and all(c.length == pytest.approx(0.020, abs=1e-6) for c in hexagon.contacts)
+    for f in (square, hexagon):  # each touches its two neighbours, and each waits outside the others
+        assert sorted(sum(([c.a, c.b] for c in f.contacts), [])) == sorted(2 * list(range(f.n)))
+        assert np.all(np.linalg.norm(f.waiting[:, :2], axis=1) > np.linalg.norm(f.goals[:, :2], axis=1))
 
 
 def _write(tmp_path: Path, text: str) -> Path:
