@@ -94,6 +94,10 @@ TOL_CONTROL = {
     "predictor_exact_m": 1e-6,  # m: exact model, no noise: the prediction is the current state
     "on_axis_m": 1e-9,  # m: a ball moved along x gets its high-pressure point at y = 0
     "velocity_fd_m_s": 1e-8,  # m/s: trajectory velocity against central differences (h = 1 us)
+    # the vectorised sphere controller, predictor and trajectory against their references:
+    # the same operations in the same order (measured identical, bit for bit); rel, and
+    # times the largest |value| abs
+    "vectorised_vs_reference": 1e-12,
 }
 
 #: Planar objects: pseudo-forces, LQR selection, the MPC QP and AGP (test_planar.py; the MPC

@@ -94,6 +94,7 @@ class DelayedKalmanPredictor:
         # inputs applied in the last ``delay + 1`` periods, newest last: (delay + 1, n, axes)
         self.u_hist = np.zeros((self.delay + 1, self.n, self.axes))
         self.missed = np.zeros(self.n, dtype=int)
+        self.innovation = np.full((self.n, self.axes), np.nan)
 
     def reset(self, positions: np.ndarray) -> None:
         """Start at rest at ``positions`` (n, 2)."""
@@ -103,7 +104,41 @@ class DelayedKalmanPredictor:
         self.missed[:] = 0
 
     def update(self, measured: np.ndarray) -> np.ndarray:
-        """Take the (delayed) measurement of this period and return current estimates (n, 2, ns).
+        """Take the (delayed) measurement of this period and return current estimates (n, axes, ns).
+
+        The returned array holds ``[v, x]`` (and ``w`` with a disturbance state) per object and
+        axis at the current time. Every object and axis at once: one product for the time
+        update and one per period of the delay, the same operations as
+        :meth:`update_reference` (so the same numbers, bit for bit) with the bookkeeping of
+        objects never seen done only while there are any.
+        """
+        y = np.asarray(measured, dtype=float).reshape(self.n, self.axes)
+        A, B = self.Ad, self.Bd
+        # time update of the delayed estimate with the input applied delay+1 periods ago
+        prior = np.einsum("ij,naj->nai", A, self.xd) + self.u_hist[0][:, :, None] * B
+        seen = np.isfinite(y).all(axis=1)
+        first = np.isnan(self.xd[:, 0, 1])
+        if first.any():  # an object seen for the first time starts at rest where it is seen
+            start = first & seen
+            prior[start] = 0.0
+            prior[start, :, 1] = y[start]
+            correct = seen & ~first
+        else:
+            correct = seen
+        innov = y - prior[:, :, 1]
+        prior += np.where(correct[:, None, None], innov[:, :, None] * self.M, 0.0)
+        self.xd = prior
+        self.missed = np.where(seen, 0, self.missed + 1)
+        self.innovation = np.where(seen[:, None], innov, np.nan)
+        # propagate delay periods with the inputs applied since
+        x = prior if self.delay else prior.copy()
+        for k in range(1, self.delay + 1):
+            x = np.einsum("ij,naj->nai", A, x) + self.u_hist[k][:, :, None] * B
+        return x
+
+    def update_reference(self, measured: np.ndarray) -> np.ndarray:
+        """The numpy reference of :meth:`update` (the predictor as first written); the tests
+        hold the two to the same result.
 
         The returned array holds ``[v, x]`` (and ``w`` with a disturbance state) per object and
         axis at the current time.
@@ -130,5 +165,6 @@ class DelayedKalmanPredictor:
 
     def push_input(self, u: np.ndarray) -> None:
         """Record the input applied this period (n, 2)."""
-        self.u_hist = np.roll(self.u_hist, -1, axis=0)
-        self.u_hist[-1] = np.asarray(u, dtype=float).reshape(self.n, self.axes)
+        h = self.u_hist
+        h[:-1] = h[1:]  # the oldest drops out (numpy copies overlapping slices correctly)
+        h[-1] = np.asarray(u, dtype=float).reshape(self.n, self.axes)

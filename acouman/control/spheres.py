@@ -17,13 +17,15 @@ from .kalman import THESIS_V, THESIS_W_AMPLITUDE, THESIS_W_GRADIENT, DelayedKalm
 from .lqr import THESIS_Q, dlqr_gain, r_for_no_saturation
 from .trajectories import Trajectory
 
-__all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController"]
+__all__ = ["saturate_2d", "repulsion", "SphereControllerConfig", "SphereController", "SphereControllerReference"]
 
 Mode = Literal["amplitude", "gradient"]
 
 
 def saturate_2d(u: np.ndarray, u_max: float) -> np.ndarray:
-    """Scale each row of ``u`` (n, 2) down to length ``u_max`` where longer (4.13)."""
+    """Scale each row of ``u`` (n, 2) down to length ``u_max`` where longer (4.13).
+
+    The reference of the saturation inside :meth:`SphereController.control`."""
     u = np.asarray(u, dtype=float)
     norm = np.linalg.norm(u, axis=-1, keepdims=True)
     # the 1e-12 margin keeps the scaled length at or below u_max despite rounding
@@ -32,7 +34,9 @@ def saturate_2d(u: np.ndarray, u_max: float) -> np.ndarray:
 
 
 def repulsion(positions: np.ndarray, coefficient: float, active: np.ndarray | None = None) -> np.ndarray:
-    """``c sum_j (x_i - x_j) / d_ij^3`` for every object (4.9); inactive objects neither push nor feel."""
+    """``c sum_j (x_i - x_j) / d_ij^3`` for every object (4.9); inactive objects neither push nor feel.
+
+    The reference of the collision avoidance inside :meth:`SphereController.control`."""
     p = np.asarray(positions, dtype=float)
     n = p.shape[0]
     act = np.ones(n, bool) if active is None else np.asarray(active, bool)
@@ -116,7 +120,16 @@ class SphereControllerConfig:
 
 
 class SphereController:
-    """LQR + delayed Kalman predictor + collision avoidance for ``n`` balls."""
+    """LQR + delayed Kalman predictor + collision avoidance for ``n`` balls.
+
+    One period is a fixed number of array operations whatever ``n``: the predictor's products
+    (:meth:`DelayedKalmanPredictor.update`), the LQR as one product over every ball and axis,
+    the repulsion of every pair and the saturation of every ball at once, and the trajectory's
+    five times in one evaluation (:meth:`Trajectory.states`). They are the operations of
+    :class:`SphereControllerReference` (the controller as first written, with the reference
+    predictor, :func:`repulsion` and :func:`saturate_2d`) in the same order, without their
+    overhead, so the two give the same numbers bit for bit; the tests hold them to it.
+    """
 
     pose_dims = 2
 
@@ -137,6 +150,8 @@ class SphereController:
         self.reference = np.full((self.n, 2), np.nan)
         self.estimate_s = 0.0  # time of the last estimator step, s
         self._last_u = np.zeros((self.n, 2))
+        self._pairs = ~np.eye(self.n, dtype=bool)  # every ordered pair of distinct balls
+        self._saturated = cfg.u_max * (1 - 1e-12)  # the length of a saturated input (saturate_2d)
 
     def describe(self) -> dict:
         c = self.config
@@ -155,17 +170,19 @@ class SphereController:
         nan = np.full((self.n, 2), np.nan)
         for _ in range(periods):
             missed = self.predictor.missed.copy()
-            self.predictor.update(nan)
+            self._predict(nan)
             self.predictor.missed = missed
             self.predictor.push_input(self._last_u)
+
+    def _predict(self, measured: np.ndarray) -> np.ndarray:
+        return self.predictor.update(measured)
 
     def step(self, measured: np.ndarray, t: float) -> FieldTargets:
         """One period at loop time ``t``: the measurement (n, 2; NaN where missed, ``delay``
         periods old) and the trajectory's reference, velocity and acceleration at ``t``."""
         if self.trajectory is None:
             raise ConfigError("the sphere controller needs a trajectory for step(); use control() with references")
-        tr = self.trajectory
-        return self.control(measured, tr(t), tr.velocity(t), tr.acceleration(t))
+        return self.control(measured, *self.trajectory.states(t))
 
     def control(self, measured: np.ndarray, reference: np.ndarray, reference_velocity: np.ndarray,
                 reference_acceleration: np.ndarray | None = None) -> FieldTargets:
@@ -173,8 +190,77 @@ class SphereController:
         (n, 2), their velocities and accelerations (n, 2) -> field targets. Records the input
         for the predictor."""
         cfg = self.config
+        model = cfg.model
         t0 = time.perf_counter()
-        est = self.predictor.update(measured)  # (n, 2 axes, [v, x])
+        est = self._predict(measured)  # (n, 2 axes, [v, x] or [v, x, w])
+        self.estimate_s = time.perf_counter() - t0
+        self.state = est
+        pos = est[:, :, 1]
+        self.estimate = pos.copy()
+        ref = np.array(reference, dtype=float)
+        vref = np.asarray(reference_velocity, dtype=float)
+        self.reference = ref
+        active = np.isfinite(pos[:, 0]) & (self.predictor.missed < cfg.lost_after)
+        # LQR on every ball and axis in one product: u = -K (x - x_ref), x = [v, x]. A ball
+        # never seen has NaN here, and 0 at the end as every inactive ball
+        xr = np.empty((self.n, 2, 2))
+        xr[:, :, 0] = vref
+        xr[:, :, 1] = ref
+        u = -np.einsum("j,naj->na", self.K[0], est[:, :, :2] - xr)
+        if cfg.feedforward:
+            acc = 0.0 if reference_acceleration is None else np.asarray(reference_acceleration, dtype=float)
+            u += (acc + model.d * vref) / model.g
+        if est.shape[2] == 3:  # cancel the estimated unknown acceleration
+            u -= est[:, :, 2] / model.g
+        if cfg.repulsion > 0 and self.n > 1:
+            # collision avoidance (4.9) among the active balls, every pair at once: an
+            # acceleration, converted to the mode's input by 1/g
+            p = np.where(active[:, None], pos, 0.0)
+            diff = p[:, None, :] - p[None, :, :]
+            d = np.sqrt((diff * diff).sum(axis=-1))
+            w = np.where(self._pairs & active[:, None] & active[None, :], 1.0 / np.maximum(d, 1e-6) ** 3, 0.0)
+            u += cfg.repulsion * np.einsum("ij,ijk->ik", w, diff) / model.g
+        # two-dimensional saturation of every ball (4.13), then nothing for the inactive ones
+        norm = np.sqrt((u * u).sum(axis=1))
+        scale = np.where(norm > cfg.u_max, self._saturated / np.maximum(norm, cfg.u_max), 1.0)
+        u = np.where(active[:, None], u * scale[:, None], 0.0)
+        self.predictor.push_input(u)
+        self._last_u = u.copy()
+        idx = np.flatnonzero(active)
+        pts = np.empty((idx.size, 3))
+        pts[:, 2] = cfg.z
+        if cfg.mode == "gradient":
+            pts[:, :2] = pos[idx]
+            return FieldTargets("gradient", idx, pts, None, u[idx], u)
+        mag = np.sqrt((u * u).sum(axis=1))
+        moving = mag > 1e-9
+        # (4.15): the point sits opposite u; a ball at rest keeps its last direction
+        self._direction = np.where(moving[:, None], -u / np.where(moving, mag, 1.0)[:, None], self._direction)
+        pts[:, :2] = pos[idx] + cfg.offset * self._direction[idx]
+        amps = np.minimum(mag[idx] + DEAD_ZONE, AMPLITUDE_CAP)  # (4.16)
+        return FieldTargets("amplitude", idx, pts, amps, None, u)
+
+
+class SphereControllerReference(SphereController):
+    """The numpy reference of :class:`SphereController`: the same law step by step, with the
+    predictor's :meth:`~DelayedKalmanPredictor.update_reference`, the trajectory evaluated at
+    each time on its own, and :func:`repulsion` and :func:`saturate_2d`. The tests hold the
+    fast controller to it; it is not used in a run."""
+
+    def _predict(self, measured: np.ndarray) -> np.ndarray:
+        return self.predictor.update_reference(measured)
+
+    def step(self, measured: np.ndarray, t: float) -> FieldTargets:
+        if self.trajectory is None:
+            raise ConfigError("the sphere controller needs a trajectory for step(); use control() with references")
+        tr = self.trajectory
+        return self.control(measured, tr(t), tr.velocity(t), tr.acceleration(t))
+
+    def control(self, measured: np.ndarray, reference: np.ndarray, reference_velocity: np.ndarray,
+                reference_acceleration: np.ndarray | None = None) -> FieldTargets:
+        cfg = self.config
+        t0 = time.perf_counter()
+        est = self._predict(measured)  # (n, 2 axes, [v, x])
         self.estimate_s = time.perf_counter() - t0
         self.state = est
         self.estimate = est[:, :, 1].copy()

@@ -15,15 +15,36 @@ __all__ = ["Trajectory", "infinity", "double_link", "hold", "switching"]
 
 @dataclass
 class Trajectory:
-    """Positions (n, 2) in m of ``n`` objects as a function of time, and their velocities."""
+    """Positions (n, 2) in m of ``n`` objects as a function of time, and their velocities.
+
+    ``many``, where given, is the same function at several times at once: times (m,) ->
+    positions (m, n, 2), each row what ``fn`` gives at that time; :meth:`states` then
+    evaluates the period's five times in one call.
+    """
 
     name: str
     n: int
     fn: Callable[[float], np.ndarray]
     params: dict = field(default_factory=dict)
+    many: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __call__(self, t: float) -> np.ndarray:
         return self.fn(float(t))
+
+    def states(self, t: float, h_velocity: float = 1e-4, h_acceleration: float = 1e-3
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at ``t``, each (n, 2): the values of
+        ``self(t)``, :meth:`velocity` and :meth:`acceleration` (the same central differences),
+        from one evaluation at the five times they need where the trajectory has ``many``."""
+        t = float(t)
+        times = t + np.array([0.0, h_velocity, -h_velocity, h_acceleration, -h_acceleration])
+        if self.many is not None:
+            p = self.many(times)
+        else:  # no batched form: the five times one by one
+            p = np.stack([self.fn(float(s)) for s in times])
+        vel = (p[1] - p[2]) / (2 * h_velocity)
+        acc = (p[3] - 2 * p[0] + p[4]) / (h_acceleration * h_acceleration)
+        return p[0], vel, acc
 
     def velocity(self, t: float, h: float = 1e-4) -> np.ndarray:
         """Central difference of the position, m/s."""
@@ -47,11 +68,14 @@ def infinity(n: int, rx: float = 0.040, ry: float = 0.040, period: float = 20.0)
     _check(n, rx=rx, ry=ry, period=period)
     i = np.arange(n)
 
-    def fn(t: float) -> np.ndarray:
-        th = 2 * np.pi / period * (t + i * period / n)
-        return np.column_stack([rx * np.cos(th), ry * np.sin(2 * th)])
+    def at(t: float | np.ndarray) -> np.ndarray:  # (n, 2) at a time, (m, n, 2) at times (m,)
+        th = 2 * np.pi / period * (np.asarray(t, float)[..., None] + i * period / n)
+        out = np.empty(th.shape + (2,))
+        out[..., 0] = rx * np.cos(th)
+        out[..., 1] = ry * np.sin(2 * th)
+        return out
 
-    return Trajectory("infinity", n, fn, {"rx": rx, "ry": ry, "period": period})
+    return Trajectory("infinity", n, at, {"rx": rx, "ry": ry, "period": period}, many=at)
 
 
 def double_link(n: int, r1: float = 0.030, r2: float = 0.020, period: float = 60.0, ratio: float = 3.0) -> Trajectory:
@@ -61,12 +85,16 @@ def double_link(n: int, r1: float = 0.030, r2: float = 0.020, period: float = 60
     T1, T2 = period, period / ratio
     i = np.arange(n)
 
-    def fn(t: float) -> np.ndarray:
+    def at(t: float | np.ndarray) -> np.ndarray:  # (n, 2) at a time, (m, n, 2) at times (m,)
+        t = np.asarray(t, float)[..., None]
         a1 = 2 * np.pi / T1 * t
         a2 = 2 * np.pi / T2 * (t + i * T2 / n)
-        return np.column_stack([r1 * np.cos(a1) + r2 * np.cos(a2), r1 * np.sin(a1) + r2 * np.sin(a2)])
+        out = np.empty(a2.shape + (2,))
+        out[..., 0] = r1 * np.cos(a1) + r2 * np.cos(a2)
+        out[..., 1] = r1 * np.sin(a1) + r2 * np.sin(a2)
+        return out
 
-    return Trajectory("double-link", n, fn, {"r1": r1, "r2": r2, "period": period, "ratio": ratio})
+    return Trajectory("double-link", n, at, {"r1": r1, "r2": r2, "period": period, "ratio": ratio}, many=at)
 
 
 def hold(n: int, positions: Sequence[Sequence[float]] | None = None, radius: float = 0.030) -> Trajectory:
@@ -77,7 +105,8 @@ def hold(n: int, positions: Sequence[Sequence[float]] | None = None, radius: flo
     else:
         pos = np.array(positions, float).reshape(n, 2)
 
-    return Trajectory("hold", n, lambda t: pos.copy(), {"positions": pos.tolist()})
+    return Trajectory("hold", n, lambda t: pos.copy(), {"positions": pos.tolist()},
+                      many=lambda ts: np.broadcast_to(pos, (len(ts),) + pos.shape).copy())
 
 
 def switching(parts: Sequence[tuple[float, Trajectory]], blend: float = 4.0) -> Trajectory:
