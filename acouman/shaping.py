@@ -290,6 +290,37 @@ class FieldShaper:
                             status="subaperture", iterations=0, message="", backend="numpy", achieved=achieved)
 
 
+def _subaperture_inputs(points: np.ndarray, amplitudes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points (K, 3) and amplitudes (K,) of :func:`subaperture_foci`, checked."""
+    pts = as_points(points)
+    amps = np.asarray(amplitudes, dtype=float).reshape(-1)
+    if amps.shape[0] != pts.shape[0]:
+        raise InputError(f"{pts.shape[0]} points but {amps.shape[0]} amplitudes")
+    if not np.all(np.isfinite(amps)) or np.any(amps <= 0):
+        raise InputError("amplitudes must be positive and finite")
+    if np.any(amps > AMPLITUDE_CAP):
+        raise AmplitudeCapError(f"amplitude {amps.max():g} Pa exceeds the {AMPLITUDE_CAP:g} Pa cap")
+    return pts, amps
+
+
+def _subaperture_field(m: np.ndarray, phases: np.ndarray, on: np.ndarray) -> np.ndarray:
+    """The complex pressure (K,) at the points of the transducers ``on`` with ``phases``."""
+    return m[:, on] @ np.exp(1j * phases[on]) if on.any() else np.zeros(m.shape[0], dtype=complex)
+
+
+def _subaperture_drop(m: np.ndarray, a: np.ndarray, owner: np.ndarray, phases: np.ndarray, on: np.ndarray,
+                      field: np.ndarray, k: int) -> int:
+    """The transducer to switch off for point ``k``, above the cap: its own weakest one on;
+    with none of its own left on (a point a few mm from another), the one on that adds most to
+    its amplitude, the largest ``Re(c_i conj(P_k))`` of the contributions ``c_i``."""
+    mine = np.flatnonzero(on & (owner == k))
+    if mine.size:
+        return int(mine[np.argmin(a[k, mine])])
+    lit = np.flatnonzero(on)
+    c = m[k, lit] * np.exp(1j * phases[lit])
+    return int(lit[np.argmax((c * np.conj(field[k])).real)])
+
+
 def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """High-pressure points of given amplitudes from sub-apertures switched on and off.
@@ -303,7 +334,15 @@ def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.
     A lone point's amplitude is met from below to within one transducer's contribution
     (about 1 %). The other points' sub-apertures add to or take from it (up to 16 % less for
     two points 12 mm apart; a few percent at 30 mm). Should that push a point above the
-    amplitude cap, its weakest transducers are switched off until it is below.
+    amplitude cap, its weakest transducers are switched off until it is below; a point with
+    none of its own left on (one a few mm from another) loses, one at a time, the transducer
+    on that adds most to its amplitude.
+
+    Every point at once: one sort of the transducers by strength orders every point's own
+    set; above the cap, the field is updated by the share of each transducer switched off,
+    and summed again only where a decision is within 1e-9 of a tie, and at the end. The same
+    outputs as :func:`_subaperture_foci_reference`, which does it point by point and sums the
+    field again after every transducer switched off.
 
     Parameters
     ----------
@@ -317,14 +356,73 @@ def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.
     on : (N,) bool, the transducers to switch on
     achieved : (K,) |P| at the points with these phases and duties, Pa
     """
-    pts = as_points(points)
-    amps = np.asarray(amplitudes, dtype=float).reshape(-1)
-    if amps.shape[0] != pts.shape[0]:
-        raise InputError(f"{pts.shape[0]} points but {amps.shape[0]} amplitudes")
-    if not np.all(np.isfinite(amps)) or np.any(amps <= 0):
-        raise InputError("amplitudes must be positive and finite")
-    if np.any(amps > AMPLITUDE_CAP):
-        raise AmplitudeCapError(f"amplitude {amps.max():g} Pa exceeds the {AMPLITUDE_CAP:g} Pa cap")
+    pts, amps = _subaperture_inputs(points, amplitudes)
+    m = propagators(array, pts).m  # (K, N), zero for disabled transducers
+    a = np.abs(m)
+    K, N = a.shape
+    owner = np.argmax(a, axis=0)
+    strength = a[owner, np.arange(N)]  # |M| of each transducer at its own point; 0 where disabled
+    # one stable sort of every transducer by strength: each point's own ones, taken in this
+    # order, are in the reference's order (strongest first, ties by index). Row k of ``mine``
+    # marks point k's own transducers in it; the running sums along the rows add 0 elsewhere,
+    # so at a point's own transducers they are the reference's sums exactly
+    order = np.argsort(-strength, kind="stable")
+    mine = (owner[order] == np.arange(K)[:, None]) & (strength[order] > 0)
+    cum = np.cumsum(np.where(mine, strength[order], 0.0), axis=1)
+    # the largest set whose coherent sum stays within the amplitude (searchsorted, side left)
+    rows, cols = np.nonzero(mine & (cum < amps[:, None]))
+    sel = order[cols]
+    phases = np.zeros(array.n)
+    on = np.zeros(array.n, dtype=bool)
+    on[sel] = True
+    phases[sel] = -np.angle(m[rows, sel])
+    field = _subaperture_field(m, phases, on)
+    achieved = np.abs(field)
+    if np.any(achieved > AMPLITUDE_CAP):  # the other sub-apertures' share pushed a point over the cap
+        # as the reference, one transducer at a time, but the field is updated by the share of
+        # the one switched off rather than summed again; it is summed again wherever a
+        # decision (the highest point, above the cap or not) is within 1e-9 of a tie, and at
+        # the end, so the decisions and the outputs are the reference's
+        share = m * np.exp(1j * phases)  # (K, N): each transducer's share of the field at each point
+        weakest = np.argsort(strength, kind="stable")  # weakest first, ties by index (argmin's)
+        queue = weakest[on[weakest]]
+        queue_owner = owner[queue]
+        margin = 1e-9 * AMPLITUDE_CAP
+        exact = True
+        while True:
+            k = int(np.argmax(achieved))
+            high = achieved[k]
+            if not exact:
+                second = np.partition(achieved, K - 2)[K - 2] if K > 1 else -np.inf
+                if abs(high - AMPLITUDE_CAP) <= margin or high - second <= margin:
+                    field = _subaperture_field(m, phases, on)
+                    achieved, exact = np.abs(field), True
+                    continue
+            if high <= AMPLITUDE_CAP:
+                break
+            left = queue[(queue_owner == k) & on[queue]]  # k's own transducers still on, weakest first
+            if left.size:
+                i = int(left[0])
+            elif exact:  # none of its own left: the rule weighs the field itself
+                i = _subaperture_drop(m, a, owner, phases, on, field, k)
+            else:
+                field = _subaperture_field(m, phases, on)
+                achieved, exact = np.abs(field), True
+                continue
+            on[i] = False
+            field = field - share[:, i]
+            achieved, exact = np.abs(field), False
+        if not exact:
+            achieved = np.abs(_subaperture_field(m, phases, on))
+    return np.mod(phases, 2 * np.pi), on, achieved
+
+
+def _subaperture_foci_reference(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`subaperture_foci`, point by point: each point's own
+    transducers sorted on their own, and the field summed again after each transducer the cap
+    switches off. Same parameters and returns; the tests hold the two to the same outputs."""
+    pts, amps = _subaperture_inputs(points, amplitudes)
     m = propagators(array, pts).m  # (K, N), zero for disabled transducers
     a = np.abs(m)
     owner = np.argmax(a, axis=0)
@@ -339,13 +437,11 @@ def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.
         sel = order[:count]  # the largest set whose coherent sum stays within the amplitude
         on[sel] = True
         phases[sel] = -np.angle(m[k, sel])
-    def field() -> np.ndarray:
-        return np.abs(m[:, on] @ np.exp(1j * phases[on])) if on.any() else np.zeros(pts.shape[0])
-
-    achieved = field()
+    field = _subaperture_field(m, phases, on)
+    achieved = np.abs(field)
     while np.any(achieved > AMPLITUDE_CAP):  # the other sub-apertures' share pushed a point over the cap
         k = int(np.argmax(achieved))
-        mine = np.flatnonzero(on & (owner == k))
-        on[mine[np.argmin(a[k, mine])]] = False  # drop its weakest transducer
-        achieved = field()
+        on[_subaperture_drop(m, a, owner, phases, on, field, k)] = False
+        field = _subaperture_field(m, phases, on)
+        achieved = np.abs(field)
     return np.mod(phases, 2 * np.pi), on, achieved

@@ -1,6 +1,7 @@
 """The per-period numeric code without per-object Python loops, against the references it
-replaced: the sphere controller (predictor, LQR, repulsion, saturation, point placement), the
-trajectory's states, in random seeded inputs and in a seeded closed-loop run."""
+replaced: the sphere controller (predictor, LQR, repulsion, saturation, point placement) and
+the trajectory's states, at random seeded inputs and in seeded closed-loop runs; the
+sub-aperture foci, at random seeded inputs."""
 
 from __future__ import annotations
 
@@ -9,13 +10,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from acouman.array import AMPLITUDE_CAP
 from acouman.control.kalman import THESIS_V, THESIS_W_AMPLITUDE, DelayedKalmanPredictor
 from acouman.control.spheres import SphereController, SphereControllerConfig, SphereControllerReference
 from acouman.control.trajectories import double_link, hold, infinity, switching
 from acouman.experiments.runs import load_run_config, run_task
 from acouman.experiments.tasks import build_task
+from acouman.field import propagators
 from acouman.models import SPHERE_AMPLITUDE, SPHERE_GRADIENT
 from acouman.runtime.log import load_log
+from acouman.shaping import _subaperture_foci_reference, subaperture_foci
 from acouman.simrig.edges import simulated_edges
 
 from .conftest import TOL_CONTROL
@@ -151,3 +155,59 @@ def test_a_seeded_closed_loop_run_is_the_reference_run(tmp_path, array16, mode, 
     np.testing.assert_allclose(a["true"], b["true"], rtol=0, atol=1e-9)
     for key in ("u", "estimate", "points"):
         assert_same(a[key], b[key], key)
+
+
+def _foci_cases(rng: np.random.Generator, array, count: int):
+    """Random sub-aperture inputs: 1-6 points 2 to 15 mm apart (now and then two at one place,
+    or on the 5 mm grid where transducers tie in strength), amplitudes up to the cap (every
+    point at the cap in half), every third array with a fifth of its transducers disabled."""
+    for j in range(count):
+        arr = array.with_enabled(rng.random(array.n) > 0.2) if j % 3 == 0 else array
+        K = int(rng.integers(1, 7))
+        pts = np.column_stack([rng.uniform(-0.05, 0.05, 2) + rng.normal(0, [0.002, 0.006, 0.015][j % 3], (K, 2)),
+                               rng.uniform(0.06, 0.09, K)])
+        if j % 7 == 0 and K > 1:
+            pts[1] = pts[0]
+        if j % 5 == 0:  # on the array's axes of symmetry: many transducers equally strong
+            pts[:, :2] = np.round(pts[:, :2] / 0.005) * 0.005
+        amps = np.full(K, AMPLITUDE_CAP) if j % 2 else rng.uniform(300.0, AMPLITUDE_CAP, K)
+        yield arr, pts, amps
+
+
+def test_subaperture_foci_equal_the_point_by_point_reference(array16, rng):
+    """Phases, transducers on and achieved amplitudes, bit for bit, over inputs where the
+    cap trims sub-apertures (often, many transducers), where points own no transducer and
+    where transducers tie in strength."""
+    trimmed = ownerless = 0
+    for arr, pts, amps in _foci_cases(rng, array16, 240):
+        new, ref = subaperture_foci(arr, pts, amps), _subaperture_foci_reference(arr, pts, amps)
+        for name, x, y in zip(("phases", "on", "achieved"), new, ref):
+            assert np.array_equal(x, y), f"{name} differ for points {pts.tolist()}, amplitudes {amps.tolist()}"
+        m = propagators(arr, pts).m
+        assert np.all(new[2] <= AMPLITUDE_CAP)
+        owner = np.argmax(np.abs(m), axis=0)
+        trimmed += int(np.abs(m[:, new[1]] @ np.exp(1j * new[0][new[1]])).max() < 0.98 * amps.max())
+        ownerless += int(len(set(owner[np.abs(m).max(axis=0) > 0])) < len(pts))
+    assert trimmed > 20 and ownerless > 5
+
+
+@pytest.mark.parametrize("points, amplitudes", [
+    ([[-0.0031, -0.0367, 0.075], [-0.0019, -0.0489, 0.075], [-0.0042, -0.0374, 0.075], [-0.0015, -0.0357, 0.075]],
+     [2400.0, 1740.0, 2370.0, 1370.0]),  # point 0, among three others 1.2-1.6 mm away, owns no transducer
+    ([[0.0178, -0.0098, 0.075], [0.0202, -0.007, 0.075], [0.023, 0.0031, 0.075]],
+     [2410.0, 1450.0, 1780.0]),  # point 1 is over the cap with all its 15 own transducers off
+], ids=["owns-none", "owns-none-left"])
+def test_a_point_with_no_transducer_of_its_own_on_is_capped_too(array16, points, amplitudes):
+    """Points a few millimetres apart: one of them, pushed over the cap by its neighbours'
+    sub-apertures, has no transducer of its own left to switch off (the point-by-point code
+    stopped with an error on these inputs). The transducers on that add most to it are
+    switched off until it is below the cap, and the field is the one reported."""
+    pts = np.array(points)
+    m = propagators(array16, pts).m
+    owner = np.argmax(np.abs(m), axis=0)
+    phases, on, achieved = subaperture_foci(array16, pts, amplitudes)
+    k = 0 if len(pts) == 4 else 1
+    assert not np.any(on & (owner == k)) and np.all(achieved <= AMPLITUDE_CAP)
+    np.testing.assert_allclose(achieved, np.abs(m[:, on] @ np.exp(1j * phases[on])), rtol=TOL)
+    assert all(np.array_equal(x, y) for x, y in
+               zip((phases, on, achieved), _subaperture_foci_reference(array16, pts, amplitudes)))
