@@ -35,23 +35,44 @@ def step_peak_input(model: AxisModel, K: np.ndarray, error: float, steps: int = 
     return peak
 
 
+#: r_for_no_saturation's results by its inputs: every controller of a process built on the
+#: same model asks the same question, and each answer costs about 80 Riccati solutions
+_R_RULE: dict[tuple, float] = {}
+
+
 def r_for_no_saturation(model: AxisModel, u_max: float, error: float = 0.010, Q: np.ndarray = THESIS_Q,
                         bounds: tuple[float, float] = (1e-30, 1e30)) -> float:
     """The smallest R whose LQR does not saturate for position errors up to ``error`` (4.3.2).
 
     The rule of the thesis: with Q fixed, R is set so that the control action stays within
     ``u_max`` when the position error is below 10 mm (5 degrees for rotation). Found by
-    bisection in log R on the peak input of the closed-loop response to a step of ``error``.
+    bisection in log R on the peak input of the closed-loop response to a step of ``error``,
+    until the midpoint is one of the ends (further steps would change nothing); the answer is
+    kept for the same inputs, and the Riccati solutions of the bisection run on one BLAS
+    thread (a second one only adds synchronisation to 2 x 2 matrices).
     """
+    from threadpoolctl import threadpool_limits
+
+    Qa = np.asarray(Q, dtype=float)
+    key = (model.d, model.g, model.Ts, float(u_max), float(error), Qa.shape, Qa.tobytes(),
+           float(bounds[0]), float(bounds[1]))
+    if key in _R_RULE:
+        return _R_RULE[key]
     lo, hi = np.log10(bounds[0]), np.log10(bounds[1])
-    if step_peak_input(model, dlqr_gain(model, Q, 10**hi), error) > u_max:
-        raise ConfigError("no R in the search range keeps the input within u_max")
-    if step_peak_input(model, dlqr_gain(model, Q, 10**lo), error) <= u_max:
-        return float(10**lo)
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if step_peak_input(model, dlqr_gain(model, Q, 10**mid), error) > u_max:
-            lo = mid
+    with threadpool_limits(limits=1, user_api="blas"):
+        if step_peak_input(model, dlqr_gain(model, Qa, 10**hi), error) > u_max:
+            raise ConfigError("no R in the search range keeps the input within u_max")
+        if step_peak_input(model, dlqr_gain(model, Qa, 10**lo), error) <= u_max:
+            R = float(10**lo)
         else:
-            hi = mid
-    return float(10**hi)
+            for _ in range(80):
+                mid = 0.5 * (lo + hi)
+                if mid in (lo, hi):  # converged to adjacent floats: the ends stay as they are
+                    break
+                if step_peak_input(model, dlqr_gain(model, Qa, 10**mid), error) > u_max:
+                    lo = mid
+                else:
+                    hi = mid
+            R = float(10**hi)
+    _R_RULE[key] = R
+    return R
