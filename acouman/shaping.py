@@ -290,37 +290,6 @@ class FieldShaper:
                             status="subaperture", iterations=0, message="", backend="numpy", achieved=achieved)
 
 
-def _subaperture_inputs(points: np.ndarray, amplitudes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The points (K, 3) and amplitudes (K,) of :func:`subaperture_foci`, checked."""
-    pts = as_points(points)
-    amps = np.asarray(amplitudes, dtype=float).reshape(-1)
-    if amps.shape[0] != pts.shape[0]:
-        raise InputError(f"{pts.shape[0]} points but {amps.shape[0]} amplitudes")
-    if not np.all(np.isfinite(amps)) or np.any(amps <= 0):
-        raise InputError("amplitudes must be positive and finite")
-    if np.any(amps > AMPLITUDE_CAP):
-        raise AmplitudeCapError(f"amplitude {amps.max():g} Pa exceeds the {AMPLITUDE_CAP:g} Pa cap")
-    return pts, amps
-
-
-def _subaperture_field(m: np.ndarray, phases: np.ndarray, on: np.ndarray) -> np.ndarray:
-    """The complex pressure (K,) at the points of the transducers ``on`` with ``phases``."""
-    return m[:, on] @ np.exp(1j * phases[on]) if on.any() else np.zeros(m.shape[0], dtype=complex)
-
-
-def _subaperture_drop(m: np.ndarray, a: np.ndarray, owner: np.ndarray, phases: np.ndarray, on: np.ndarray,
-                      field: np.ndarray, k: int) -> int:
-    """The transducer to switch off for point ``k``, above the cap: its own weakest one on;
-    with none of its own left on (a point a few mm from another), the one on that adds most to
-    its amplitude, the largest ``Re(c_i conj(P_k))`` of the contributions ``c_i``."""
-    mine = np.flatnonzero(on & (owner == k))
-    if mine.size:
-        return int(mine[np.argmin(a[k, mine])])
-    lit = np.flatnonzero(on)
-    c = m[k, lit] * np.exp(1j * phases[lit])
-    return int(lit[np.argmax((c * np.conj(field[k])).real)])
-
-
 def subaperture_foci(array: TransducerArray, points: np.ndarray, amplitudes: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """High-pressure points of given amplitudes from sub-apertures switched on and off.
@@ -445,3 +414,34 @@ def _subaperture_foci_reference(array: TransducerArray, points: np.ndarray, ampl
         field = _subaperture_field(m, phases, on)
         achieved = np.abs(field)
     return np.mod(phases, 2 * np.pi), on, achieved
+
+
+def _subaperture_inputs(points: np.ndarray, amplitudes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points (K, 3) and amplitudes (K,) of :func:`subaperture_foci`, checked."""
+    pts = as_points(points)
+    amps = np.asarray(amplitudes, dtype=float).reshape(-1)
+    if amps.shape[0] != pts.shape[0]:
+        raise InputError(f"{pts.shape[0]} points but {amps.shape[0]} amplitudes")
+    if not np.all(np.isfinite(amps)) or np.any(amps <= 0):
+        raise InputError("amplitudes must be positive and finite")
+    if np.any(amps > AMPLITUDE_CAP):
+        raise AmplitudeCapError(f"amplitude {amps.max():g} Pa exceeds the {AMPLITUDE_CAP:g} Pa cap")
+    return pts, amps
+
+
+def _subaperture_field(m: np.ndarray, phases: np.ndarray, on: np.ndarray) -> np.ndarray:
+    """The complex pressure (K,) at the points of the transducers ``on`` with ``phases``."""
+    return m[:, on] @ np.exp(1j * phases[on]) if on.any() else np.zeros(m.shape[0], dtype=complex)
+
+
+def _subaperture_drop(m: np.ndarray, a: np.ndarray, owner: np.ndarray, phases: np.ndarray, on: np.ndarray,
+                      field: np.ndarray, k: int) -> int:
+    """The transducer to switch off for point ``k``, above the cap: its own weakest one on;
+    with none of its own left on (a point a few mm from another), the one on that adds most to
+    its amplitude, the largest ``Re(c_i conj(P_k))`` of the contributions ``c_i``."""
+    mine = np.flatnonzero(on & (owner == k))
+    if mine.size:
+        return int(mine[np.argmin(a[k, mine])])
+    lit = np.flatnonzero(on)
+    c = m[k, lit] * np.exp(1j * phases[lit])
+    return int(lit[np.argmax((c * np.conj(field[k])).real)])
