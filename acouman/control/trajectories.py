@@ -66,10 +66,10 @@ def _check(n: int, **positive: float) -> None:
 def infinity(n: int, rx: float = 0.040, ry: float = 0.040, period: float = 20.0) -> Trajectory:
     """x = rx cos(theta_i), y = ry sin(2 theta_i), theta_i = 2 pi / T (t + i T / n) (4.22)."""
     _check(n, rx=rx, ry=ry, period=period)
-    i = np.arange(n)
+    shift = np.arange(n) * period / n  # object i runs i T / n ahead
 
     def at(t: float | np.ndarray) -> np.ndarray:  # (n, 2) at a time, (m, n, 2) at times (m,)
-        th = 2 * np.pi / period * (np.asarray(t, float)[..., None] + i * period / n)
+        th = 2 * np.pi / period * (np.asarray(t, float)[..., None] + shift)
         out = np.empty(th.shape + (2,))
         out[..., 0] = rx * np.cos(th)
         out[..., 1] = ry * np.sin(2 * th)
@@ -83,12 +83,12 @@ def double_link(n: int, r1: float = 0.030, r2: float = 0.020, period: float = 60
     link 2 of radius r2 and period T2 = T1 / ``ratio``, object i shifted by i T2 / n."""
     _check(n, r1=r1, r2=r2, period=period, ratio=ratio)
     T1, T2 = period, period / ratio
-    i = np.arange(n)
+    shift = np.arange(n) * T2 / n  # object i runs i T2 / n ahead on the second link
 
     def at(t: float | np.ndarray) -> np.ndarray:  # (n, 2) at a time, (m, n, 2) at times (m,)
         t = np.asarray(t, float)[..., None]
         a1 = 2 * np.pi / T1 * t
-        a2 = 2 * np.pi / T2 * (t + i * T2 / n)
+        a2 = 2 * np.pi / T2 * (t + shift)
         out = np.empty(a2.shape + (2,))
         out[..., 0] = r1 * np.cos(a1) + r2 * np.cos(a2)
         out[..., 1] = r1 * np.sin(a1) + r2 * np.sin(a2)
