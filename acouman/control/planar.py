@@ -4,6 +4,7 @@ orbit trajectory (5.41), and seeded QP instances for the cross-validation suite.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -23,7 +24,8 @@ from ..problems.mpc import (
     TRIANGLE_TRANSLATION,
     MPCWeights,
     condensed_qp,
-    mpc_problem,
+    mpc_parameters,
+    mpc_structure,
     prediction_matrices,
 )
 from ..shaping import FieldTargets
@@ -31,6 +33,8 @@ from ..solvers.agp import agp
 from ..solvers.pso import pso_indices
 from .trajectories import Trajectory
 from .triangles import LookupTable, rotation
+
+_log = logging.getLogger("acouman.control")
 
 __all__ = ["TRIANGLE_PARAMETERS", "LQR_WEIGHTS", "select_lqr", "steps", "select_lqr_reference", "orbit",
            "qp_instances", "MPCPlanner", "TriangleController", "TriangleControllerConfig"]
@@ -157,25 +161,19 @@ def qp_instances(count: int, seed: int = 0, table: LookupTable | None = None,
     return out
 
 
-def compiled_problem(translation: AxisModel, rotation: AxisModel, weights: MPCWeights,
-                     agp_iterations: int) -> tuple[dict, float]:
-    """The problem a compiled MPC cost must have been generated for to serve these models and
-    weights, and the orientation weight's scale to pass it: the compiled cost takes Q_r as the
-    generated one times a run-time scale, so weights whose Q_r is a multiple of it need no
-    other build."""
-    from ..codegen.mpc import generated_problem
-
-    base = np.asarray(generated_problem(agp_iterations)["Qr"], float)
-    scale = float(weights.Qr[0, 0] / base[0, 0]) if base[0, 0] else 1.0
-    qr = base if np.allclose(weights.Qr, scale * base, rtol=1e-12, atol=0.0) else weights.Qr
-    w = MPCWeights(weights.Qt, qr, weights.R, weights.hp, weights.hc)
-    return mpc_problem(translation, rotation, w, agp_iterations), scale
-
-
 @dataclass
 class MPCPlanner:
     """One object's MPC: PSO over table-index sequences, each scored by its condensed QP
-    solved with accelerated gradient projection."""
+    solved with accelerated gradient projection.
+
+    ``backend="c"`` makes each step one call of the compiled step (``acouman codegen``), with
+    the models, weights and table as run-time inputs; the build must have this planner's
+    structure (horizons, table size, swarm, iterations), else a
+    :class:`~acouman.errors.CodegenError`. ``"numpy"`` is the reference path (PSO of
+    :func:`~acouman.solvers.pso.pso_indices`, :func:`~acouman.problems.mpc.condensed_qp`,
+    :func:`~acouman.solvers.agp.agp`). Both draw the swarm's random numbers from the same
+    seeded generator in the same order, so for the same seed they make the same choices.
+    """
 
     table: LookupTable = field(default_factory=LookupTable)
     weights: MPCWeights = MPC_WEIGHTS
@@ -189,12 +187,12 @@ class MPCPlanner:
 
     def __post_init__(self) -> None:
         self.compiled = None
+        self.structure = mpc_structure(self.weights, self.table.m, self.particles, self.iterations,
+                                       self.agp_iterations)
         if self.backend == "c":
             from ..codegen.mpc import load_mpc
 
-            problem, self.qr_scale = compiled_problem(self.translation, self.rotation, self.weights,
-                                                      self.agp_iterations)
-            self.compiled = load_mpc(problem=problem)  # refuses a build made for another problem
+            self.compiled = load_mpc(structure=self.structure)  # refuses a build of another structure
         elif self.backend != "numpy":
             raise ConfigError(f"MPC backend must be numpy or c, got {self.backend!r}")
         self.tr = prediction_matrices(self.translation, self.weights.hp)
@@ -202,16 +200,33 @@ class MPCPlanner:
         self.rng = np.random.default_rng(self.seed)
         self.previous: np.ndarray | None = None
         self.qps = 0
-        self._weights0, self._qr_scale0 = self.weights, getattr(self, "qr_scale", 1.0)
+        self._weights0 = self.weights
+        self.qr_scale = 1.0  # factor on the orientation weight relative to the weights made with
+        self.params = mpc_parameters(self.translation, self.rotation, self.weights, 1.0)
+        self.n_random = 2 * self.particles * self.weights.hc * self.iterations
 
     def scale_orientation_weight(self, factor: float) -> None:
         """Multiply the orientation weight Q_r by ``factor`` relative to the weights this
-        planner was made with (both backends; the compiled one takes the scale as an input)."""
+        planner was made with (both backends; the compiled one takes the factor as an input)."""
         if not factor > 0:
             raise ConfigError("the orientation weight's factor must be positive")
         w = self._weights0
         self.weights = MPCWeights(w.Qt, w.Qr * factor, w.R, w.hp, w.hc)
-        self.qr_scale = self._qr_scale0 * factor
+        self.qr_scale = float(factor)
+        self.params[14] = self.qr_scale
+
+    def near_allowed(self, allowed: np.ndarray | None) -> np.ndarray | None:
+        """For each table index the nearest allowed one along the outline (None: all allowed)."""
+        if allowed is None or allowed.all():
+            return None
+        ok = np.flatnonzero(allowed)
+        m = self.table.m
+        gap = np.abs(np.arange(m)[:, None] - ok[None, :])
+        return ok[np.argmin(np.minimum(gap, m - gap), axis=1)]
+
+    def warm(self) -> np.ndarray | None:
+        """The warm start of the next step: the previous best shifted by one."""
+        return None if self.previous is None else np.concatenate([self.previous[1:], self.previous[-1:]])
 
     def plan(self, x0: np.ndarray, Xr: np.ndarray, allowed: np.ndarray | None = None,
              world: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float, int]:
@@ -221,51 +236,29 @@ class MPCPlanner:
         the nearest allowed one along the outline. ``world`` is ``table.world`` at the pose of
         ``x0`` when the caller has it already.
         """
+        near = self.near_allowed(allowed)
+        if self.compiled is not None:
+            best, P, _, evals = self.compiled.step(self.params, self.table.values, x0, Xr,
+                                                   self.rng.random(self.n_random), self.warm(), near)
+            self.qps += evals
+            self.previous = best
+            k = int(best[0])
+            point = world[0][k] if world is not None else self.table.point(x0[1], x0[3], x0[5], k)
+            return point, float(P[0]) + DEAD_ZONE, k
         w = self.weights
         pts, vals = world if world is not None else self.table.world(x0[1], x0[3], x0[5])
         sols: dict[tuple, np.ndarray] = {}
-        near = None
-        if allowed is not None and not allowed.all():
-            ok = np.flatnonzero(allowed)
-            m = self.table.m
-            gap = np.abs(np.arange(m)[:, None] - ok[None, :])
-            near = ok[np.argmin(np.minimum(gap, m - gap), axis=1)]
 
-        batch = None
-        if self.compiled is not None:
-            self.compiled.prepare(x0, Xr, self.qr_scale)
+        def cost(idx: np.ndarray) -> float:
+            if near is not None:
+                idx = near[idx]
+            H, F = condensed_qp(self.tr, self.ro, vals[idx], x0, Xr, w)
+            r = agp(H, F, iterations=self.agp_iterations, step="power")  # the compiled step's step size
+            self.qps += 1
+            sols[tuple(idx)] = r.x
+            return float(0.5 * r.x @ H @ r.x + F @ r.x)
 
-            def cost(idx: np.ndarray) -> float:
-                P, J = self.compiled.cost(vals[idx])
-                self.qps += 1
-                sols[tuple(idx)] = P
-                return J
-
-            def batch(idx: np.ndarray) -> np.ndarray:  # a whole swarm in one call
-                if near is not None:
-                    idx = near[idx]
-                P, J = self.compiled.cost_batch(vals[idx])
-                self.qps += len(idx)
-                for row, p in zip(idx, P):
-                    sols[tuple(row)] = p
-                return J
-        else:
-            def cost(idx: np.ndarray) -> float:
-                H, F = condensed_qp(self.tr, self.ro, vals[idx], x0, Xr, w)
-                r = agp(H, F, iterations=self.agp_iterations, step="power")  # the compiled cost's step
-                self.qps += 1
-                sols[tuple(idx)] = r.x
-                return float(0.5 * r.x @ H @ r.x + F @ r.x)
-
-        if near is not None:
-            inner = cost
-
-            def cost(idx: np.ndarray) -> float:
-                return inner(near[idx])
-
-        warm = None if self.previous is None else np.concatenate([self.previous[1:], self.previous[-1:]])
-        best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, warm,
-                                 batch_cost=batch)
+        best, _, _ = pso_indices(cost, self.table.m, w.hc, self.rng, self.particles, self.iterations, self.warm())
         if near is not None:
             best = near[best]
         self.previous = best
@@ -359,15 +352,18 @@ class TriangleController:
         weights = w if cfg.qr_scale == 1.0 else MPCWeights(w.Qt, w.Qr * cfg.qr_scale, w.R, w.hp, w.hc)
         backend = cfg.mpc_backend
         self.mpc_note = ""
-        if backend == "auto":  # the compiled cost when the build's problem hash matches these models and weights
+        if backend == "auto":  # the compiled step when a build of this structure exists
             from ..codegen import CodegenError
             from ..codegen.mpc import load_mpc
 
             try:
-                load_mpc(problem=compiled_problem(mt, mr, weights, cfg.agp_iterations)[0])
+                load_mpc(structure=mpc_structure(weights, self.table.m, cfg.particles, cfg.iterations,
+                                                 cfg.agp_iterations))
                 backend = "c"
             except CodegenError as exc:
                 backend, self.mpc_note = "numpy", str(exc)
+                if cfg.controller == "mpc":
+                    _log.warning("the MPC runs in numpy: %s", exc)
         self.mpc_backend = backend
         self.planners = [MPCPlanner(self.table, weights, cfg.particles, cfg.iterations, cfg.agp_iterations,
                                     seed=cfg.seed + i, backend=backend, translation=mt, rotation=mr)
@@ -441,52 +437,105 @@ class TriangleController:
         self.estimate_s = time.perf_counter() - t0
         return est.copy()
 
+    def horizon(self, t: float) -> np.ndarray:
+        """The MPC's references over the horizon at ``t`` for every object (n, hp, 6):
+        ``[v_x, x, v_y, y, omega, theta]`` at t + k T_s, k = 1..hp (theta not yet unwrapped
+        to the estimate). One trajectory evaluation per horizon step for all objects."""
+        hp = MPC_WEIGHTS.hp
+        out = np.empty((self.n, hp, 6))
+        for h in range(1, hp + 1):
+            th = t + CONTROL_PERIOD * h
+            r, v = np.asarray(self.trajectory(th), float), np.asarray(self.trajectory.velocity(th), float)
+            out[:, h - 1, 0::2] = v
+            out[:, h - 1, 1::2] = r
+        return out
+
     def control(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The high-pressure points and amplitudes for the latest estimate and the references at ``t``."""
+        """The high-pressure points and amplitudes for the latest estimate and the references at ``t``.
+
+        Vectorised over the objects: the references over the MPC's horizon come from one
+        trajectory evaluation per horizon step, and the compiled MPC makes every object's step
+        in one call. Only the clearance test between several objects and the LQR's table
+        selection with a restricted table go object by object."""
         et, er, est = self._et, self._er, self.estimate
-        active = np.isfinite(est).all(axis=1) & (self.trans.missed < self.config.lost_after)
-        ref = self.trajectory(t)
-        vref = self.trajectory.velocity(t)
-        self.reference = np.asarray(ref, float).copy()
+        cfg = self.config
+        active = np.isfinite(est).all(axis=1) & (self.trans.missed < cfg.lost_after)
+        ref = np.asarray(self.trajectory(t), float)
+        vref = np.asarray(self.trajectory.velocity(t), float)
+        self.reference = ref.copy()
         u = np.zeros((self.n, 3))
-        objs, pts, amps = [], [], []
-        for i in np.flatnonzero(active):
-            x0 = np.array([et[i, 0, 0], et[i, 0, 1], et[i, 1, 0], et[i, 1, 1], er[i, 0, 0], er[i, 0, 1]])
-            th = x0[5]
-            world = self.table.world(x0[1], x0[3], th)  # table points and values at this pose, once
-            allowed = self._allowed(i, est, world[0]) if self.n > 1 and self.config.clearance > 0 else None
-            if allowed is not None and not allowed.any():
-                continue  # every point would push a neighbour: leave this object to the others
-            th_ref = th + (ref[i, 2] - th + np.pi) % (2 * np.pi) - np.pi
-            if self.config.controller == "lqr":
-                ex = np.array([x0[0] - vref[i, 0], x0[1] - ref[i, 0]])
-                ey = np.array([x0[2] - vref[i, 1], x0[3] - ref[i, 1]])
-                eth = np.array([x0[4] - vref[i, 2], th - th_ref])
-                uw = np.array([-self.Kt @ ex, -self.Kt @ ey])
-                uth = float(-self.Kr @ eth)
-                ub = rotation(th).T @ uw  # (5.14)
-                if allowed is None:
-                    k, dp, _ = select_lqr(self.table.values, ub, uth, self.config.w_tau)
-                else:
-                    ok = np.flatnonzero(allowed)
-                    k, dp, _ = select_lqr(self.table.values[ok], ub, uth, self.config.w_tau)
-                    k = int(ok[k])
-                point = np.array([x0[1], x0[3]]) + rotation(th) @ self.table.points[k]  # (5.17)
-            else:
-                Xr = []
-                for h in range(1, MPC_WEIGHTS.hp + 1):
-                    th_h = t + CONTROL_PERIOD * h
-                    r, v = self.trajectory(th_h)[i], self.trajectory.velocity(th_h)[i]
-                    Xr.append([v[0], r[0], v[1], r[1], v[2], th + (r[2] - th + np.pi) % (2 * np.pi) - np.pi])
-                point, P, k = self.planners[i].plan(x0, np.array(Xr), allowed, world)
-                dp = P - DEAD_ZONE
-            f = self.table.values[k]
-            fw = rotation(th) @ f[:2]
-            u[i] = [fw[0] * dp, fw[1] * dp, f[2] * dp]
-            objs.append(i)
-            pts.append(point)
-            amps.append(min(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE))
+        X0 = np.column_stack([et[:, 0, 0], et[:, 0, 1], et[:, 1, 0], et[:, 1, 1], er[:, 0, 0], er[:, 0, 1]])
+        idx = np.flatnonzero(active)
+        allowed: list[np.ndarray | None] = [None] * len(idx)
+        if self.n > 1 and cfg.clearance > 0 and len(idx):
+            keep = []
+            for r, i in enumerate(idx):
+                pts_i = self.table.points @ rotation(X0[i, 5]).T + X0[i, [1, 3]]
+                ok = self._allowed(i, est, pts_i)
+                if ok.any():  # else every point would push a neighbour: leave this object to the others
+                    keep.append(r)
+                    allowed[r] = None if ok.all() else ok
+            idx, allowed = idx[keep], [allowed[r] for r in keep]
+        if not len(idx):
+            self._push(u)
+            return np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), u
+        x0, th = X0[idx], X0[idx, 5]
+        c, s = np.cos(th), np.sin(th)
+        if cfg.controller == "lqr":
+            th_ref = th + (ref[idx, 2] - th + np.pi) % (2 * np.pi) - np.pi
+            ex = np.stack([x0[:, 0] - vref[idx, 0], x0[:, 1] - ref[idx, 0]], 1)
+            ey = np.stack([x0[:, 2] - vref[idx, 1], x0[:, 3] - ref[idx, 1]], 1)
+            eth = np.stack([x0[:, 4] - vref[idx, 2], th - th_ref], 1)
+            uwx, uwy, uth = -(ex @ self.Kt), -(ey @ self.Kt), -(eth @ self.Kr)
+            ub = np.stack([c * uwx + s * uwy, -s * uwx + c * uwy], 1)  # (5.14): R(theta)' u
+            k, dp = np.empty(len(idx), int), np.empty(len(idx))
+            for r in range(len(idx)):
+                ok = allowed[r]
+                vals = self.table.values if ok is None else self.table.values[ok]
+                k[r], dp[r], _ = select_lqr(vals, ub[r], float(uth[r]), cfg.w_tau)
+                if ok is not None:
+                    k[r] = np.flatnonzero(ok)[k[r]]
+        else:
+            Xr = self.horizon(t)[idx]
+            Xr[:, :, 5] = th[:, None] + (Xr[:, :, 5] - th[:, None] + np.pi) % (2 * np.pi) - np.pi
+            k, P = self._plan(idx, x0, Xr, allowed)
+            dp = P - DEAD_ZONE
+        p = self.table.points[k]
+        points = np.column_stack([x0[:, 1] + c * p[:, 0] - s * p[:, 1], x0[:, 3] + s * p[:, 0] + c * p[:, 1]])  # (5.17)
+        f = self.table.values[k]
+        u[idx] = np.column_stack([(c * f[:, 0] - s * f[:, 1]) * dp, (s * f[:, 0] + c * f[:, 1]) * dp, f[:, 2] * dp])
+        self._push(u)
+        return idx.astype(int), points, np.minimum(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE), u
+
+    def _plan(self, idx: np.ndarray, x0: np.ndarray, Xr: np.ndarray, allowed: list[np.ndarray | None]
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """The MPC step of objects ``idx``: first table index and amplitude P (Pa) of each; the
+        compiled path in one call for all of them."""
+        planners = [self.planners[i] for i in idx]
+        comp = planners[0].compiled
+        if comp is None:
+            out = [pl.plan(x0[r], Xr[r], allowed[r]) for r, pl in enumerate(planners)]
+            return np.array([o[2] for o in out], int), np.array([o[1] for o in out])
+        hc, m = comp.hc, comp.m
+        warm = np.full((len(idx), hc), -1)
+        near = None
+        for r, pl in enumerate(planners):
+            w = pl.warm()
+            if w is not None:
+                warm[r] = w
+            nr = pl.near_allowed(allowed[r])
+            if nr is not None:
+                if near is None:
+                    near = np.full((len(idx), m), -1)
+                near[r] = nr
+        best, P, _, evals = comp.step_many(np.stack([pl.params for pl in planners]), self.table.values, x0, Xr,
+                                           np.stack([pl.rng.random(pl.n_random) for pl in planners]), warm, near)
+        for r, pl in enumerate(planners):
+            pl.previous = best[r]
+            pl.qps += int(evals[r])
+        return best[:, 0], P[:, 0] + DEAD_ZONE
+
+    def _push(self, u: np.ndarray) -> None:
         self.trans.push_input(u[:, :2])
         self.rot.push_input(u[:, 2:3])
         self._last_u = u
-        return np.array(objs, int), np.array(pts).reshape(-1, 2), np.array(amps), u

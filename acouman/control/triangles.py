@@ -205,3 +205,9 @@ class LookupTable:
         pts = self.points @ R.T + [x, y]
         f = self.values[:, :2] @ R.T
         return pts, np.column_stack([f, self.values[:, 2]])
+
+    def point(self, x: float, y: float, theta: float, k: int) -> np.ndarray:
+        """Point ``k`` (2,) in the world for a triangle at (x, y, theta)."""
+        c, s = np.cos(theta), np.sin(theta)
+        px, py = self.points[k]
+        return np.array([x + c * px - s * py, y + s * px + c * py])

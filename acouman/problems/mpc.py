@@ -122,23 +122,42 @@ MPC_WEIGHTS = MPCWeights(Qt=np.diag([1.0, 10.0]) * 1e6, Qr=100 * np.diag([1.0, 1
 
 
 
-def mpc_problem(translation: AxisModel, rotation: AxisModel, weights: MPCWeights, agp_iterations: int,
-                power_iterations: int = 30) -> dict:
-    """What a compiled MPC cost is generated for: the two subsystems' models, the weights with
-    the orientation weight at scale 1 (the scale is a run-time input), the horizons, the
-    amplitude bound and the solver's iteration counts. Its :func:`problem_hash` names it in the
-    MPC manifest, and a planner runs the compiled cost only when its own problem has the same
-    hash."""
-    return {"translation": {"d": translation.d, "g": translation.g, "Ts": translation.Ts},
-            "rotation": {"d": rotation.d, "g": rotation.g, "Ts": rotation.Ts},
-            "Qt": np.asarray(weights.Qt, float).tolist(), "Qr": np.asarray(weights.Qr, float).tolist(),
-            "R": float(weights.R), "hp": int(weights.hp), "hc": int(weights.hc), "dp_max": DP_MAX,
-            "agp_iterations": int(agp_iterations), "power_iterations": int(power_iterations)}
+#: PSO's inertia weight, from its first to its last iteration (:func:`acouman.solvers.pso.pso_indices`).
+PSO_INERTIA = (0.9, 0.4)
+
+#: What the compiled MPC step takes at run time, in this order (``mpc_parameters``).
+MPC_PARAMETER_NAMES = ("d_t", "g_t", "Ts_t", "d_r", "g_r", "Ts_r", "Qt_00", "Qt_01", "Qt_10", "Qt_11",
+                       "Qr_00", "Qr_01", "Qr_10", "Qr_11", "qr_scale", "R")
 
 
-def problem_hash(problem: dict) -> str:
-    """SHA-256 of an :func:`mpc_problem` description (keys sorted, numbers as written by JSON)."""
+def mpc_structure(weights: MPCWeights, m: int, particles: int, iterations: int, agp_iterations: int,
+                  power_iterations: int = 30) -> dict:
+    """What a compiled MPC step is generated for, and must match to serve a planner: the
+    horizons, the table's size, the swarm's size and iterations, the solver's iteration
+    counts, the amplitude bound and PSO's inertia schedule. The models, weights and table
+    values are run-time inputs (:func:`mpc_parameters`) and not part of it. Its
+    :func:`structure_hash` names it in the MPC manifest."""
+    return {"hp": int(weights.hp), "hc": int(weights.hc), "m": int(m), "particles": int(particles),
+            "iterations": int(iterations), "agp_iterations": int(agp_iterations),
+            "power_iterations": int(power_iterations), "dp_max": DP_MAX,
+            "w_start": PSO_INERTIA[0], "w_end": PSO_INERTIA[1]}
+
+
+def structure_hash(structure: dict) -> str:
+    """SHA-256 of an :func:`mpc_structure` description (keys sorted, numbers as written by JSON)."""
     import hashlib
     import json
 
-    return hashlib.sha256(json.dumps(problem, sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(structure, sort_keys=True).encode()).hexdigest()
+
+
+def mpc_parameters(translation: AxisModel, rotation: AxisModel, weights: MPCWeights,
+                   qr_scale: float = 1.0) -> np.ndarray:
+    """The run-time parameter vector of the compiled MPC step (:data:`MPC_PARAMETER_NAMES`):
+    drag, gain and period of both subsystems, Q_t and Q_r (row-major), the factor on Q_r (the
+    step uses ``qr_scale * Q_r``) and R."""
+    Qt, Qr = np.asarray(weights.Qt, float), np.asarray(weights.Qr, float)
+    if Qt.shape != (2, 2) or Qr.shape != (2, 2):
+        raise ConfigError("Q_t and Q_r must be 2 x 2")
+    return np.array([translation.d, translation.g, translation.Ts, rotation.d, rotation.g, rotation.Ts,
+                     *Qt.ravel(), *Qr.ravel(), float(qr_scale), float(weights.R)], float)
