@@ -234,144 +234,270 @@ def test_aarch64_build_under_qemu_matches_native(built, name, array16, rng):
     assert np.abs(np.angle(np.exp(1j * (a["lm_phi"] - sol.phases)))).max() < TOL_CODEGEN["driver_vs_python_rad"]
 
 
-def test_compiled_mpc_cost_equals_the_numpy_qp_and_agp(use_build, rng):
+def _random_models(rng):
+    """Models and weights around the thesis's and the identified ones: drag, gain, period, Q_r."""
+    from acouman.models import AxisModel
+    from acouman.problems.mpc import MPC_WEIGHTS, MPCWeights
+
+    tr = AxisModel(rng.uniform(0.5, 1.5), rng.uniform(2e-6, 8e-6), rng.choice([0.04, 0.05]))
+    ro = AxisModel(rng.uniform(0.8, 1.6), rng.uniform(0.01, 0.03), tr.Ts)
+    w = MPC_WEIGHTS
+    return tr, ro, MPCWeights(w.Qt * rng.uniform(0.5, 2), w.Qr * rng.uniform(1, 40), w.R * rng.uniform(0.5, 2))
+
+
+def _random_state(rng, spread=1.0):
+    """A state near the orbit (errors up to about ``spread`` x 4 mm and 0.2 rad) and its references."""
+    from acouman.control.planar import orbit
+
+    traj = orbit(1)
+    t = rng.uniform(0, 30)
+    ref = traj(t)[0]
+    e = spread * np.array([0.005, 0.004, 0.005, 0.004, 0.1, 0.2])
+    v = traj.velocity(t)[0]
+    x0 = np.array([v[0], ref[0], v[1], ref[1], v[2], ref[2]]) + rng.normal(0, e)
+    Xr = np.array([[*traj.velocity(t + 0.04 * k)[0][:1], traj(t + 0.04 * k)[0][0],
+                    traj.velocity(t + 0.04 * k)[0][1], traj(t + 0.04 * k)[0][1],
+                    traj.velocity(t + 0.04 * k)[0][2], traj(t + 0.04 * k)[0][2]] for k in range(1, 11)])
+    return x0, Xr
+
+
+def test_compiled_mpc_qp_equals_the_numpy_qp_and_agp(use_build, rng):
+    """One sequence's amplitudes and cost with models, weights and Q_r's factor given at run
+    time equal the numpy condensed QP (5.31) solved by AGP with the power-iteration step."""
     from acouman.codegen.mpc import load_mpc
     from acouman.control.triangles import LookupTable
-    from acouman.problems.mpc import (
-        MPC_WEIGHTS,
-        TRIANGLE_ROTATION,
-        TRIANGLE_TRANSLATION,
-        MPCWeights,
-        condensed_qp,
-        prediction_matrices,
-    )
+    from acouman.problems.mpc import MPCWeights, condensed_qp, mpc_parameters, prediction_matrices
     from acouman.solvers.agp import agp
 
     c = load_mpc()
     tol, floor = TOL_CODEGEN["mpc"], TOL_CODEGEN["cost_floor"]
-    tab, w = LookupTable(), MPC_WEIGHTS
-    tr, ro = prediction_matrices(TRIANGLE_TRANSLATION, w.hp), prediction_matrices(TRIANGLE_ROTATION, w.hp)
-    for _ in range(20):
+    tab = LookupTable()
+    active = 0
+    for _ in range(40):
+        tr, ro, w = _random_models(rng)
+        scale = rng.uniform(0.2, 5)
         _, vals = tab.world(0.0, 0.0, rng.uniform(0, 2 * np.pi))
         nu = vals[rng.integers(0, 300, w.hc)]
-        x0, Xr = rng.normal(0, 0.01, 6), rng.normal(0, 0.01, (w.hp, 6))
-        H, F = condensed_qp(tr, ro, nu, x0, Xr, w)
+        x0, Xr = _random_state(rng, rng.choice([0.03, 0.3]))
+        ws = MPCWeights(w.Qt, w.Qr * scale, w.R, w.hp, w.hc)
+        H, F = condensed_qp(prediction_matrices(tr, w.hp), prediction_matrices(ro, w.hp), nu, x0, Xr, ws)
         r = agp(H, F, iterations=35, step="power")
-        P, J = c.cost(nu, x0, Xr)
+        P, J = c.qp(mpc_parameters(tr, ro, w, scale), nu, x0, Xr)
         J_np = 0.5 * r.x @ H @ r.x + F @ r.x
         assert abs(J - J_np) <= tol * max(abs(J_np), floor) and np.abs(P - r.x).max() <= tol * DP_MAX
         assert np.all(P >= 0) and np.all(P <= DP_MAX)
-        # and against its own CasADi source
-
-        ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
-        assert np.abs(P - ref_P).max() <= tol * DP_MAX and abs(J - ref_J[0]) <= tol * max(abs(ref_J[0]), floor)
-        # the orientation weight scaled at run time is the numpy QP with Q_r scaled
-        w33 = MPCWeights(w.Qt, 33.0 * w.Qr, w.R, w.hp, w.hc)
-        H, F = condensed_qp(tr, ro, nu, x0, Xr, w33)
-        r = agp(H, F, iterations=35, step="power")
-        P, J = c.cost(nu, x0, Xr, 33.0)
-        J_np = 0.5 * r.x @ H @ r.x + F @ r.x
-        assert abs(J - J_np) <= tol * max(abs(J_np), floor) and np.abs(P - r.x).max() <= tol * DP_MAX
+        active += bool(np.any((P > 0) & (P < DP_MAX)))
+    assert active >= 10  # the comparison saw interior amplitudes, not only the box's corners
 
 
-_MPC_FN = []
+def test_compiled_mpc_step_makes_the_numpy_steps_choices(use_build):
+    """The compiled step (one C call: the swarm, its QPs, AGP) and the numpy planner (pso_indices,
+    condensed_qp, agp) with the same seed choose the same index sequences step after step (warm
+    starts carried, restricted tables on some steps) with the same amplitudes, and leave their
+    generators in the same state; with the simulated rig's identified models and Q_r x 10, which
+    the compiled code takes at run time."""
+    from acouman.control.planar import TRIANGLE_PARAMETERS, MPCPlanner
+    from acouman.problems.mpc import MPC_WEIGHTS, MPCWeights
+
+    tr, ro = TRIANGLE_PARAMETERS["simulated-rig"]
+    w = MPCWeights(MPC_WEIGHTS.Qt, 10 * MPC_WEIGHTS.Qr, MPC_WEIGHTS.R)
+    a = MPCPlanner(weights=w, seed=7, backend="c", translation=tr, rotation=ro)
+    b = MPCPlanner(weights=w, seed=7, backend="numpy", translation=tr, rotation=ro)
+    rng = np.random.default_rng(11)
+    seen, interior = set(), 0
+    for step in range(40):
+        if step == 20:
+            a.scale_orientation_weight(3.0)
+            b.scale_orientation_weight(3.0)
+        x0, Xr = _random_state(rng, 0.03 if step % 2 else 0.5)
+        allowed = None
+        if step % 5 == 4:
+            allowed = np.ones(300, bool)
+            allowed[rng.integers(0, 250):][:rng.integers(30, 150)] = False
+        pa, Pa, ka = a.plan(x0, Xr, allowed)
+        pb, Pb, kb = b.plan(x0, Xr, allowed)
+        assert np.array_equal(a.previous, b.previous) and ka == kb, step
+        assert abs(Pa - Pb) <= TOL_CODEGEN["mpc"] * DP_MAX and np.allclose(pa, pb, rtol=0, atol=1e-15)
+        if allowed is not None:
+            assert allowed[a.previous].all()
+        seen.add(ka)
+        interior += 800 < Pa < 800 + DP_MAX
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state and a.qps == b.qps == 40 * 35
+    assert len(seen) > 10 and interior > 5  # many different choices, not one answer repeated
 
 
-def _mpc_symbolic():
-    from acouman.codegen.mpc import mpc_function
+def test_compiled_mpc_steps_of_many_objects_in_one_call_equal_one_call_each(use_build, rng):
+    from acouman.codegen.mpc import load_mpc, random_count
+    from acouman.control.triangles import LookupTable
+    from acouman.problems.mpc import mpc_parameters
 
-    if not _MPC_FN:
-        _MPC_FN.append(mpc_function())
-    return _MPC_FN[0]
+    c = load_mpc()
+    tab = LookupTable()
+    n = 3
+    params = np.stack([mpc_parameters(*_random_models(rng), rng.uniform(1, 10)) for _ in range(n)])
+    states = [_random_state(rng) for _ in range(n)]
+    x0, Xr = np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
+    u = rng.random((n, random_count(c.structure)))
+    warm = np.array([[-1] * 5, [3, 4, 5, 6, 7], [-1] * 5])
+    near = np.full((n, 300), -1)
+    near[1] = np.minimum(np.arange(300), 150)
+    best, P, J, ev = c.step_many(params, tab.values, x0, Xr, u, warm, near)
+    for i in range(n):
+        b1, p1, j1, e1 = c.step(params[i], tab.values, x0[i], Xr[i], u[i], None if warm[i, 0] < 0 else warm[i],
+                                None if near[i, 0] < 0 else near[i])
+        assert np.array_equal(b1, best[i]) and np.array_equal(p1, P[i]) and j1 == J[i] and e1 == ev[i] == 35
+    assert best[1].max() <= 150
 
 
-def test_compiled_mpc_float_build(built, tmp_path, rng):
-    from acouman.codegen.mpc import build_mpc
+def test_compiled_mpc_float_build(built, rng):
+    from acouman.codegen.mpc import CompiledMPC, build_mpc
+    from acouman.control.triangles import LookupTable
+    from acouman.problems.mpc import condensed_qp, mpc_parameters, prediction_matrices
+    from acouman.solvers.agp import agp
 
     lib = build_mpc(built, "float")
-    import ctypes
-
-    f = ctypes.CDLL(str(lib)).acouman_mpc_eval
-    p = ctypes.c_void_p
-    f.argtypes = [p, p, p, p, p, p]
-    from acouman.control.triangles import LookupTable
-
-    _, vals = LookupTable().world(0.0, 0.0, 0.4)
-    nu = vals[rng.integers(0, 300, 5)]
-    x0, Xr = rng.normal(0, 0.01, 6), rng.normal(0, 0.01, (10, 6))
-    args = [np.ascontiguousarray(nu.T, np.float32), x0.astype(np.float32), np.asfortranarray(Xr, np.float32)]
-    P, J = np.zeros(5, np.float32), np.zeros(1, np.float32)
-    qr = np.ones(1, np.float32)
-    f(*(a.ctypes.data for a in args), qr.ctypes.data, P.ctypes.data, J.ctypes.data)
-    ref_P, ref_J = (np.asarray(v).ravel() for v in _mpc_symbolic()(nu, x0, Xr, 1.0))
-    tol = TOL_CODEGEN["mpc_float"]
-    assert abs(J[0] - ref_J[0]) <= tol * abs(ref_J[0]) + TOL_CODEGEN["cost_floor"]
-    assert np.abs(P - ref_P).max() <= tol * DP_MAX
-
-
-def test_mpc_planner_on_the_compiled_cost(use_build):
-    from acouman.control.planar import MPCPlanner
-    from acouman.problems.mpc import MPC_WEIGHTS
-
-    x0 = np.zeros(6)
-    Xr = np.tile([0.0, 0.010, 0.0, 0.0, 0.0, 0.0], (MPC_WEIGHTS.hp, 1))
-    a = MPCPlanner(seed=3, backend="c").plan(x0, Xr)
-    b = MPCPlanner(seed=3, backend="numpy").plan(x0, Xr)
-    assert a[2] == b[2] and abs(a[1] - b[1]) < TOL_CODEGEN["mpc_planner_pa"]  # the same table entry and amplitude
+    c = CompiledMPC(lib, json.loads((built / "float" / "mpc_manifest.json").read_text()))
+    assert c.dtype == np.float32
+    tab = LookupTable()
+    for _ in range(5):
+        tr, ro, w = _random_models(rng)
+        _, vals = tab.world(0.0, 0.0, rng.uniform(0, 2 * np.pi))
+        nu = vals[rng.integers(0, 300, 5)]
+        x0, Xr = _random_state(rng)
+        P, J = c.qp(mpc_parameters(tr, ro, w), nu, x0, Xr)
+        H, F = condensed_qp(prediction_matrices(tr, w.hp), prediction_matrices(ro, w.hp), nu, x0, Xr, w)
+        r = agp(H, F, iterations=35, step="power")
+        J_np = 0.5 * r.x @ H @ r.x + F @ r.x
+        tol = TOL_CODEGEN["mpc_float"]
+        assert abs(J - J_np) <= tol * abs(J_np) + TOL_CODEGEN["cost_floor"]
+        assert np.abs(P - r.x).max() <= tol * DP_MAX
 
 
 def test_compiled_mpc_missing_is_a_clear_error(tmp_path, monkeypatch):
     from acouman.codegen.mpc import load_mpc
+    from acouman.control.planar import TriangleController
 
     monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
     with pytest.raises(cg.CodegenError, match="acouman codegen"):
         load_mpc()
+    c = TriangleController(1)  # auto: the numpy MPC, and the controller says why
+    assert c.mpc_backend == "numpy" and "acouman codegen" in c.describe()["mpc"]["backend_note"]
 
 
-def test_compiled_mpc_batch_equals_one_call_per_sequence(use_build):
-    """The swarm's sequences scored in one call give the same amplitudes and costs, bit for
-    bit, as one call each."""
-    from acouman.codegen.mpc import load_mpc
+def test_compiled_mpc_refuses_bad_inputs(use_build):
+    from acouman.codegen.mpc import load_mpc, random_count
     from acouman.control.triangles import LookupTable
+    from acouman.problems.mpc import MPC_WEIGHTS, TRIANGLE_ROTATION, TRIANGLE_TRANSLATION, mpc_parameters
 
     c = load_mpc()
-    tab = LookupTable()
-    rng = np.random.default_rng(4)
-    c.prepare(np.array([0.001, 0.02, -0.002, 0.01, 0.1, 0.3]), rng.normal(0, 0.01, (10, 6)), 10.0)
-    _, vals = tab.world(0.02, 0.01, 0.3)
-    idx = rng.integers(0, tab.m, (5, 5))
-    P, J = c.cost_batch(vals[idx])
-    for i in range(5):
-        p1, j1 = c.cost(vals[idx[i]])
-        assert np.array_equal(p1, P[i]) and j1 == J[i]
+    p = mpc_parameters(TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, MPC_WEIGHTS)
+    x0, Xr = np.zeros(6), np.zeros((10, 6))
+    u = np.random.default_rng(0).random(random_count(c.structure))
+    with pytest.raises(cg.CodegenError, match="table of shape"):
+        c.step(p, LookupTable(m=120).values, x0, Xr, u)
+    with pytest.raises(cg.CodegenError, match="350 random numbers"):
+        c.step(p, LookupTable().values, x0, Xr, u[:100])
 
 
-def test_compiled_mpc_serves_only_the_problem_its_manifest_names(use_build):
-    """Compatibility is the manifest's problem hash: the thesis's models with Q_r scaled run
-    compiled; other models, another horizon or another AGP budget do not, and the controller
-    says why it runs numpy."""
+def test_compiled_mpc_serves_any_model_but_only_its_structure(use_build):
+    """Compatibility is the manifest's structure hash: identified models, other weights and
+    Q_r scaled run compiled with no rebuild; another horizon, table size, swarm or AGP budget
+    does not, and the controller says why it runs numpy."""
     from acouman.codegen.mpc import load_mpc
-    from acouman.control.planar import MPCPlanner, TriangleController, TriangleControllerConfig, compiled_problem
+    from acouman.control.planar import MPCPlanner, TriangleController, TriangleControllerConfig
+    from acouman.control.triangles import LookupTable
     from acouman.problems.mpc import (
         MPC_WEIGHTS,
-        TRIANGLE_ROTATION,
         TRIANGLE_SIM_RIG_ROTATION,
         TRIANGLE_SIM_RIG_TRANSLATION,
-        TRIANGLE_TRANSLATION,
         MPCWeights,
+        mpc_structure,
     )
 
     w = MPC_WEIGHTS
-    scaled = MPCWeights(w.Qt, 33 * w.Qr, w.R, w.hp, w.hc)
-    problem, scale = compiled_problem(TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, scaled, 35)
-    assert scale == 33 and load_mpc(problem=problem) is not None
-    assert MPCPlanner(weights=scaled, backend="c").qr_scale == 33
-    for args in [(TRIANGLE_SIM_RIG_TRANSLATION, TRIANGLE_SIM_RIG_ROTATION, w, 35),
-                 (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, MPCWeights(w.Qt, w.Qr, w.R, 12, w.hc), 35),
-                 (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION, w, 20)]:
-        with pytest.raises(cg.CodegenError, match="another problem"):
-            load_mpc(problem=compiled_problem(*args)[0])
+    p = MPCPlanner(weights=MPCWeights(w.Qt * 2, 33 * w.Qr, w.R * 3), backend="c",
+                   translation=TRIANGLE_SIM_RIG_TRANSLATION, rotation=TRIANGLE_SIM_RIG_ROTATION)
+    assert p.compiled is not None and p.params[0] == TRIANGLE_SIM_RIG_TRANSLATION.d
+    for args in [(MPCWeights(w.Qt, w.Qr, w.R, 12, w.hc), 300, 5, 7, 35), (w, 120, 5, 7, 35), (w, 300, 8, 7, 35),
+                 (w, 300, 5, 7, 20)]:
+        with pytest.raises(cg.CodegenError, match="another structure"):
+            load_mpc(structure=mpc_structure(*args))
     c = TriangleController(1, config=TriangleControllerConfig(translation=TRIANGLE_SIM_RIG_TRANSLATION,
-                                                              rotation=TRIANGLE_SIM_RIG_ROTATION))
-    assert c.mpc_backend == "numpy" and "another problem" in c.describe()["mpc"]["backend_note"]
-    assert TriangleController(1).mpc_backend == "c"
+                                                              rotation=TRIANGLE_SIM_RIG_ROTATION, qr_scale=10))
+    assert c.mpc_backend == "c" and c.describe()["mpc"]["backend_note"] == ""
+    c = TriangleController(1, config=TriangleControllerConfig(particles=8))
+    assert c.mpc_backend == "numpy" and "particles 8 (built: 5)" in c.describe()["mpc"]["backend_note"]
+    with pytest.raises(cg.CodegenError, match="m 120"):
+        MPCPlanner(table=LookupTable(m=120), backend="c")
+
+
+def test_triangle_controller_compiled_equals_numpy(use_build):
+    """Two triangles on the orbit with the identified models: the controller with the
+    compiled MPC (every object's step in one call) gives the numpy controller's points,
+    amplitudes and inputs period after period, from the same measurements."""
+    from acouman.control.planar import TRIANGLE_PARAMETERS, TriangleController, TriangleControllerConfig, orbit
+
+    tr, ro = TRIANGLE_PARAMETERS["simulated-rig"]
+    traj = orbit(2, 0.012, centres=np.array([[-0.03, 0.0], [0.03, 0.0]]))
+    ctl = {b: TriangleController(2, config=TriangleControllerConfig(translation=tr, rotation=ro, qr_scale=10,
+                                                                     mpc_backend=b, clearance=0.01), trajectory=traj)
+           for b in ("c", "numpy")}
+    assert ctl["c"].mpc_backend == "c"
+    rng = np.random.default_rng(5)
+    restricted = 0
+    for k in range(15):
+        t = 0.04 * k
+        meas = traj(t) + np.column_stack([rng.normal(0, 0.002, (2, 2)), rng.normal(0, 0.05, 2)])
+        out = {}
+        for name, c in ctl.items():
+            c.update(meas)
+            out[name] = c.control(t)
+        (oa, pa, aa, ua), (ob, pb, ab, ub) = out["c"], out["numpy"]
+        assert np.array_equal(oa, ob) and len(oa) == 2
+        assert np.allclose(pa, pb, rtol=0, atol=1e-15)
+        assert np.allclose(aa, ab, rtol=0, atol=TOL_CODEGEN["mpc"] * DP_MAX)
+        assert np.allclose(ua, ub, rtol=TOL_CODEGEN["mpc"], atol=0)
+        est = ctl["c"].estimate
+        restricted += not ctl["c"]._allowed(0, est, ctl["c"].table.world(*est[0])[0]).all()
+    assert [p.qps for p in ctl["c"].planners] == [p.qps for p in ctl["numpy"].planners] == [15 * 35] * 2
+    assert restricted > 5  # the neighbour's clearance restricted the table on most periods
+
+
+@needs_cross
+def test_aarch64_mpc_step_under_qemu_matches_native(built, rng):
+    """The MPC step cross-built for the Pi and run under qemu-aarch64 makes the native build's
+    choices with the same amplitudes and cost, bit for bit, and the native driver computes
+    what the Python-loaded library computes; identified models, restricted table, warm start."""
+    from acouman.codegen.mpc import (
+        CompiledMPC,
+        build_mpc,
+        parse_mpc_driver_output,
+        random_count,
+        write_mpc_driver_input,
+    )
+    from acouman.control.planar import TRIANGLE_PARAMETERS
+    from acouman.control.triangles import LookupTable
+    from acouman.problems.mpc import MPC_WEIGHTS, mpc_parameters
+
+    lib = build_mpc(built, "double", "native", driver=True)
+    build_mpc(built, "double", "aarch64", driver=True)
+    c = CompiledMPC(lib, json.loads((built / "double" / "mpc_manifest.json").read_text()))
+    tab = LookupTable()
+    for case in range(4):
+        params = mpc_parameters(*TRIANGLE_PARAMETERS["simulated-rig"], MPC_WEIGHTS, 10.0) if case < 2 else \
+            mpc_parameters(*_random_models(rng), rng.uniform(1, 30))
+        x0, Xr = _random_state(rng, 0.05)
+        u = rng.random(random_count(c.structure))
+        near = np.minimum(np.arange(300), 200) if case % 2 else None
+        warm = np.array([10, 11, 12, 13, 13]) if case == 3 else None
+        inp = built / f"mpc-driver-{case}.bin"
+        write_mpc_driver_input(inp, params, tab.values, x0, Xr, u, near, warm)
+        nat = subprocess.run([str(cg.build_dir(built, "double", "native") / "mpc_driver"), str(inp)],
+                             capture_output=True, text=True, timeout=60)
+        arm = subprocess.run(["qemu-aarch64", str(cg.build_dir(built, "double", "aarch64") / "mpc_driver"), str(inp)],
+                             capture_output=True, text=True, timeout=120)
+        assert nat.returncode == 0 and arm.returncode == 0, arm.stderr
+        assert nat.stdout == arm.stdout  # printed with 17 significant digits: bit for bit
+        (a,) = parse_mpc_driver_output(nat.stdout)
+        best, P, J, evals = c.step(params, tab.values, x0, Xr, u, warm, near)
+        assert np.array_equal(a["best"], best) and np.array_equal(a["P"], P) and a["J"] == J and a["evals"] == 35

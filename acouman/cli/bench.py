@@ -121,13 +121,20 @@ def cmd_bench_period(args: argparse.Namespace) -> int:
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
     from ..experiments.bench import bench_mpc
 
-    res = bench_mpc(instances=args.instances, steps=args.steps)
+    if args.instances < 1 or args.steps < 1:
+        raise InputError("--instances and --steps must be at least 1")
+    if not (math.isfinite(args.qr_scale) and args.qr_scale > 0):
+        raise InputError(f"--qr-scale must be positive, got {args.qr_scale:g}")
+    res = bench_mpc(instances=args.instances, steps=args.steps, parameters=args.parameters, qr_scale=args.qr_scale)
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
     st = res["step_time_s"]
-    comp = "not built (run acouman codegen)" if st["c"] is None else f"{st['c'] * 1e3:.3f} ms"
-    print(f"one MPC step ({res['qps_per_step']} QPs + table look-ups): numpy {st['numpy'] * 1e3:.2f} ms median; "
-          f"compiled {comp}")
+    comp = ("not built (run acouman codegen)" if st["c"] is None else
+            f"{st['c'] * 1e3:.3f} ms, {res['speedup']:.0f}x faster, the same choice in "
+            f"{res['same_choices'] * 100:.0f} % of {res['steps'] + 1} steps")
+    print(f"one MPC step ({res['qps_per_step']} QPs + table look-ups), {res['models']['parameters']} models, "
+          f"Q_r x {res['models']['qr_scale']:g} (run-time inputs of the compiled step): "
+          f"numpy {st['numpy'] * 1e3:.2f} ms median; compiled {comp}")
     ref = res["reference_35_qps_s"]
     print(f"35 QPs: AGP (numpy) {ref['agp_numpy'] * 1e3:.2f} ms, OSQP from Python {ref['osqp_python'] * 1e3:.2f} ms")
     hc = res["hessian_condition"]
@@ -164,6 +171,10 @@ def _register_bench(sub: Subparsers) -> None:
     p = bsub.add_parser("mpc", help="one MPC step, AGP against OSQP and an exact solver")
     p.add_argument("--instances", type=int, default=200)
     p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--parameters", default="simulated-rig", choices=PARAMETER_SETS,
+                   help="the models of the MPC (default: those identified on the simulated rig)")
+    p.add_argument("--qr-scale", dest="qr_scale", type=float, default=10.0,
+                   help="factor on the orientation weight Q_r (default 10, the simulated rig's best)")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_mpc)
     p = bsub.add_parser("assembly", help="issue target for assembly: success rate and time over seeds")

@@ -25,8 +25,9 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     print(f"library   {rep.library}  ({'compiled' if rep.built else 'up to date, not recompiled'})")
     from ..codegen.mpc import build_mpc
 
-    mpc_lib = build_mpc(rep.out, precision, args.target)
-    print(f"MPC       {mpc_lib}  (the condensed QP and 35 AGP iterations of one table sequence)")
+    mpc_lib = build_mpc(rep.out, precision, args.target, driver=args.driver)
+    print(f"MPC       {mpc_lib}  (one MPC step: the swarm, condensed QPs and AGP; models, weights and "
+          "table at run time)")
     if args.target == "native":
         lib = load(rep.out, precision, "native")
         tol = 1e-4 if precision == "float" else 1e-10

@@ -308,32 +308,39 @@ def bench_spheres(*, seeds: Sequence[int] = (0, 1, 2), duration: float = 60.0, o
             "runs": runs}
 
 
-def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[str, Any]:
+def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0,
+              parameters: str = "simulated-rig", qr_scale: float = 10.0) -> dict[str, Any]:
     """One full MPC step (PSO: 35 condensed QPs solved by AGP, with the table look-ups) on the
-    numpy path, the same 35 QPs solved by OSQP from Python, and AGP's suboptimality against
-    an exact active-set solver (DAQP) on ``instances`` seeded QPs."""
+    numpy path and compiled (one C call, the models, weights and table as run-time inputs),
+    with ``parameters``' models and Q_r times ``qr_scale``, on the same seeded states: the
+    times, their ratio and how often the two chose the same sequence; then the same kind of
+    35 QPs solved by OSQP from Python, and AGP's suboptimality against an exact active-set
+    solver (DAQP) on ``instances`` seeded QPs."""
     import osqp
     from qpsolvers import solve_qp
     from scipy import sparse
 
     from ..codegen import CodegenError
-    from ..control.planar import MPCPlanner, orbit, qp_instances
-    from ..problems.mpc import DP_MAX
+    from ..control.planar import TRIANGLE_PARAMETERS, MPCPlanner, orbit, qp_instances
+    from ..problems.mpc import DP_MAX, MPC_WEIGHTS, MPCWeights
     from ..solvers.agp import agp
 
     traj = orbit(1)
-    backends = {"numpy": MPCPlanner(seed=seed)}
+    tr, ro = TRIANGLE_PARAMETERS[parameters]
+    w = MPCWeights(MPC_WEIGHTS.Qt, MPC_WEIGHTS.Qr * qr_scale, MPC_WEIGHTS.R, MPC_WEIGHTS.hp, MPC_WEIGHTS.hc)
+    backends = {"numpy": MPCPlanner(weights=w, seed=seed, translation=tr, rotation=ro)}
     try:
-        backends["c"] = MPCPlanner(seed=seed, backend="c")
+        backends["c"] = MPCPlanner(weights=w, seed=seed, backend="c", translation=tr, rotation=ro)
     except CodegenError as exc:
         skipped = str(exc)
     else:
         skipped = None
-    step = {}
-    step_max = {}
+    step, step_max, chosen = {}, {}, {}
     for name, planner in backends.items():
-        t_med, t_max, q = _mpc_steps(planner, traj, steps, seed)
-        step[name], step_max[name], qps_per_step = t_med, t_max, q
+        t_med, t_max, q, seqs = _mpc_steps(planner, traj, steps, seed)
+        step[name], step_max[name], qps_per_step, chosen[name] = t_med, t_max, q, seqs
+    same = (float(np.mean([np.array_equal(a, b) for a, b in zip(chosen["numpy"], chosen["c"])]))
+            if "c" in chosen else None)
 
     # the same kind of 35 QPs through OSQP from Python
     qps = qp_instances(35 * 10, seed=seed + 1)
@@ -362,9 +369,13 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
         subopt.append(float((0.5 * x @ H @ x + F @ x - J) / max(abs(J), 1e-6 * scale)))
         conds.append(float(np.linalg.cond(H)))
     return {
-        "benchmark": "mpc", "machine": machine_info(), "instances": instances,
+        "benchmark": "mpc", "machine": machine_info(), "instances": instances, "steps": steps,
+        "models": {"parameters": parameters, "qr_scale": qr_scale, "translation": tr.as_dict(),
+                   "rotation": ro.as_dict()},
         "step_time_s": {"numpy": step["numpy"], "c": step.get("c")},
         "step_time_max_s": step_max,
+        "speedup": step["numpy"] / step["c"] if step.get("c") else None,
+        "same_choices": same,
         "qps_per_step": qps_per_step,
         "reference_35_qps_s": {"osqp_python": float(np.median(osqp_times)), "agp_numpy": float(np.median(agp_times))},
         "agp_rel_suboptimality_max": float(max(subopt)), "agp_rel_suboptimality_median": float(np.median(subopt)),
@@ -373,25 +384,28 @@ def bench_mpc(*, instances: int = 200, steps: int = 50, seed: int = 0) -> dict[s
     }
 
 
-def _mpc_steps(planner, traj, steps: int, seed: int) -> tuple[float, float, int]:
+def _mpc_steps(planner, traj, steps: int, seed: int) -> tuple[float, float, int, list[np.ndarray]]:
     from ..problems.mpc import MPC_WEIGHTS
 
     rng = np.random.default_rng(seed)
-    times, qps = [], []
+    times, qps, chosen = [], [], []
     for _ in range(steps + 1):
         t = rng.uniform(0, 30)
-        ref = traj(t)[0]
-        x0 = np.array([0.0, ref[0] + rng.normal(0, 0.003), 0.0, ref[1] + rng.normal(0, 0.003), 0.0,
-                       ref[2] + rng.normal(0, 0.1)])
-        Xr = np.array([[0.0, traj(t + 0.04 * (k + 1))[0][0], 0.0, traj(t + 0.04 * (k + 1))[0][1], 0.0,
-                        traj(t + 0.04 * (k + 1))[0][2]] for k in range(MPC_WEIGHTS.hp)])
+        ref, vel = traj(t)[0], traj.velocity(t)[0]
+        x0 = np.array([vel[0], ref[0] + rng.normal(0, 0.001), vel[1], ref[1] + rng.normal(0, 0.001), vel[2],
+                       ref[2] + rng.normal(0, 0.03)])
+        Xr = np.array([[*traj.velocity(t + 0.04 * k)[0][:1], traj(t + 0.04 * k)[0][0],
+                        traj.velocity(t + 0.04 * k)[0][1], traj(t + 0.04 * k)[0][1],
+                        traj.velocity(t + 0.04 * k)[0][2], traj(t + 0.04 * k)[0][2]]
+                       for k in range(1, MPC_WEIGHTS.hp + 1)])
         before = planner.qps
         t0 = time.perf_counter()
         planner.plan(x0, Xr)
         times.append(time.perf_counter() - t0)
         qps.append(planner.qps - before)
+        chosen.append(planner.previous.copy())
     times = times[1:]  # the first step warms the caches
-    return float(np.median(times)), float(np.max(times)), int(np.median(qps))
+    return float(np.median(times)), float(np.max(times)), int(np.median(qps)), chosen
 
 
 def _assembly_run(job: tuple) -> dict[str, Any]:

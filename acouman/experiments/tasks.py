@@ -315,6 +315,12 @@ def _spheres(cfg: SphereRunConfig, array: TransducerArray, where: str) -> Task:
     return Task("spheres", controller, shaper, config, {}, cfg.duration, cfg.seed, simulated_rig)
 
 
+def _mpc_backend(backend: str) -> str:
+    """The MPC's backend for a run's ``backend``: ``numpy`` forces the reference path, ``c``
+    insists on the compiled step, anything else takes it when a build of its structure exists."""
+    return {"numpy": "numpy", "c": "c"}.get(backend, "auto")
+
+
 def _triangles(cfg: TriangleRunConfig, array: TransducerArray, where: str) -> Task:
     n = cfg.objects
     centres = np.zeros((n, 2)) if n == 1 else np.column_stack([np.linspace(-0.03, 0.03, n), np.zeros(n)])
@@ -335,7 +341,8 @@ def _triangles(cfg: TriangleRunConfig, array: TransducerArray, where: str) -> Ta
         models["rotation"] = mr.with_params(*map(float, cfg.rotation))
     qr = BEST_QR_SCALE[params] if cfg.qr_scale is None else cfg.qr_scale
     ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
-                                                                 qr_scale=qr, shaping=cfg.shaping, **models),
+                                                                 qr_scale=qr, shaping=cfg.shaping,
+                                                                 mpc_backend=_mpc_backend(cfg.backend), **models),
                               trajectory=traj)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
 
@@ -382,7 +389,8 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
     f = formation
     table = LookupTable(f.triangle)
     ctrl = AssemblyController(f, TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
-                                                          qr_scale=cfg.qr_scale, shaping=cfg.shaping),
+                                                          qr_scale=cfg.qr_scale, shaping=cfg.shaping,
+                                                          mpc_backend=_mpc_backend(cfg.backend)),
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
