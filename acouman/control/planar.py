@@ -453,68 +453,75 @@ class TriangleController:
     def control(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The high-pressure points and amplitudes for the latest estimate and the references at ``t``.
 
-        Vectorised over the objects: the references over the MPC's horizon come from one
-        trajectory evaluation per horizon step, and the compiled MPC makes every object's step
-        in one call. Only the clearance test between several objects and the LQR's table
-        selection with a restricted table go object by object."""
+        The references over the MPC's horizon come from one trajectory evaluation per horizon
+        step for all objects, and the compiled MPC makes every object's step in one call; what
+        is left per object (the pose's table points, the clearance test, the LQR's selection,
+        the point and input of the chosen entry) is a few small array operations, written as
+        before so that the numpy path's figures stay the same to the last bit."""
         et, er, est = self._et, self._er, self.estimate
         cfg = self.config
         active = np.isfinite(est).all(axis=1) & (self.trans.missed < cfg.lost_after)
-        ref = np.asarray(self.trajectory(t), float)
-        vref = np.asarray(self.trajectory.velocity(t), float)
-        self.reference = ref.copy()
+        ref = self.trajectory(t)
+        vref = self.trajectory.velocity(t)
+        self.reference = np.asarray(ref, float).copy()
         u = np.zeros((self.n, 3))
         X0 = np.column_stack([et[:, 0, 0], et[:, 0, 1], et[:, 1, 0], et[:, 1, 1], er[:, 0, 0], er[:, 0, 1]])
-        idx = np.flatnonzero(active)
-        allowed: list[np.ndarray | None] = [None] * len(idx)
-        if self.n > 1 and cfg.clearance > 0 and len(idx):
-            keep = []
-            for r, i in enumerate(idx):
-                pts_i = self.table.points @ rotation(X0[i, 5]).T + X0[i, [1, 3]]
-                ok = self._allowed(i, est, pts_i)
-                if ok.any():  # else every point would push a neighbour: leave this object to the others
-                    keep.append(r)
-                    allowed[r] = None if ok.all() else ok
-            idx, allowed = idx[keep], [allowed[r] for r in keep]
-        if not len(idx):
-            self._push(u)
-            return np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), u
-        x0, th = X0[idx], X0[idx, 5]
-        c, s = np.cos(th), np.sin(th)
-        if cfg.controller == "lqr":
-            th_ref = th + (ref[idx, 2] - th + np.pi) % (2 * np.pi) - np.pi
-            ex = np.stack([x0[:, 0] - vref[idx, 0], x0[:, 1] - ref[idx, 0]], 1)
-            ey = np.stack([x0[:, 2] - vref[idx, 1], x0[:, 3] - ref[idx, 1]], 1)
-            eth = np.stack([x0[:, 4] - vref[idx, 2], th - th_ref], 1)
-            uwx, uwy, uth = -(ex @ self.Kt), -(ey @ self.Kt), -(eth @ self.Kr)
-            ub = np.stack([c * uwx + s * uwy, -s * uwx + c * uwy], 1)  # (5.14): R(theta)' u
-            k, dp = np.empty(len(idx), int), np.empty(len(idx))
-            for r in range(len(idx)):
-                ok = allowed[r]
-                vals = self.table.values if ok is None else self.table.values[ok]
-                k[r], dp[r], _ = select_lqr(vals, ub[r], float(uth[r]), cfg.w_tau)
-                if ok is not None:
-                    k[r] = np.flatnonzero(ok)[k[r]]
-        else:
+        idx, worlds, allowed = [], [], []
+        for i in np.flatnonzero(active):
+            world = self.table.world(X0[i, 1], X0[i, 3], X0[i, 5])  # table points and values at this pose, once
+            ok = self._allowed(i, est, world[0]) if self.n > 1 and cfg.clearance > 0 else None
+            if ok is not None and not ok.any():
+                continue  # every point would push a neighbour: leave this object to the others
+            idx.append(i)
+            worlds.append(world)
+            allowed.append(ok)
+        idx = np.array(idx, int)
+        if cfg.controller == "mpc" and len(idx):
+            x0 = X0[idx]
             Xr = self.horizon(t)[idx]
-            Xr[:, :, 5] = th[:, None] + (Xr[:, :, 5] - th[:, None] + np.pi) % (2 * np.pi) - np.pi
-            k, P = self._plan(idx, x0, Xr, allowed)
-            dp = P - DEAD_ZONE
-        p = self.table.points[k]
-        points = np.column_stack([x0[:, 1] + c * p[:, 0] - s * p[:, 1], x0[:, 3] + s * p[:, 0] + c * p[:, 1]])  # (5.17)
-        f = self.table.values[k]
-        u[idx] = np.column_stack([(c * f[:, 0] - s * f[:, 1]) * dp, (s * f[:, 0] + c * f[:, 1]) * dp, f[:, 2] * dp])
+            th = x0[:, 5:6]
+            Xr[:, :, 5] = th + (Xr[:, :, 5] - th + np.pi) % (2 * np.pi) - np.pi
+            ks, Ps = self._plan(idx, x0, Xr, allowed, worlds)
+        pts, amps = [], []
+        for r, i in enumerate(idx):
+            x0 = X0[i]
+            th = x0[5]
+            if cfg.controller == "lqr":
+                th_ref = th + (ref[i, 2] - th + np.pi) % (2 * np.pi) - np.pi
+                ex = np.array([x0[0] - vref[i, 0], x0[1] - ref[i, 0]])
+                ey = np.array([x0[2] - vref[i, 1], x0[3] - ref[i, 1]])
+                eth = np.array([x0[4] - vref[i, 2], th - th_ref])
+                uw = np.array([-self.Kt @ ex, -self.Kt @ ey])
+                uth = float(-self.Kr @ eth)
+                ub = rotation(th).T @ uw  # (5.14)
+                ok = allowed[r]
+                if ok is None:
+                    k, dp, _ = select_lqr(self.table.values, ub, uth, cfg.w_tau)
+                else:
+                    okk = np.flatnonzero(ok)
+                    k, dp, _ = select_lqr(self.table.values[okk], ub, uth, cfg.w_tau)
+                    k = int(okk[k])
+                point = np.array([x0[1], x0[3]]) + rotation(th) @ self.table.points[k]  # (5.17)
+            else:
+                k = int(ks[r])
+                point = worlds[r][0][k]
+                dp = Ps[r] - DEAD_ZONE
+            f = self.table.values[k]
+            fw = rotation(th) @ f[:2]
+            u[i] = [fw[0] * dp, fw[1] * dp, f[2] * dp]
+            pts.append(point)
+            amps.append(min(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE))
         self._push(u)
-        return idx.astype(int), points, np.minimum(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE), u
+        return idx, np.array(pts).reshape(-1, 2), np.array(amps), u
 
-    def _plan(self, idx: np.ndarray, x0: np.ndarray, Xr: np.ndarray, allowed: list[np.ndarray | None]
-              ) -> tuple[np.ndarray, np.ndarray]:
+    def _plan(self, idx: np.ndarray, x0: np.ndarray, Xr: np.ndarray, allowed: list[np.ndarray | None],
+              worlds: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
         """The MPC step of objects ``idx``: first table index and amplitude P (Pa) of each; the
         compiled path in one call for all of them."""
         planners = [self.planners[i] for i in idx]
         comp = planners[0].compiled
         if comp is None:
-            out = [pl.plan(x0[r], Xr[r], allowed[r]) for r, pl in enumerate(planners)]
+            out = [pl.plan(x0[r], Xr[r], allowed[r], worlds[r]) for r, pl in enumerate(planners)]
             return np.array([o[2] for o in out], int), np.array([o[1] for o in out])
         hc, m = comp.hc, comp.m
         warm = np.full((len(idx), hc), -1)
