@@ -80,10 +80,9 @@ TOL_CODEGEN = {
     "float_vs_double_lm": 2e-3,  # float LM's amplitudes (rel) or gradients (times GRADIENT_CAP): 2 x its stop
     "cross_build": 1e-12,  # aarch64 under qemu against native, same source: rel, and times max |x| abs
     "driver_vs_python_rad": 1e-9,  # rad: the native driver's LM phases against the numpy LM's
-    "mpc": 1e-10,  # compiled MPC cost (rel to |J|) and amplitudes (times DP_MAX) against numpy and CasADi
-    "mpc_float": 1e-4,  # the float MPC build against the CasADi source, the same way
+    "mpc": 1e-10,  # compiled MPC cost (rel to |J|) and amplitudes (times DP_MAX) against numpy: summation order
+    "mpc_float": 1e-4,  # the float MPC build against the numpy QP, the same way: float32 round-off
     "cost_floor": 1e-12,  # floor of |J| above, for a cost that is 0
-    "mpc_planner_pa": 1.0,  # Pa: the compiled and numpy planners pick amplitudes this close (PSO on each)
 }
 
 #: Axis models, LQR, Kalman prediction, trajectories (test_control.py).
