@@ -194,3 +194,28 @@ def test_orbit_trajectory():
     assert q[0] == pytest.approx([0.025, 0.0, 0.0])
     assert q[1] == pytest.approx([-0.025, 0.0, np.pi], abs=TOL_PLANAR["orbit"])
     assert np.allclose(o(30.0)[:, :2], q[:, :2])
+
+
+def test_horizon_references_at_once_equal_them_step_by_step():
+    """The controller's MPC references over the horizon, from one vectorised evaluation of the
+    orbit (or of the assembly's planned reference), equal the trajectory evaluated at each
+    step, bit for bit."""
+    from acouman.control.assembly import PlannedReference
+    from acouman.control.planar import TriangleController
+    from acouman.models import CONTROL_PERIOD
+
+    rng = np.random.default_rng(3)
+    planned = PlannedReference(3)
+    pose = rng.normal(0, 0.02, (3, 3))
+    pose[1] = np.nan
+    planned.update(2.0, pose, rng.normal(0, 0.05, (3, 3)), rng.normal(0, 0.02, (3, 3)))
+    for traj in (orbit(3, 0.012, centres=np.array([[0, 0], [0.03, 0], [-0.03, 0.01]])), planned):
+        c = TriangleController(3, trajectory=traj)
+        t = 2.0 + rng.uniform(0, 1)
+        X = c.horizon(t)
+        for h in range(1, MPC_WEIGHTS.hp + 1):
+            th = t + CONTROL_PERIOD * h
+            r, v = traj(th), traj.velocity(th)
+            want = np.stack([v[:, 0], r[:, 0], v[:, 1], r[:, 1], v[:, 2], r[:, 2]], axis=1)
+            assert np.array_equal(X[:, h - 1], want, equal_nan=True), (traj.name, h)
+        assert np.isnan(X[1, :, 1]).all() == (traj is planned)

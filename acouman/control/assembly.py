@@ -442,6 +442,21 @@ class PlannedReference:
     def velocity(self, t: float) -> np.ndarray:
         return self.vel.copy()
 
+    def at(self, times: np.ndarray) -> np.ndarray:
+        """The reference at each of ``times`` (k,): (k, n, 3), elementwise as :meth:`__call__`."""
+        dt = np.maximum(np.asarray(times, float) - self.t0, 0.0)
+        step = self.vel[None, :, :2] * dt[:, None, None]
+        room = np.linalg.norm(self.target[:, :2] - self.pose[:, :2], axis=1)
+        L = np.linalg.norm(step, axis=2)
+        scale = np.where(L > room, room / np.maximum(L, 1e-300), 1.0)
+        p = np.repeat(self.pose[None], len(dt), axis=0)
+        p[:, :, :2] += step * scale[..., None]
+        return p
+
+    def velocity_at(self, times: np.ndarray) -> np.ndarray:
+        """The planned velocity at each of ``times`` (k,): (k, n, 3)."""
+        return np.repeat(self.vel[None], len(np.atleast_1d(times)), axis=0)
+
 
 class AssemblySupervisor:
     """The two rules of 6.1 and the planners (6.1)-(6.3) for the objects of a formation.

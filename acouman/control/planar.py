@@ -130,8 +130,14 @@ def orbit(n: int, radius: float = 0.025, orbit_period: float = 30.0, rotation_pe
         th = om * (t + i * rotation_period / n)
         return np.column_stack([c[:, 0] + radius * np.cos(a), c[:, 1] + radius * np.sin(a), th])
 
+    def many(ts: np.ndarray) -> np.ndarray:  # fn at k times: (k, n, 3), the same arithmetic
+        t = ts[:, None]
+        a = 2 * np.pi / orbit_period * (t + i * orbit_period / n)
+        th = om * (t + i * rotation_period / n)
+        return np.stack([c[:, 0] + radius * np.cos(a), c[:, 1] + radius * np.sin(a), th], axis=-1)
+
     return Trajectory("orbit", n, fn, {"radius": radius, "orbit_period": orbit_period,
-                                       "rotation_period": rotation_period})
+                                       "rotation_period": rotation_period}, many)
 
 
 def qp_instances(count: int, seed: int = 0, table: LookupTable | None = None,
@@ -443,11 +449,14 @@ class TriangleController:
         to the estimate). One trajectory evaluation per horizon step for all objects."""
         hp = MPC_WEIGHTS.hp
         out = np.empty((self.n, hp, 6))
-        for h in range(1, hp + 1):
-            th = t + CONTROL_PERIOD * h
-            r, v = np.asarray(self.trajectory(th), float), np.asarray(self.trajectory.velocity(th), float)
-            out[:, h - 1, 0::2] = v
-            out[:, h - 1, 1::2] = r
+        times = t + CONTROL_PERIOD * np.arange(1, hp + 1)
+        if hasattr(self.trajectory, "at"):  # every horizon step at once
+            out[:, :, 1::2] = np.asarray(self.trajectory.at(times), float).transpose(1, 0, 2)
+            out[:, :, 0::2] = np.asarray(self.trajectory.velocity_at(times), float).transpose(1, 0, 2)
+            return out
+        for h, th in enumerate(times):
+            out[:, h, 1::2] = np.asarray(self.trajectory(th), float)
+            out[:, h, 0::2] = np.asarray(self.trajectory.velocity(th), float)
         return out
 
     def control(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

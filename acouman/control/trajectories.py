@@ -21,6 +21,9 @@ class Trajectory:
     n: int
     fn: Callable[[float], np.ndarray]
     params: dict = field(default_factory=dict)
+    #: the same as ``fn`` at many times at once, (k,) -> (k, n, dims), elementwise the same
+    #: arithmetic; None: ``fn`` time by time
+    many: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __call__(self, t: float) -> np.ndarray:
         return self.fn(float(t))
@@ -28,6 +31,18 @@ class Trajectory:
     def velocity(self, t: float, h: float = 1e-4) -> np.ndarray:
         """Central difference of the position, m/s."""
         return (self.fn(t + h) - self.fn(t - h)) / (2 * h)
+
+    def at(self, times: np.ndarray) -> np.ndarray:
+        """Positions at each of ``times`` (k,): (k, n, dims)."""
+        times = np.asarray(times, float)
+        if self.many is not None:
+            return self.many(times)
+        return np.stack([self.fn(float(t)) for t in times])
+
+    def velocity_at(self, times: np.ndarray, h: float = 1e-4) -> np.ndarray:
+        """:meth:`velocity` at each of ``times`` (k,): (k, n, dims)."""
+        times = np.asarray(times, float)
+        return (self.at(times + h) - self.at(times - h)) / (2 * h)
 
     def acceleration(self, t: float, h: float = 1e-3) -> np.ndarray:
         """Second central difference of the position, m/s^2."""
