@@ -219,3 +219,36 @@ def test_horizon_references_at_once_equal_them_step_by_step():
             want = np.stack([v[:, 0], r[:, 0], v[:, 1], r[:, 1], v[:, 2], r[:, 2]], axis=1)
             assert np.array_equal(X[:, h - 1], want, equal_nan=True), (traj.name, h)
         assert np.isnan(X[1, :, 1]).all() == (traj is planned)
+
+
+def test_vectorised_clearance_and_nearest_allowed_equal_their_references():
+    """The triangle controller's clearance test with all neighbours at once equals the object-
+    by-object signed distances, and the nearest allowed table index (two neighbours by
+    bisection) equals the exhaustive search round the outline, ties to the lower index."""
+    from acouman.control.planar import TriangleController
+
+    rng = np.random.default_rng(8)
+    c = TriangleController(4)
+    for _ in range(30):
+        est = np.column_stack([rng.uniform(-0.05, 0.05, (4, 2)), rng.uniform(-4, 4, 4)])
+        est[rng.integers(0, 4)] = np.nan if rng.random() < 0.3 else est[0]
+        V, N = c._outlines(est)
+        for i in range(4):
+            if not np.isfinite(est[i]).all():
+                continue
+            pts = c.table.world(*est[i])[0]
+            assert np.array_equal(c._clear(i, est, pts, V, N), c._allowed(i, est, pts))
+    p = MPCPlanner()
+    m = p.table.m
+    for _ in range(200):
+        allowed = rng.random(m) < rng.choice([0.02, 0.3, 0.9])
+        if not allowed.any():
+            continue
+        ok = np.flatnonzero(allowed)
+        gap = np.abs(np.arange(m)[:, None] - ok[None, :])
+        want = ok[np.argmin(np.minimum(gap, m - gap), axis=1)]
+        got = p.near_allowed(allowed)
+        assert got is None if allowed.all() else np.array_equal(got, want)
+    ties = np.zeros(m, bool)
+    ties[[10, 20]] = True  # index 15 is 5 from both: the lower one
+    assert p.near_allowed(ties)[15] == 10 and p.near_allowed(ties)[165] == 10 and p.near_allowed(ties)[164] == 20

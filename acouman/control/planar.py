@@ -227,8 +227,13 @@ class MPCPlanner:
             return None
         ok = np.flatnonzero(allowed)
         m = self.table.m
-        gap = np.abs(np.arange(m)[:, None] - ok[None, :])
-        return ok[np.argmin(np.minimum(gap, m - gap), axis=1)]
+        j = np.arange(m)
+        pos = np.searchsorted(ok, j)  # the allowed neighbours of j round the outline: ok[pos - 1], ok[pos]
+        lo, hi = ok[pos - 1], ok[pos % len(ok)]
+        dlo, dhi = np.abs(j - lo), np.abs(j - hi)
+        dlo, dhi = np.minimum(dlo, m - dlo), np.minimum(dhi, m - dhi)
+        # the nearer one; on a tie the lower index (as argmin over the sorted allowed indices)
+        return np.where((dlo < dhi) | ((dlo == dhi) & (lo < hi)), lo, hi)
 
     def warm(self) -> np.ndarray | None:
         """The warm start of the next step: the previous best shifted by one."""
@@ -381,7 +386,7 @@ class TriangleController:
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
-        every other object."""
+        every other object (the reference for :meth:`_outlines` and :meth:`_clear`)."""
         ok = np.ones(len(pts), bool)
         tri = self.table.triangle
         for j in range(self.n):
@@ -391,6 +396,27 @@ class TriangleController:
                 continue
             ok &= signed_distance(pts, tri.world_vertices(*est[j])) >= self.config.clearance
         return ok
+
+    def _outlines(self, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World vertices (n, 3, 2) and unit outward edge normals (n, 3, 2) of every object at
+        its estimate, at once (elementwise as ``world_vertices`` and ``outward_normals``)."""
+        tri = self.table.triangle
+        V = np.stack([tri.world_vertices(*e) for e in est])  # n small products, bit for bit the same
+        d = np.roll(V, -1, axis=1) - V
+        d /= np.linalg.norm(d, axis=2)[..., None]
+        N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
+        if not self.table.triangle._ccw:  # a rotation keeps the orientation of the outline
+            N = -N
+        return V, N
+
+    def _clear(self, i: int, est: np.ndarray, pts: np.ndarray, V: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """:meth:`_allowed` with every neighbour at once, from :meth:`_outlines`."""
+        near = np.isfinite(est).all(axis=1) & (np.linalg.norm(est[:, :2] - est[i, :2], axis=1) <= 0.1)
+        near[i] = False
+        if not near.any():
+            return np.ones(len(pts), bool)
+        dist = np.max(np.einsum("mjkd,jkd->mjk", pts[:, None, None, :] - V[None, near], N[near]), axis=2)
+        return (dist >= self.config.clearance).all(axis=1)
 
     def describe(self) -> dict:
         c = self.config
@@ -476,9 +502,12 @@ class TriangleController:
         u = np.zeros((self.n, 3))
         X0 = np.column_stack([et[:, 0, 0], et[:, 0, 1], et[:, 1, 0], et[:, 1, 1], er[:, 0, 0], er[:, 0, 1]])
         idx, worlds, allowed = [], [], []
+        check = self.n > 1 and cfg.clearance > 0
+        if check:
+            V, N = self._outlines(est)
         for i in np.flatnonzero(active):
             world = self.table.world(X0[i, 1], X0[i, 3], X0[i, 5])  # table points and values at this pose, once
-            ok = self._allowed(i, est, world[0]) if self.n > 1 and cfg.clearance > 0 else None
+            ok = self._clear(i, est, world[0], V, N) if check else None
             if ok is not None and not ok.any():
                 continue  # every point would push a neighbour: leave this object to the others
             idx.append(i)
