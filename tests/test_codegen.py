@@ -501,3 +501,19 @@ def test_aarch64_mpc_step_under_qemu_matches_native(built, rng):
         (a,) = parse_mpc_driver_output(nat.stdout)
         best, P, J, evals = c.step(params, tab.values, x0, Xr, u, warm, near)
         assert np.array_equal(a["best"], best) and np.array_equal(a["P"], P) and a["J"] == J and a["evals"] == 35
+
+
+def test_a_runs_backend_chooses_the_mpcs(use_build, tmp_path, monkeypatch):
+    """``--backend numpy`` forces the numpy MPC (the reference path), ``auto`` takes the
+    compiled step with the identified models, ``c`` insists and fails in one line without a build."""
+    from acouman.experiments.tasks import TriangleRunConfig, build_task
+
+    assert build_task(TriangleRunConfig(backend="numpy")).controller.mpc_backend == "numpy"
+    task = build_task(TriangleRunConfig())
+    assert task.controller.mpc_backend == "c" and task.config["controller"]["mpc"]["backend"] == "c"
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    with pytest.raises(cg.CodegenError, match="run `acouman codegen`"):
+        build_task(TriangleRunConfig(backend="c"))
+    task = build_task(TriangleRunConfig())
+    assert task.config["controller"]["mpc"]["backend"] == "numpy"
+    assert "acouman codegen" in task.config["controller"]["mpc"]["backend_note"]
