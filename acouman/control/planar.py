@@ -472,7 +472,8 @@ class TriangleController:
     def horizon(self, t: float) -> np.ndarray:
         """The MPC's references over the horizon at ``t`` for every object (n, hp, 6):
         ``[v_x, x, v_y, y, omega, theta]`` at t + k T_s, k = 1..hp (theta not yet unwrapped
-        to the estimate). One trajectory evaluation per horizon step for all objects."""
+        to the estimate): one evaluation for all steps when the trajectory has ``at`` and
+        ``velocity_at``, else one per step for all objects."""
         hp = MPC_WEIGHTS.hp
         out = np.empty((self.n, hp, 6))
         times = t + CONTROL_PERIOD * np.arange(1, hp + 1)
@@ -488,11 +489,12 @@ class TriangleController:
     def control(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The high-pressure points and amplitudes for the latest estimate and the references at ``t``.
 
-        The references over the MPC's horizon come from one trajectory evaluation per horizon
-        step for all objects, and the compiled MPC makes every object's step in one call; what
-        is left per object (the pose's table points, the clearance test, the LQR's selection,
-        the point and input of the chosen entry) is a few small array operations, written as
-        before so that the numpy path's figures stay the same to the last bit."""
+        The references over the MPC's horizon come from one vectorised trajectory evaluation
+        for all objects and steps, the clearance test takes every neighbour at once, and the
+        compiled MPC makes every object's step in one call; what is left per object (the
+        pose's table points, the LQR's selection, the point and input of the chosen entry) is
+        a few small array operations, written as before so that the numpy path's figures stay
+        the same to the last bit."""
         et, er, est = self._et, self._er, self.estimate
         cfg = self.config
         active = np.isfinite(est).all(axis=1) & (self.trans.missed < cfg.lost_after)
