@@ -50,6 +50,18 @@ class Trajectory:
         """Central difference of the position, m/s."""
         return (self.fn(t + h) - self.fn(t - h)) / (2 * h)
 
+    def at(self, times: np.ndarray) -> np.ndarray:
+        """Positions at each of ``times`` (k,): (k, n, dims)."""
+        times = np.asarray(times, float)
+        if self.many is not None:
+            return self.many(times)
+        return np.stack([self.fn(float(t)) for t in times])
+
+    def velocity_at(self, times: np.ndarray, h: float = 1e-4) -> np.ndarray:
+        """:meth:`velocity` at each of ``times`` (k,): (k, n, dims)."""
+        times = np.asarray(times, float)
+        return (self.at(times + h) - self.at(times - h)) / (2 * h)
+
     def acceleration(self, t: float, h: float = 1e-3) -> np.ndarray:
         """Second central difference of the position, m/s^2."""
         return (self.fn(t + h) - 2 * self.fn(t) + self.fn(t - h)) / (h * h)
