@@ -652,6 +652,12 @@ def test_first_use_builds_the_committed_sources_for_this_machine(tmp_path, monke
     caplog.clear()
     assert not cg.ensure_built(tmp_path, "double", "native")  # cached: nothing to do
     assert not caplog.records
+    from acouman.codegen.mpc import load_mpc  # the MPC's sources are rendered on the machine, then built
+
+    with caplog.at_level(logging.WARNING, logger="acouman.codegen"):
+        mpc = load_mpc(tmp_path)
+    assert mpc is not None and (tmp_path / "double" / "mpc_manifest.json").is_file()
+    assert any("MPC for this machine (first use)" in r.getMessage() for r in caplog.records)
 
 
 def test_no_autobuild_refuses_and_the_shaper_says_it_fell_back(tmp_path, monkeypatch, array16):

@@ -35,6 +35,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import json
+import os
 import shutil
 import struct
 from pathlib import Path
@@ -589,7 +590,8 @@ def load_mpc(out: Path | None = None, precision: str = "double", target: str = "
     out = Path(out or default_out_dir())
     src = sources_dir(out, precision)
     man_path = src / "mpc_manifest.json"
-    if not man_path.is_file() and not os.environ.get("ACOUMAN_NO_AUTOBUILD") and out.is_dir():
+    if (not man_path.is_file() and (src / "manifest.json").is_file()  # a checkout's generated/ without it
+            and not os.environ.get("ACOUMAN_NO_AUTOBUILD")):
         # its sources are rendered from a template on each machine: generate and build on first use
         import logging
 
