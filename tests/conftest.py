@@ -144,6 +144,13 @@ TOL_SIMULATION = {
     "wrench_vs_area": 0.03,  # boundary-integral force against a 200 x 200 area integral: rel, of max
     "torque_vs_area": 0.05,  # the same for the torque
     "subaperture_reach": 0.98,  # a sub-aperture focus reaches this fraction of its amplitude (from below)
+    # the plant's vectorised evaluation against the implementation it replaced (rounding only)
+    "cis_abs": 1e-15,  # table-and-series cos/sin against numpy's: measured 5.6e-16 up to |x| = 2e5
+    "surface_vs_propagators": 1e-12,  # |P|^2 and the directivity series, rel. of max: measured 2e-15
+    "plant_field_vs_reference": 1e-12,  # footprint gradient, triangle wrench, rel. of max: measured 1e-14
+    "contact_vs_reference": 1e-12,  # contact accelerations, rel. of the largest part: measured 5e-14
+    "plant_run_m": 1e-9,  # m: seeded 100-period runs of the new and the reference plant
+    "plant_run_rad": 1e-9,  # rad: the same, the triangles' orientations
     "subaperture_roundoff_pa": 1e-9,  # Pa above the requested amplitude (round-off)
     "subaperture_invariance": 0.10,  # body-frame wrench of a sub-aperture focus, two triangle poses: rel
     "subaperture_pair_reach": 0.8,  # two capped foci 12-30 mm apart keep this of the cap (measured 0.84)

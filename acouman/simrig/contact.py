@@ -98,6 +98,13 @@ class TriangleContacts:
         self.bonds: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.bond_normals: dict[tuple[int, int], np.ndarray] = {}  # i's edge normal towards j, i's frame
         self.broken = 0
+        self._triu: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # local samples, vertices, edge normals and each sample's own-edge normal, as columns
+        L = np.vstack([self.S, V, self.N, self.N[self.edge]])  # (2 M + 6, 2)
+        self._local_c = L[:, 0] + 1j * L[:, 1]
+        self._bond_cache: tuple | None = None
+        self._next = np.array([1, 2, 0]) + self.S.shape[0]  # columns of the vertices i + 1
+        self._cols = np.arange(self.S.shape[0])[None, :]
 
     def update_bonds(self, q: np.ndarray) -> None:
         """Weld pairs whose edges have come flush (call once per control period)."""
@@ -133,7 +140,8 @@ class TriangleContacts:
         R = np.array([[c, -s], [s, c]])
         return (W - pose[:2]) @ R
 
-    def _bond_accelerations(self, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    def _bond_accelerations_reference(self, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+        """The bonds' accelerations bond by bond (the reference of :meth:`_bond_accelerations`)."""
         cfg = self.config
         for (i, j), (ai, aj) in list(self.bonds.items()):
             ci, si = np.cos(q[i, 2]), np.sin(q[i, 2])
@@ -208,23 +216,187 @@ class TriangleContacts:
         return V, N, S
 
     def pairs(self, q: np.ndarray) -> np.ndarray:
-        """Ordered pairs (k, 2) of triangles close enough to touch."""
+        """Ordered pairs (k, 2) of triangles close enough to touch: each close pair (i < j,
+        in :func:`numpy.triu_indices` order) as (i, j), then all of them again as (j, i)."""
+        n = q.shape[0]
+        ij = self._triu.get(n)
+        if ij is None:
+            ij = self._triu[n] = np.triu_indices(n, 1)
+        i, j = ij
+        dx = q[i, 0] - q[j, 0]
+        dy = q[i, 1] - q[j, 1]
+        near = np.sqrt(dx * dx + dy * dy) < 2 * self.radius + self.config.adhesion_range
+        i, j = i[near], j[near]
+        out = np.empty((2 * i.shape[0], 2), dtype=int)
+        k = i.shape[0]
+        out[:k, 0], out[:k, 1], out[k:, 0], out[k:, 1] = i, j, j, i
+        return out
+
+    def pairs_reference(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`pairs` as first written (the tests' reference)."""
         n = q.shape[0]
         i, j = np.triu_indices(n, 1)
         near = np.linalg.norm(q[i, :2] - q[j, :2], axis=1) < 2 * self.radius + self.config.adhesion_range
         i, j = i[near], j[near]
         return np.column_stack([np.concatenate([i, j]), np.concatenate([j, i])]).astype(int)
 
+    def _bond_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+        """The bonds as arrays: i, j (B,), anchors in i's and j's frames (B, 2) and i's edge
+        normal (B,), points as complex numbers x + iy; rebuilt when a bond is made or let go."""
+        items = [(k, a, self.bond_normals[k]) for k, a in self.bonds.items()]
+        old = self._bond_cache
+        if old is not None and len(old[0]) == len(items) and all(
+                k0 == k1 and a0 is a1 and n0 is n1 for (k0, a0, n0), (k1, a1, n1) in zip(old[0], items)):
+            return old[1]
+        keys = [k for k, _, _ in items]
+        ij = np.array(keys, dtype=int).reshape(-1, 2)
+        A = np.array([a for _, a, _ in items]).reshape(-1, 2, 2, 2)  # (B, frame, anchor, xy)
+        nl = np.array([n for _, _, n in items]).reshape(-1, 2)
+        arrays = (ij[:, 0], ij[:, 1], A[:, 0, :, 0] + 1j * A[:, 0, :, 1], A[:, 1, :, 0] + 1j * A[:, 1, :, 1],
+                  nl[:, 0] + 1j * nl[:, 1], keys)
+        self._bond_cache = (items, arrays)
+        return arrays
+
+    def _bond_accelerations(self, q: np.ndarray, v: np.ndarray, out: np.ndarray, rot: np.ndarray | None = None
+                            ) -> None:
+        """The bonds' accelerations, every bond at once, into ``out``; bonds stretched past
+        ``bond_strength`` or slid past ``bond_slide`` are let go (and exert nothing).
+        Vectors are complex numbers x + iy; ``rot`` is ``exp(i theta)`` of every triangle."""
+        cfg = self.config
+        i, j, ai, aj, nl, keys = self._bond_arrays()
+        if rot is None:
+            rot = np.cos(q[:, 2]) + 1j * np.sin(q[:, 2])
+        qc = q[:, 0] + 1j * q[:, 1]
+        vc = v[:, 0] + 1j * v[:, 1]
+        jw = 1j * v[:, 2]
+        ri = rot[i, None] * ai  # (B, 2): anchors relative to the centroids, world
+        rj = rot[j, None] * aj
+        dp = (rj + qc[j, None]) - (ri + qc[i, None])
+        dv = (vc[j, None] + jw[j, None] * rj) - (vc[i, None] + jw[i, None] * ri)
+        nn = (rot[i] * nl)[:, None]  # i's edge normal, world
+        tt = 1j * nn
+        gap = (dp * nn.conjugate()).real  # (B, 2)
+        slide = (dp * tt.conjugate()).real
+        broken = (np.abs(cfg.bond_stiffness * gap).max(axis=1) > cfg.bond_strength) | (
+            np.abs(slide).max(axis=1) > cfg.bond_slide)
+        if broken.any():
+            for b in np.flatnonzero(broken):
+                del self.bonds[keys[b]]
+                self.broken += 1
+            keep = ~broken
+            i, j, ri, rj, gap, dv, nn, tt = i[keep], j[keep], ri[keep], rj[keep], gap[keep], dv[keep], nn[keep], tt[keep]
+        # the meniscus holds the edges together and flush; along the edge it only drags
+        F = ((cfg.bond_stiffness * gap + cfg.bond_damping * (dv * nn.conjugate()).real) * nn
+             + (cfg.bond_shear_damping * (dv * tt.conjugate()).real) * tt)  # on i at its anchors, -F on j at its
+        Fs = F.sum(axis=1)
+        np.add.at(out[:, 0], i, Fs.real)
+        np.add.at(out[:, 1], i, Fs.imag)
+        np.add.at(out[:, 0], j, -Fs.real)
+        np.add.at(out[:, 1], j, -Fs.imag)
+        np.add.at(out[:, 2], i, (ri.conjugate() * F).imag.sum(axis=1) / self.rho2)
+        np.add.at(out[:, 2], j, -(rj.conjugate() * F).imag.sum(axis=1) / self.rho2)
+
     def accelerations(self, q: np.ndarray, v: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
-        """Contact and adhesion accelerations ``[ax, ay, alpha]`` (n, 3)."""
+        """Contact and adhesion accelerations ``[ax, ay, alpha]`` (n, 3).
+
+        Every close pair at once (K pairs, M samples, 3 edges), plane vectors as complex
+        numbers ``x + iy`` (a rotation is a product, a dot product ``Re(a conj(b))``, a cross
+        product ``Im(conj(a) b)``), the world geometry of every triangle from one product;
+        equal to :meth:`accelerations_reference` up to rounding, with the same side effects
+        (:attr:`last_penetration`, the deep pairs :meth:`project` moves, bonds let go).
+        """
         cfg = self.config
         n = q.shape[0]
         out = np.zeros((n, 3))
         P = self.pairs(q) if pairs is None else pairs
         self.last_penetration = 0.0
         self._deep = []
+        rot = np.cos(q[:, 2]) + 1j * np.sin(q[:, 2])
         if self.bonds:
-            self._bond_accelerations(q, v, out)
+            self._bond_accelerations(q, v, out, rot)
+        K = len(P)
+        if K == 0:
+            return out
+        I, J = P[:, 0], P[:, 1]
+        M = self.S.shape[0]
+        qc = q[:, 0] + 1j * q[:, 1]
+        W = rot[:, None] * self._local_c  # (n, 2 M + 6): samples, vertices, edge normals, own-edge normals
+        W[:, :M + 3] += qc[:, None]  # samples and vertices are points
+        WI, WJ = W[I], W[J]
+        X = WI[:, :M]  # (K, M) samples of the first of each pair
+        A = WJ[:, M:M + 3]  # (K, 3) vertices of the second
+        Nn = WJ[:, M + 3:M + 6]  # and its outward normals
+        PA = X[:, :, None] - A[:, None, :]  # (K, M, 3)
+        D = (PA * Nn.conjugate()[:, None, :]).real  # signed distances to j's lines
+        dmax = np.maximum(np.maximum(D[..., 0], D[..., 1]), D[..., 2])  # (K, M): < 0 inside j
+        inside = dmax < 0
+        any_inside = bool(inside.any())
+        # relative velocity of the sample point (i's material point minus j's)
+        ri = X - qc[I, None]
+        rj = X - qc[J, None]
+        vc = v[:, 0] + 1j * v[:, 1]
+        jw = 1j * v[:, 2]
+        vrel = (vc[I, None] + jw[I, None] * ri) - (vc[J, None] + jw[J, None] * rj)
+        F = np.zeros((K, M), complex)
+        near_contact = inside.copy()
+        rows = np.arange(K)[:, None]
+        if any_inside:
+            ni = Nn[rows, np.argmax(D, axis=2)]  # (K, M)
+            pen = np.where(inside, -dmax, 0.0)
+            f = np.where(inside, np.maximum(cfg.stiffness * pen - cfg.damping * (vrel * ni.conjugate()).real, 0.0),
+                         0.0)
+            F += f * ni
+            self.last_penetration = float(pen.max())
+            deep = pen.max(axis=1) > cfg.max_penetration
+            for k in np.flatnonzero(deep):
+                m = int(np.argmax(pen[k]))
+                self._deep.append((int(I[k]), int(J[k]), float(pen[k, m]), np.array([ni[k, m].real, ni[k, m].imag])))
+        if cfg.adhesion > 0:
+            # distance and parameter to each of j's edges (segments)
+            AB = (WJ[:, self._next] - A)[:, None, :]  # (K, 1, 3)
+            t = (PA * AB.conjugate()).real / (AB.real * AB.real + AB.imag * AB.imag)
+            dist = np.abs(PA - np.minimum(np.maximum(t, 0.0), 1.0) * AB)  # (K, M, 3) to the foot on each segment
+            e = np.argmin(dist, axis=2)
+            mm = self._cols
+            d = dist[rows, mm, e]
+            te = t[rows, mm, e]
+            ne = Nn[rows, e]
+            own = WI[:, M + 6:]  # normal of the sample's own edge
+            att = ((own * ne.conjugate()).real < -np.cos(cfg.facing_angle)) & (d < cfg.adhesion_range)
+            att &= (te > 0) & (te < 1)
+            att &= ~inside
+            if self.bonds:  # a welded pair is held by its bond, not by the attraction any more
+                welded = np.array([(min(a, b), max(a, b)) in self.bonds for a, b in zip(I.tolist(), J.tolist())])
+                att &= ~welded[:, None]
+            F -= np.where(att, (0.5 * cfg.adhesion) * self.w[None, :] * (1 - d / cfg.adhesion_range), 0.0) * ne
+            near_contact |= att & (d < 0.5 * cfg.adhesion_range)
+            if cfg.friction > 0 and near_contact.any():
+                nn = np.where(inside, ni, ne) if any_inside else ne
+                vt = vrel - (vrel * nn.conjugate()).real * nn
+                F -= np.where(near_contact, (0.5 * cfg.friction) * self.w[None, :], 0.0) * vt
+        # F acts on i at X, -F on j at X
+        Fs = np.add.reduce(F, axis=1)
+        ti = np.add.reduce((ri.conjugate() * F).imag, axis=1) / self.rho2
+        tj = np.add.reduce((rj.conjugate() * F).imag, axis=1) / self.rho2
+        np.add.at(out[:, 0], I, Fs.real)
+        np.add.at(out[:, 1], I, Fs.imag)
+        np.add.at(out[:, 2], I, ti)
+        np.add.at(out[:, 0], J, -Fs.real)
+        np.add.at(out[:, 1], J, -Fs.imag)
+        np.add.at(out[:, 2], J, -tj)
+        return out
+
+    def accelerations_reference(self, q: np.ndarray, v: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`accelerations` as first written, on (K, M, 2) arrays with einsum and
+        take_along_axis (the reference the tests compare it with; same side effects)."""
+        cfg = self.config
+        n = q.shape[0]
+        out = np.zeros((n, 3))
+        P = self.pairs_reference(q) if pairs is None else pairs
+        self.last_penetration = 0.0
+        self._deep = []
+        if self.bonds:
+            self._bond_accelerations_reference(q, v, out)
         if len(P) == 0:
             return out
         V, N, S = self.world(q)
