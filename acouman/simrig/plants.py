@@ -240,6 +240,7 @@ class SpherePlant(_Driven):
         self.n = self.p.shape[0]
         self.footprint = cfg.footprint
         self.commanded = np.zeros((self.n, 2))
+        self._pairs = np.triu_indices(self.n, 1)
         if cfg.actuator == "model" and cfg.model_gain is None:
             raise ConfigError("the model actuator needs model_gain (the run sets the mode's g)")
         self.gain = cfg.force_gain if cfg.force_gain is not None or cfg.actuator == "model" else calibrate_force_gain(
@@ -305,10 +306,10 @@ class SpherePlant(_Driven):
             return False
         if self.n > 1:
             gap = (2 * cfg.radius + margin) ** 2
+            i, j = self._pairs
             for q in (self.p, p1):
-                diff = q[:, None, :] - q[None, :, :]
-                d2 = (diff**2).sum(-1)[np.triu_indices(self.n, 1)]
-                if d2.min() < gap:
+                diff = q[i] - q[j]
+                if (diff**2).sum(-1).min() < gap:
                     return False
         self.p, self.v = p1, v1
         return True
@@ -327,11 +328,18 @@ class SpherePlant(_Driven):
         """Keep balls inside the pool and apart: push overlapping pairs apart along their
         centre line and remove the approaching part of their relative velocity (inelastic)."""
         r, L = self.config.radius, self.config.pool_half_width - self.config.radius
-        for k in range(2):
-            lo, hi = self.p[:, k] < -L, self.p[:, k] > L
-            self.p[lo, k], self.p[hi, k] = -L, L
-            self.v[lo & (self.v[:, k] < 0), k] = 0.0
-            self.v[hi & (self.v[:, k] > 0), k] = 0.0
+        if np.abs(self.p).max(initial=0.0) > L:
+            for k in range(2):
+                lo, hi = self.p[:, k] < -L, self.p[:, k] > L
+                self.p[lo, k], self.p[hi, k] = -L, L
+                self.v[lo & (self.v[:, k] < 0), k] = 0.0
+                self.v[hi & (self.v[:, k] > 0), k] = 0.0
+        if self.n < 2:
+            return
+        i, j = self._pairs
+        dvec = self.p[j] - self.p[i]
+        if np.hypot(dvec[:, 0], dvec[:, 1]).min() >= 2 * r:
+            return  # no pair overlaps: the pass below would change nothing
         for _ in range(3):
             moved = False
             for i in range(self.n):
@@ -550,6 +558,8 @@ class TrianglePlant(_Driven):
             self._walls(L)
 
     def _walls(self, L: float) -> None:
+        if not np.abs(self.q[:, :2]).max(initial=0.0) > L:
+            return
         for k in range(2):  # centroids stay in the pool
             out = np.abs(self.q[:, k]) > L
             self.q[out, k] = np.sign(self.q[out, k]) * L
