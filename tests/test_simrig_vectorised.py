@@ -144,7 +144,7 @@ def test_contact_accelerations_match_the_reference(rng):
             new.update_bonds(q)
             q += np.column_stack([rng.normal(0, 1e-5, (4, 2)), rng.normal(0, 5e-4, 4)])
         else:
-            q = _flush_pairs(rng, gap=rng.uniform(-0.0003, 0.0008))
+            q = _flush_pairs(rng, gap=rng.uniform(-0.0003, 0.0008) if trial % 4 else rng.uniform(0.0015, 0.004))
         if trial % 5 == 4:  # a corner pushed in deep
             q[1, 0] += 0.002
         ref = copy.deepcopy(new)

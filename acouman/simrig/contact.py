@@ -331,6 +331,18 @@ class TriangleContacts:
         dmax = np.maximum(np.maximum(D[..., 0], D[..., 1]), D[..., 2])  # (K, M): < 0 inside j
         inside = dmax < 0
         any_inside = bool(inside.any())
+        welded = None
+        if self.bonds:  # a welded pair is held by its bond, not by the attraction any more
+            welded = np.array([(min(a, b), max(a, b)) in self.bonds for a, b in zip(I.tolist(), J.tolist())])
+        if not any_inside:
+            # outside a convex polygon the distance to it is at least every signed distance to
+            # its edge lines: with no sample inside and none within the attraction's range (of
+            # a pair not welded) no sample feels anything
+            cand = dmax < cfg.adhesion_range
+            if welded is not None:
+                cand &= ~welded[:, None]
+            if cfg.adhesion <= 0 or not cand.any():
+                return out
         # relative velocity of the sample point (i's material point minus j's)
         ri = X - qc[I, None]
         rj = X - qc[J, None]
@@ -365,8 +377,7 @@ class TriangleContacts:
             att = ((own * ne.conjugate()).real < -np.cos(cfg.facing_angle)) & (d < cfg.adhesion_range)
             att &= (te > 0) & (te < 1)
             att &= ~inside
-            if self.bonds:  # a welded pair is held by its bond, not by the attraction any more
-                welded = np.array([(min(a, b), max(a, b)) in self.bonds for a, b in zip(I.tolist(), J.tolist())])
+            if welded is not None:
                 att &= ~welded[:, None]
             F -= np.where(att, (0.5 * cfg.adhesion) * self.w[None, :] * (1 - d / cfg.adhesion_range), 0.0) * ne
             near_contact |= att & (d < 0.5 * cfg.adhesion_range)

@@ -26,6 +26,7 @@ cosine and sine).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -62,6 +63,7 @@ class _Work:
         self.i = np.empty(shape, np.int64)
         self.live = np.empty(shape, bool)
         self.c32 = np.empty(shape, np.float32)
+        self.s32 = np.empty(shape, np.float32)
 
 
 _WORK: dict[tuple[int, int], _Work] = {}
@@ -121,18 +123,23 @@ def cis(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return f[0], f[1]
 
 
+@lru_cache(maxsize=8)
+def _series(ka: float) -> np.ndarray:
+    u = 0.25 * ka * ka
+    return np.array([(-u) ** m / (math.factorial(m) * math.factorial(m + 1)) for m in range(_MAX_TERMS + 1)])
+
+
 def directivity_series(ka: float, sigma_max: float = 1.0) -> np.ndarray:
     """Coefficients, highest power first, of ``2 J1(s)/s`` as a polynomial in ``sigma``
     (``s = ka sqrt(sigma)``), enough of them for a truncation error below 1e-17 up to
     ``sigma_max``: ``sum_m (-u)^m / (m! (m+1)!)`` with ``u = (ka)^2 sigma / 4``."""
-    u = 0.25 * ka * ka
-    coef = []
-    for m in range(_MAX_TERMS + 1):
-        a = (-u) ** m / (math.factorial(m) * math.factorial(m + 1))
-        if abs(a) * sigma_max**m < _TRUNCATION:  # the series alternates and decreases from here on
-            break
-        coef.append(a)
-    return np.array(coef[::-1])
+    a = _series(float(ka))
+    # for ka <= 4 the terms alternate and their moduli decrease from m = 1 on: the first one below
+    # the bound bounds the rest of the series
+    small = np.abs(a) * float(sigma_max) ** np.arange(a.size) < _TRUNCATION
+    small[:2] = False
+    m = int(np.argmax(small)) if small.any() else a.size
+    return a[:m][::-1].copy()
 
 
 def _directivity_into(sigma: np.ndarray, ka: float, out: np.ndarray) -> None:
@@ -229,8 +236,10 @@ def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
         t *= 2 * np.pi
         np.subtract(kd, t, out=t)
         np.copyto(w.c32, t, casting="same_kind")
-        np.copyto(cs, np.cos(w.c32))
-        np.copyto(sn, np.sin(w.c32))
+        np.cos(w.c32, out=w.s32)
+        np.copyto(cs, w.s32)
+        np.sin(w.c32, out=w.s32)
+        np.copyto(sn, w.s32)
     cs *= amp
     sn *= amp
     e_re, e_im = np.cos(phi), np.sin(phi)
