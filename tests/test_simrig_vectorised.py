@@ -174,6 +174,21 @@ def test_contact_accelerations_match_the_reference(rng):
     assert checked_bonds >= 10 and checked_deep >= 4
 
 
+def test_contact_separation_matches_the_reference(rng):
+    moved = 0
+    for _ in range(60):
+        c = TriangleContacts(Triangle().vertices)
+        q = _flush_pairs(rng, gap=rng.uniform(-0.002, 0.002))
+        v = rng.normal(0, 0.01, (4, 3))
+        q0, v0 = q.copy(), v.copy()
+        worst = c.separate(q, v)
+        worst0 = c.separate_reference(q0, v0)
+        moved += worst0 > c.config.max_penetration
+        assert worst == pytest.approx(worst0, abs=1e-15)
+        assert np.abs(q - q0).max() <= 1e-15 and np.abs(v - v0).max() <= 1e-15
+    assert moved >= 10  # pairs overlapping past the limit were moved apart
+
+
 @pytest.fixture
 def reference_plant(monkeypatch):
     """Patches the reference implementations into the plant's module and the contacts."""
@@ -183,6 +198,7 @@ def reference_plant(monkeypatch):
         monkeypatch.setattr(plants, "triangle_wrench", triangle_wrench_reference)
         monkeypatch.setattr(TriangleContacts, "accelerations", TriangleContacts.accelerations_reference)
         monkeypatch.setattr(TriangleContacts, "pairs", TriangleContacts.pairs_reference)
+        monkeypatch.setattr(TriangleContacts, "separate", TriangleContacts.separate_reference)
 
     return use
 

@@ -186,7 +186,53 @@ class TriangleContacts:
     def separate(self, q: np.ndarray, v: np.ndarray) -> float:
         """Move any pair of triangles whose outlines overlap by more than ``max_penetration``
         apart along the separating axis (half each) and stop their approach; the worst
-        overlap found (m). Catches corner slivers that no sample point sees deep."""
+        overlap found (m). Catches corner slivers that no sample point sees deep.
+
+        The separating-axis test of every close pair at once (as
+        :func:`acouman.geometry.separation_axis`: each edge of either triangle, the first
+        largest separation wins); the moves, rare, pair by pair in order."""
+        worst = 0.0
+        lim = self.config.max_penetration
+        P = self.pairs(q)
+        P = P[P[:, 0] < P[:, 1]]
+        if len(P) == 0:
+            return worst
+        V, _, _ = self.world(q)
+        A, B = V[P[:, 0]], V[P[:, 1]]  # (K, 3, 2)
+        seps, axes = [], []
+        for Pv, Qv, sign in ((A, B, 1.0), (B, A, -1.0)):
+            d = np.roll(Pv, -1, axis=1) - Pv
+            d /= np.sqrt((d * d).sum(axis=2))[..., None]
+            x, y = Pv[..., 0], Pv[..., 1]
+            ccw = (x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1) > 0
+            n = np.stack([d[..., 1], -d[..., 0]], -1) * np.where(ccw, 1.0, -1.0)[:, None, None]  # (K, 3, 2)
+            # min over Q's vertices of (Q - v) . n, for each edge (vertex v, normal n) of P
+            s = np.einsum("kqj,kej->keq", Qv, n) - np.einsum("kej,kej->ke", Pv, n)[..., None]
+            seps.append(s.min(axis=2))
+            axes.append(sign * n)
+        S = np.concatenate(seps, axis=1)  # (K, 6)
+        N = np.concatenate(axes, axis=1)  # (K, 6, 2)
+        best = np.argmax(S, axis=1)
+        rows = np.arange(len(P))
+        sep, axis = S[rows, best], N[rows, best]
+        worst = max(worst, float((-sep).max()))
+        for k in np.flatnonzero(-sep > lim):
+            i, j = int(P[k, 0]), int(P[k, 1])
+            n = axis[k]
+            shift = 0.5 * (-sep[k] - lim) * n
+            q[i, :2] -= shift
+            q[j, :2] += shift
+            vn = (v[j, :2] - v[i, :2]) @ n
+            if vn < 0:
+                v[i, :2] += 0.5 * vn * n
+                v[j, :2] -= 0.5 * vn * n
+        return worst
+
+    def separate_reference(self, q: np.ndarray, v: np.ndarray) -> float:
+        """Move any pair of triangles whose outlines overlap by more than ``max_penetration``
+        apart along the separating axis (half each) and stop their approach; the worst
+        overlap found (m). :meth:`separate` pair by pair with :func:`acouman.geometry.separation_axis`
+        (the tests' reference)."""
         from ..geometry import separation_axis
 
         worst = 0.0
