@@ -256,3 +256,18 @@ def test_a_seeded_triangle_run_follows_the_reference_plant(array16, reference_pl
     assert np.abs(new[..., :2] - new[0, :, :2]).max() > 1e-3
     assert np.abs(new[..., :2] - ref[..., :2]).max() <= TOL_SIMULATION["plant_run_m"]
     assert np.abs(new[..., 2] - ref[..., 2]).max() <= TOL_SIMULATION["plant_run_rad"]
+
+
+def test_surface_abs2_buffers_are_per_thread(array16, rng):
+    from concurrent.futures import ThreadPoolExecutor
+
+    cases = [(rng.uniform(0, 2 * np.pi, 256), np.column_stack([rng.uniform(-0.05, 0.05, (36, 2)), np.full(36, Z)]))
+             for _ in range(4)]
+    want = [surface_abs2(array16, ph, pts) for ph, pts in cases]
+
+    def work(k: int) -> bool:
+        ph, pts = cases[k % 4]
+        return all(np.array_equal(surface_abs2(array16, ph, pts), want[k % 4]) for _ in range(30))
+
+    with ThreadPoolExecutor(4) as ex:
+        assert all(ex.map(work, range(8)))

@@ -26,6 +26,7 @@ cosine and sine).
 from __future__ import annotations
 
 import math
+import threading
 from functools import lru_cache
 
 import numpy as np
@@ -66,15 +67,18 @@ class _Work:
         self.s32 = np.empty(shape, np.float32)
 
 
-_WORK: dict[tuple[int, int], _Work] = {}
+_LOCAL = threading.local()  # each thread its own buffers
 
 
 def _work(shape: tuple[int, int]) -> _Work:
-    w = _WORK.get(shape)
+    cache = getattr(_LOCAL, "work", None)
+    if cache is None:
+        cache = _LOCAL.work = {}
+    w = cache.get(shape)
     if w is None:
-        if len(_WORK) >= 8:
-            _WORK.clear()
-        w = _WORK[shape] = _Work(shape)
+        if len(cache) >= 8:
+            cache.clear()
+        w = cache[shape] = _Work(shape)
     return w
 
 
