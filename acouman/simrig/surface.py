@@ -198,18 +198,25 @@ def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
     w = _work((K, N))
     rx, ry, rz, d2, sigma, D, cs, sn, t, u = w.f
     pos, nrm = array.positions, array.normals
+    # the rig's array: every transducer in one plane z = z0, facing +z; then r . n = z - z0 for
+    # every transducer, one value a point (the same numbers as the general case, fewer passes)
+    flat = bool(np.all(nrm[:, :2] == 0.0) and np.all(nrm[:, 2] == 1.0) and np.all(pos[:, 2] == pos[0, 2]))
     np.subtract(pts[:, 0, None], pos[None, :, 0], out=rx)
     np.subtract(pts[:, 1, None], pos[None, :, 1], out=ry)
-    np.subtract(pts[:, 2, None], pos[None, :, 2], out=rz)
     np.multiply(rx, rx, out=d2)
     np.multiply(ry, ry, out=t)
     d2 += t
-    np.multiply(rz, rz, out=t)
-    d2 += t
+    if flat:
+        cz = pts[:, 2] - pos[0, 2]  # (K,)
+        d2 += (cz * cz)[:, None]
+    else:
+        np.subtract(pts[:, 2, None], pos[None, :, 2], out=rz)
+        np.multiply(rz, rz, out=t)
+        d2 += t
     if K and d2.min() < (1e-6) ** 2:
         raise InputError("a field point coincides with a transducer")
-    if np.all(nrm[:, :2] == 0.0) and np.all(nrm[:, 2] == 1.0):
-        c = rz  # r . n for transducers facing +z (the rig's flat array), exactly
+    if flat:
+        np.divide((cz * cz)[:, None], d2, out=sigma)
     else:
         c = rx
         c *= nrm[None, :, 0]
@@ -217,8 +224,8 @@ def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
         c += ry
         np.multiply(rz, nrm[None, :, 2], out=t)
         c += t
-    np.multiply(c, c, out=sigma)
-    sigma /= d2
+        np.multiply(c, c, out=sigma)
+        sigma /= d2
     np.minimum(sigma, 1.0, out=sigma)
     np.subtract(1.0, sigma, out=sigma)  # sin^2 theta
     _directivity_into(sigma, ka, D)
@@ -226,9 +233,16 @@ def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
     amp = D
     amp *= const.P0
     amp /= d
-    np.greater(c, 0.0, out=w.live)  # the front half-space
-    w.live &= array.enabled[None, :]
-    amp *= w.live
+    # the front half-space, and disabled transducers silent
+    if flat:
+        front = cz > 0.0
+        if not (front.all() and array.enabled.all()):
+            np.logical_and(front[:, None], array.enabled[None, :], out=w.live)
+            amp *= w.live
+    else:
+        np.greater(c, 0.0, out=w.live)
+        w.live &= array.enabled[None, :]
+        amp *= w.live
     kd = np.multiply(d, k, out=d)
     if phase_precision == "double":
         if K and not kd.max() < _MAX_ARG:
