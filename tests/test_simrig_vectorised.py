@@ -199,6 +199,9 @@ def reference_plant(monkeypatch):
         monkeypatch.setattr(TriangleContacts, "accelerations", TriangleContacts.accelerations_reference)
         monkeypatch.setattr(TriangleContacts, "pairs", TriangleContacts.pairs_reference)
         monkeypatch.setattr(TriangleContacts, "separate", TriangleContacts.separate_reference)
+        monkeypatch.setattr(SpherePlant, "_advance_clear", SpherePlant._advance_clear_reference)
+        monkeypatch.setattr(SpherePlant, "_resolve_contacts", SpherePlant._resolve_contacts_reference)
+        monkeypatch.setattr(TrianglePlant, "_walls", TrianglePlant._walls_reference)
 
     return use
 
@@ -271,3 +274,32 @@ def test_surface_abs2_buffers_are_per_thread(array16, rng):
 
     with ThreadPoolExecutor(4) as ex:
         assert all(ex.map(work, range(8)))
+
+
+def test_ball_contacts_and_walls_match_the_reference(array16, rng):
+    cfg = PlantConfig(force_gain=1.0)
+    moved = 0
+    for _ in range(50):
+        plant = SpherePlant(array16, np.zeros((4, 2)), cfg)
+        p = rng.uniform(-0.07, 0.07, (4, 2))  # some beyond the walls at 55 mm (centres)
+        p[1] = p[0] + rng.normal(0, 0.006, 2)  # often overlapping
+        v = rng.normal(0, 0.02, (4, 2))
+        ref = copy.deepcopy(plant)
+        plant.p, plant.v, ref.p, ref.v = p.copy(), v.copy(), p.copy(), v.copy()
+        plant._resolve_contacts()
+        ref._resolve_contacts_reference()
+        moved += not np.array_equal(ref.p, p)
+        assert np.array_equal(plant.p, ref.p) and np.array_equal(plant.v, ref.v)
+        a = rng.normal(0, 0.01, (4, 2))
+        assert plant._advance_clear(a, 0.04) == ref._advance_clear_reference(a, 0.04)
+        assert np.array_equal(plant.p, ref.p) and np.array_equal(plant.v, ref.v)
+    assert moved >= 20
+    tp = TrianglePlant(array16, np.zeros((3, 3)), TrianglePlantConfig(force_gain=1.0, torque_gain=1.0))
+    for _ in range(20):
+        q = rng.uniform(-0.08, 0.08, (3, 3))
+        v = rng.normal(0, 0.02, (3, 3))
+        tr = copy.deepcopy(tp)
+        tp.q, tp.v, tr.q, tr.v = q.copy(), v.copy(), q.copy(), v.copy()
+        tp._walls(0.06)
+        tr._walls_reference(0.06)
+        assert np.array_equal(tp.q, tr.q) and np.array_equal(tp.v, tr.v)

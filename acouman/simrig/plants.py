@@ -360,6 +360,53 @@ class SpherePlant(_Driven):
                 break
 
 
+    def _advance_clear_reference(self, a: np.ndarray, Ts: float, margin: float = 0.002) -> bool:
+        """:meth:`_advance_clear` as first written (the tests' reference)."""
+        cfg = self.config
+        d = cfg.drag
+        e = math.exp(-d * Ts)
+        v1 = self.v * e + a * (1 - e) / d
+        p1 = self.p + self.v * (1 - e) / d + a * (Ts - (1 - e) / d) / d
+        lim = cfg.pool_half_width - cfg.radius - margin
+        if np.abs(self.p).max() > lim or np.abs(p1).max() > lim:
+            return False
+        if self.n > 1:
+            gap = (2 * cfg.radius + margin) ** 2
+            for q in (self.p, p1):
+                diff = q[:, None, :] - q[None, :, :]
+                d2 = (diff**2).sum(-1)[np.triu_indices(self.n, 1)]
+                if d2.min() < gap:
+                    return False
+        self.p, self.v = p1, v1
+        return True
+
+    def _resolve_contacts_reference(self) -> None:
+        """:meth:`_resolve_contacts` as first written (the tests' reference)."""
+        r, L = self.config.radius, self.config.pool_half_width - self.config.radius
+        for k in range(2):
+            lo, hi = self.p[:, k] < -L, self.p[:, k] > L
+            self.p[lo, k], self.p[hi, k] = -L, L
+            self.v[lo & (self.v[:, k] < 0), k] = 0.0
+            self.v[hi & (self.v[:, k] > 0), k] = 0.0
+        for _ in range(3):
+            moved = False
+            for i in range(self.n):
+                for j in range(i + 1, self.n):
+                    dvec = self.p[j] - self.p[i]
+                    dist = float(np.hypot(*dvec))
+                    if dist < 2 * r:
+                        nvec = dvec / dist if dist > 1e-12 else np.array([1.0, 0.0])
+                        push = 0.5 * (2 * r - dist) * nvec
+                        self.p[i] -= push
+                        self.p[j] += push
+                        rel = float((self.v[j] - self.v[i]) @ nvec)
+                        if rel < 0:
+                            self.v[i] += 0.5 * rel * nvec
+                            self.v[j] -= 0.5 * rel * nvec
+                        moved = True
+            if not moved:
+                break
+
 # ------------------------------------------------------------------------------- triangles
 @dataclass
 class TrianglePlantConfig:
@@ -565,6 +612,13 @@ class TrianglePlant(_Driven):
             self.q[out, k] = np.sign(self.q[out, k]) * L
             self.v[out, k] = 0.0
 
+
+    def _walls_reference(self, L: float) -> None:
+        """:meth:`_walls` as first written (the tests' reference)."""
+        for k in range(2):  # centroids stay in the pool
+            out = np.abs(self.q[:, k]) > L
+            self.q[out, k] = np.sign(self.q[out, k]) * L
+            self.v[out, k] = 0.0
 
 @lru_cache(maxsize=8)
 def _triangle_gains(array_key: tuple, base: float, height: float, z: float, edge_points: int) -> tuple[float, float]:
