@@ -21,9 +21,21 @@ from ..errors import ConfigError
 from ..field import propagators
 from ..models import CONTROL_PERIOD, SPHERE_GRADIENT
 from .contact import ContactConfig, TriangleContacts
+from .surface import surface_abs2
 
-__all__ = ["PlantConfig", "SpherePlant", "waterline_radius",
-           "calibrate_force_gain"]
+__all__ = [
+    "PlantConfig",
+    "SpherePlant",
+    "TrianglePlant",
+    "TrianglePlantConfig",
+    "calibrate_force_gain",
+    "calibrate_triangle_gains",
+    "footprint_gradient",
+    "footprint_gradient_reference",
+    "triangle_wrench",
+    "triangle_wrench_reference",
+    "waterline_radius",
+]
 
 
 def waterline_radius(radius: float, density_ratio: float) -> float:
@@ -117,7 +129,26 @@ def _rim(n: int) -> np.ndarray:
 
 def footprint_gradient(array: TransducerArray, phases: np.ndarray, positions: np.ndarray, radius: float,
                        z: float, rim_points: int = 12) -> np.ndarray:
-    """Mean of grad |P|^2 over discs of ``radius`` centred at ``positions`` (n, 2), Pa^2/m."""
+    """Mean of grad |P|^2 over discs of ``radius`` centred at ``positions`` (n, 2), Pa^2/m.
+
+    The mean over a disc is ``(2/r) mean(|P|^2 n)`` on its rim (divergence theorem), at
+    ``rim_points`` points per ball, all balls' rims in one :func:`~acouman.simrig.surface.surface_abs2`
+    call, with single-precision phase factors (2e-7 relative in P, far below the footprint
+    quadrature's 2e-6). Equal to :func:`footprint_gradient_reference` to about 1e-14 relative.
+    """
+    pos = np.asarray(positions, float).reshape(-1, 2)
+    nrm = _rim(rim_points)
+    pts = np.empty((pos.shape[0], rim_points, 3))
+    pts[:, :, :2] = pos[:, None, :] + radius * nrm[None, :, :]
+    pts[:, :, 2] = z
+    f = surface_abs2(array, phases, pts.reshape(-1, 3), phase_precision="single").reshape(pos.shape[0], rim_points)
+    return (2.0 / radius) * (f @ nrm) / rim_points
+
+
+def footprint_gradient_reference(array: TransducerArray, phases: np.ndarray, positions: np.ndarray, radius: float,
+                                 z: float, rim_points: int = 12) -> np.ndarray:
+    """:func:`footprint_gradient` through the full propagator matrix (the reference the tests
+    compare the plant's evaluation with)."""
     pos = np.asarray(positions, float).reshape(-1, 2)
     nrm = _rim(rim_points)
     pts = (pos[:, None, :] + radius * nrm[None, :, :]).reshape(-1, 2)
@@ -209,6 +240,7 @@ class SpherePlant(_Driven):
         self.n = self.p.shape[0]
         self.footprint = cfg.footprint
         self.commanded = np.zeros((self.n, 2))
+        self._pairs = np.triu_indices(self.n, 1)
         if cfg.actuator == "model" and cfg.model_gain is None:
             raise ConfigError("the model actuator needs model_gain (the run sets the mode's g)")
         self.gain = cfg.force_gain if cfg.force_gain is not None or cfg.actuator == "model" else calibrate_force_gain(
@@ -274,10 +306,10 @@ class SpherePlant(_Driven):
             return False
         if self.n > 1:
             gap = (2 * cfg.radius + margin) ** 2
+            i, j = self._pairs
             for q in (self.p, p1):
-                diff = q[:, None, :] - q[None, :, :]
-                d2 = (diff**2).sum(-1)[np.triu_indices(self.n, 1)]
-                if d2.min() < gap:
+                diff = q[i] - q[j]
+                if (diff**2).sum(-1).min() < gap:
                     return False
         self.p, self.v = p1, v1
         return True
@@ -295,6 +327,61 @@ class SpherePlant(_Driven):
     def _resolve_contacts(self) -> None:
         """Keep balls inside the pool and apart: push overlapping pairs apart along their
         centre line and remove the approaching part of their relative velocity (inelastic)."""
+        r, L = self.config.radius, self.config.pool_half_width - self.config.radius
+        if np.abs(self.p).max(initial=0.0) > L:
+            for k in range(2):
+                lo, hi = self.p[:, k] < -L, self.p[:, k] > L
+                self.p[lo, k], self.p[hi, k] = -L, L
+                self.v[lo & (self.v[:, k] < 0), k] = 0.0
+                self.v[hi & (self.v[:, k] > 0), k] = 0.0
+        if self.n < 2:
+            return
+        i, j = self._pairs
+        dvec = self.p[j] - self.p[i]
+        if np.hypot(dvec[:, 0], dvec[:, 1]).min() >= 2 * r:
+            return  # no pair overlaps: the pass below would change nothing
+        for _ in range(3):
+            moved = False
+            for i in range(self.n):
+                for j in range(i + 1, self.n):
+                    dvec = self.p[j] - self.p[i]
+                    dist = float(np.hypot(*dvec))
+                    if dist < 2 * r:
+                        nvec = dvec / dist if dist > 1e-12 else np.array([1.0, 0.0])
+                        push = 0.5 * (2 * r - dist) * nvec
+                        self.p[i] -= push
+                        self.p[j] += push
+                        rel = float((self.v[j] - self.v[i]) @ nvec)
+                        if rel < 0:
+                            self.v[i] += 0.5 * rel * nvec
+                            self.v[j] -= 0.5 * rel * nvec
+                        moved = True
+            if not moved:
+                break
+
+
+    def _advance_clear_reference(self, a: np.ndarray, Ts: float, margin: float = 0.002) -> bool:
+        """:meth:`_advance_clear` as first written (the tests' reference)."""
+        cfg = self.config
+        d = cfg.drag
+        e = math.exp(-d * Ts)
+        v1 = self.v * e + a * (1 - e) / d
+        p1 = self.p + self.v * (1 - e) / d + a * (Ts - (1 - e) / d) / d
+        lim = cfg.pool_half_width - cfg.radius - margin
+        if np.abs(self.p).max() > lim or np.abs(p1).max() > lim:
+            return False
+        if self.n > 1:
+            gap = (2 * cfg.radius + margin) ** 2
+            for q in (self.p, p1):
+                diff = q[:, None, :] - q[None, :, :]
+                d2 = (diff**2).sum(-1)[np.triu_indices(self.n, 1)]
+                if d2.min() < gap:
+                    return False
+        self.p, self.v = p1, v1
+        return True
+
+    def _resolve_contacts_reference(self) -> None:
+        """:meth:`_resolve_contacts` as first written (the tests' reference)."""
         r, L = self.config.radius, self.config.pool_half_width - self.config.radius
         for k in range(2):
             lo, hi = self.p[:, k] < -L, self.p[:, k] > L
@@ -319,7 +406,6 @@ class SpherePlant(_Driven):
                         moved = True
             if not moved:
                 break
-
 
 # ------------------------------------------------------------------------------- triangles
 @dataclass
@@ -366,9 +452,53 @@ class TrianglePlantConfig:
             raise ConfigError("edge_points must be at least 4")
 
 
+@lru_cache(maxsize=8)
+def _edge_rule(edge_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    g, w = np.polynomial.legendre.leggauss(edge_points)
+    return 0.5 * (g + 1), 0.5 * w
+
+
 def triangle_wrench(array: TransducerArray, phases: np.ndarray, poses: np.ndarray, tri, z: float,
                     edge_points: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """Integrals over each triangle (poses (n, 3)) of grad |P|^2 (n, 2) and of r x grad |P|^2 (n,)."""
+    """Integrals over each triangle (poses (n, 3)) of grad |P|^2 (n, 2) and of r x grad |P|^2 (n,).
+
+    Both are taken on the boundary: ``int grad f dA = oint f n ds`` and
+    ``int r x grad f dA = -oint f (r . t) ds`` (r from the centroid, t the edge's direction
+    along the vertex order, n its outward normal), with ``edge_points`` Gauss points per edge;
+    every triangle's edges in one :func:`~acouman.simrig.surface.surface_abs2` call. Equal to
+    :func:`triangle_wrench_reference` to about 1e-14 relative.
+    """
+    g, w = _edge_rule(edge_points)
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    n = poses.shape[0]
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    Vl = tri.vertices
+    V = np.empty((n, 3, 2))  # world vertices, as tri.world_vertices
+    V[:, :, 0] = Vl[None, :, 0] * c[:, None] - Vl[None, :, 1] * s[:, None] + poses[:, None, 0]
+    V[:, :, 1] = Vl[None, :, 0] * s[:, None] + Vl[None, :, 1] * c[:, None] + poses[:, None, 1]
+    E = np.roll(V, -1, axis=1) - V  # edge i from vertex i to vertex i + 1
+    L = np.sqrt(E[..., 0] ** 2 + E[..., 1] ** 2)  # (n, 3)
+    t = E / L[..., None]
+    q = V[:, :, None, :] + g[None, None, :, None] * E[:, :, None, :]  # (n, 3, m, 2)
+    pts = np.empty((n * 3 * edge_points, 3))
+    pts[:, :2] = q.reshape(-1, 2)
+    pts[:, 2] = z
+    f = surface_abs2(array, phases, pts).reshape(n, 3, edge_points)
+    ccw = tri._ccw  # the vertex order's orientation is kept by rotations
+    sgn = 1.0 if ccw else -1.0
+    nv = sgn * np.stack([t[..., 1], -t[..., 0]], -1)  # outward normals (n, 3, 2)
+    r = q - poses[:, None, None, :2]
+    rt = r[..., 0] * t[:, :, None, 0] + r[..., 1] * t[:, :, None, 1]  # (n, 3, m)
+    grad = ((L * (f @ w))[..., None] * nv).sum(axis=1)
+    curl = -sgn * (L * ((f * rt) @ w)).sum(axis=1)
+    return grad, curl
+
+
+def triangle_wrench_reference(array: TransducerArray, phases: np.ndarray, poses: np.ndarray, tri, z: float,
+                    edge_points: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`triangle_wrench` object by object and edge by edge through the full propagator
+    matrix (the reference the tests compare the plant's evaluation with)."""
     g, w = np.polynomial.legendre.leggauss(edge_points)
     g, w = 0.5 * (g + 1), 0.5 * w
     poses = np.asarray(poses, float).reshape(-1, 3)
@@ -475,11 +605,20 @@ class TrianglePlant(_Driven):
             self._walls(L)
 
     def _walls(self, L: float) -> None:
+        if not np.abs(self.q[:, :2]).max(initial=0.0) > L:
+            return
         for k in range(2):  # centroids stay in the pool
             out = np.abs(self.q[:, k]) > L
             self.q[out, k] = np.sign(self.q[out, k]) * L
             self.v[out, k] = 0.0
 
+
+    def _walls_reference(self, L: float) -> None:
+        """:meth:`_walls` as first written (the tests' reference)."""
+        for k in range(2):  # centroids stay in the pool
+            out = np.abs(self.q[:, k]) > L
+            self.q[out, k] = np.sign(self.q[out, k]) * L
+            self.v[out, k] = 0.0
 
 @lru_cache(maxsize=8)
 def _triangle_gains(array_key: tuple, base: float, height: float, z: float, edge_points: int) -> tuple[float, float]:
