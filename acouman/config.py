@@ -32,6 +32,9 @@ __all__ = [
     "SHAPING",
     "ParameterSet",
     "PARAMETER_SETS",
+    "Backend",
+    "BACKENDS",
+    "MAX_DURATION",
     "SphereTrajectory",
     "SPHERE_TRAJECTORIES",
     "TriangleTrajectory",
@@ -66,6 +69,13 @@ SHAPING: tuple[str, ...] = get_args(Shaping)
 #: Parameter sets of the plant models: the thesis's identified rig or the simulated rig.
 ParameterSet = Literal["thesis", "simulated-rig"]
 PARAMETER_SETS: tuple[str, ...] = get_args(ParameterSet)
+
+#: Implementations of the field-shaping solve: the compiled build when current, numpy, or the
+#: compiled build in double or single precision.
+Backend = Literal["auto", "numpy", "c", "c-float"]
+BACKENDS: tuple[str, ...] = get_args(Backend)
+#: The longest run a configuration may ask for, s (a week): longer is a typing mistake.
+MAX_DURATION = 7 * 24 * 3600.0
 
 _MISSING = dataclasses.MISSING
 

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS
 from ..errors import InputError
 from ..runtime.log import json_text
-from .common import _float, _load_user_criteria, _Parser
+from .common import _float, _load_user_criteria, _Parser, check_count
 
 if TYPE_CHECKING:
     from .common import Registrar, Subparsers
@@ -62,6 +62,7 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
         ctrl[k] = _float(v, f"--controller {item!r}")
     if args.parameters:
         ctrl["parameters"] = args.parameters
+    check_count("--seeds", args.seeds)
     res = bench_spheres(seeds=list(range(args.seeds)), duration=args.duration, controller=ctrl or None,
                         modes=args.mode or ("amplitude", "gradient"), criterion=args.criterion)
     if args.json:
@@ -82,6 +83,8 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     from ..experiments.bench import bench_assembly
 
     load_formation(args.formation)  # a bad file fails here, once
+    check_count("--seeds", args.seeds)
+    check_count("--workers", args.workers)
     res = bench_assembly(args.formation, seeds=range(args.seeds), duration=args.duration, deadline=args.deadline,
                          workers=args.workers, out_root=args.out)
     if args.json:

@@ -8,6 +8,7 @@ import math
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -48,6 +49,45 @@ def _float(text: str, what: str) -> float:
     if not math.isfinite(v):
         raise InputError(f"{what}: {text!r} is not finite")
     return v
+
+
+def check_count(name: str, value: int, low: int = 1) -> int:
+    """``value`` of the option ``name`` if it is at least ``low``; else a one-line :class:`InputError`."""
+    if value < low:
+        raise InputError(f"{name} must be at least {low}, got {value}")
+    return value
+
+
+def check_number(name: str, value: float, *, gt: float | None = None, ge: float | None = None) -> float:
+    """``value`` of the option ``name`` if it is finite and above the bound; else a one-line
+    :class:`InputError`."""
+    if not math.isfinite(value) or (gt is not None and not value > gt) or (ge is not None and not value >= ge):
+        bound = f" > {gt:g}" if gt is not None else (f" >= {ge:g}" if ge is not None else "")
+        raise InputError(f"{name} must be a finite number{bound}, got {value:g}")
+    return value
+
+
+def output_file(path: str | Path, what: str, suffix: str | None = None) -> Path:
+    """The file ``path`` that a command is about to write, its folder made if need be.
+
+    With ``suffix`` (``".png"``) a name without one gets it, so that the message names the
+    file that is written (matplotlib would add it silently). A one-line :class:`InputError`
+    when ``path`` is a folder or its folder cannot be made or written to.
+    """
+    import os
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {str(path)!r} is a folder: give a file name")
+    if suffix and not p.suffix:
+        p = p.with_name(p.name + suffix)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{what} {str(path)!r}: cannot make its folder: {exc.strerror or exc}") from None
+    if not os.access(p.parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise InputError(f"{what} {str(path)!r}: not writable")
+    return p
 
 
 def parse_point(spec: str, n_targets: int) -> tuple[list[float], list[float]]:

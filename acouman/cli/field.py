@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from ..runtime.log import json_text
-from .common import _add_problem_args, _load_user_criteria, _Parser, _problem
+from .common import _add_problem_args, _load_user_criteria, _Parser, _problem, check_number, output_file
 
 if TYPE_CHECKING:
     from ..problems import FieldProblem
@@ -22,11 +21,16 @@ if TYPE_CHECKING:
 def _solve(args: argparse.Namespace) -> tuple[FieldProblem, FieldSolution]:
     from ..solvers import solve
 
+    check_number("--tolerance", args.tolerance, gt=0)
     problem = _problem(args)
     extra = {"backend": args.backend} if args.solver == "lm" else {}
     if args.solver != "lm" and args.backend not in ("auto", "numpy"):
         raise InputError(f"--backend {args.backend} applies to the lm solver only")
     sol = solve(problem, args.solver, tolerance=args.tolerance, **extra)
+    if not np.isfinite(sol.max_residual):  # a criterion that gives NaN is bad input, not a result
+        origin = f" (from {', '.join(args.criteria)})" if args.criteria else ""
+        raise InputError(f"criterion {sol.criterion!r}{origin} gives NaN or infinite residuals at these points: "
+                         "no solution")
     return problem, sol
 
 
@@ -72,10 +76,8 @@ def cmd_field_plot(args: argparse.Namespace) -> int:
         raise InputError(f"--extent must be a positive number of metres, got {args.extent:g}")
     from ..figures.field import plot_field
 
+    out = output_file(args.out, "--out", ".png")
     problem, sol = _solve(args)
-    out = Path(args.out)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
     info = plot_field(problem.array, sol.phases, sol.points, out, extent=args.extent,
                       title=f"{sol.criterion}: |P| at z = {sol.points[0, 2] * 1e3:g} mm")
     print(_summary(problem, sol, info["maxima"]))

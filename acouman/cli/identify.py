@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..runtime.log import json_text
-from .common import _Parser
+from .common import _Parser, output_file
 
 if TYPE_CHECKING:
     from .common import Registrar, Subparsers
@@ -69,6 +69,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
 def cmd_tune_kalman(args: argparse.Namespace) -> int:
     from ..experiments.identification import tune_kalman_log
 
+    if args.plot:
+        args.plot = output_file(args.plot, "--plot", ".png")
     out, curves = tune_kalman_log(args.log, args.rest)
     if args.plot:
         from ..figures.runs import plot_innovation_autocovariance

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from ..config import TASKS
 from ..errors import BoardLostError, InputError
 from ..runtime.log import json_text
-from .common import _float, _Parser
+from .common import _float, _Parser, check_number, output_file
 
 #: exit code of a run whose outputs were not measured off at its end
 EXIT_OUTPUTS_ON = 3
@@ -26,15 +26,20 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     from ..runtime.vision import Calibration, calibrate_from_plate
 
+    if not Path(args.image).is_file():
+        raise InputError(f"image {args.image!r} does not exist")
+    out = output_file(args.out, "--out")
+    if args.gap_mm is not None:
+        check_number("--gap-mm", args.gap_mm, gt=2.44)
     img = cv2.imread(args.image)
     if img is None:
         raise InputError(f"cannot read an image from {args.image!r}")
     corr = Calibration.parallax(args.gap_mm) if args.gap_mm else 1.0
     cal = calibrate_from_plate(img, correction=corr)
-    cal.save(args.out)
+    cal.save(out)
     c = cal.to_world(img.shape[1] / 2, img.shape[0] / 2)
     print(f"calibration from {args.image}: image centre at world ({c[0] * 1e3:.2f}, {c[1] * 1e3:.2f}) mm, "
-          f"parallax correction {corr:.4f}; wrote {args.out}")
+          f"parallax correction {corr:.4f}; wrote {out}")
     return 0
 
 
@@ -110,6 +115,9 @@ def cmd_rig_map(args: argparse.Namespace) -> int:
     from ..runtime.rig import channel_map_steps, load_rig_config
     from ..runtime.trigger import make_trigger
 
+    if not 1 <= args.transducers <= 256:
+        raise InputError(f"--transducers must be between 1 and 256, got {args.transducers}")
+    check_number("--dwell", args.dwell, ge=0)
     g = load_rig_config(args.config).generators
     bus = GeneratorBus(g.ports, trigger=make_trigger(g.trigger), attempts=g.attempts, timeout=g.timeout)
     try:
@@ -149,6 +157,12 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
         setattr(faults, k, p)
     if not 1 <= args.boards <= 16:
         raise InputError("--boards must be between 1 and 16")
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.duration is not None:
+        check_number("--duration", args.duration, gt=0)
+    if args.record:
+        args.record = str(output_file(args.record, "--record", ".npz"))
     standalone = args.standalone
     if args.config:  # the mode the rig's trigger needs: no trigger line, boards standalone
         from ..runtime.rig import load_rig_config

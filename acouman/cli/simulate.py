@@ -18,7 +18,7 @@ from ..config import (
     TRIANGLE_TRAJECTORIES,
 )
 from ..runtime.log import json_text
-from .common import _Parser, periods_in, progress_bar
+from .common import _Parser, output_file, periods_in, progress_bar
 
 if TYPE_CHECKING:
     from .common import Registrar, Subparsers
@@ -173,15 +173,17 @@ def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
     from ..figures.field import plot_pseudo_forces
 
     table = LookupTable(Triangle(args.base, args.height), m=args.points, offset=args.offset)
-    plot_pseudo_forces(args.out, table)
-    print(f"wrote {args.out}")
+    out = output_file(args.out, "--out", ".png")
+    plot_pseudo_forces(out, table)
+    print(f"wrote {out}")
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from ..experiments.runs import default_run_dir, write_summary
+    from ..experiments.runs import default_run_dir, load_run_config, write_summary
     from ..figures.runs import animate_run, plot_tracking
 
+    load_run_config(None, duration=args.duration, seed=args.seed, backend=args.backend)  # bad input fails here
     ns = argparse.Namespace(config=None, objects=3, trajectory="infinity", period=20.0, mode="amplitude",
                             duration=args.duration, seed=args.seed, backend=args.backend, out=None,
                             generators=None, generator_ports=None, camera=None, parameters=args.parameters)

@@ -21,6 +21,7 @@ The fit measure is that of the simulated output: 100 (1 - |y - yhat| / |y - mean
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -350,8 +351,10 @@ def tune_kalman(measured: np.ndarray, inputs: np.ndarray, model: AxisModel, V: f
 def variance_at_rest(measured: np.ndarray) -> float:
     """V: the variance of positions measured while the objects rest (each series' own mean removed)."""
     y = np.asarray(measured, float)
-    y = y - np.nanmean(y, axis=0)
-    v = float(np.nanmean(y**2))
+    with warnings.catch_warnings():  # a series never measured is NaN here, and refused below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        y = y - np.nanmean(y, axis=0)
+        v = float(np.nanmean(y**2))
     if not np.isfinite(v) or v <= 0:
         raise IdentificationError("no variation in the measurements at rest")
     return v

@@ -147,7 +147,11 @@ def tune_kalman_log(log: str | Path, rest: str | Path | None = None) -> tuple[di
         r, _ = _read(rest)
         if "measured" not in r or np.asarray(r["measured"]).shape[1:] != meas.shape[1:]:
             raise IdentificationError(f"the log at rest {rest} does not hold the same objects as {log}")
-        V = {name: variance_at_rest(y) for name, y in subsystem_series(np.asarray(r["measured"], float)[10:]).items()}
+        at_rest = np.asarray(r["measured"], float)
+        if len(at_rest) < 30 or not np.isfinite(at_rest[10:]).any():
+            raise IdentificationError(f"the log at rest {rest} needs at least 30 periods with measurements, "
+                                      f"got {len(at_rest)}")
+        V = {name: variance_at_rest(y) for name, y in subsystem_series(at_rest[10:]).items()}
     out: dict[str, Any] = {}
     curves = {}
     for name, model in models.items():

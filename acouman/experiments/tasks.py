@@ -17,7 +17,15 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import TransducerArray
-from ..config import GENERATOR_KINDS, SHAPING, SPHERE_TRAJECTORIES, TRIANGLE_TRAJECTORIES, from_table
+from ..config import (
+    BACKENDS,
+    GENERATOR_KINDS,
+    MAX_DURATION,
+    SHAPING,
+    SPHERE_TRAJECTORIES,
+    TRIANGLE_TRAJECTORIES,
+    from_table,
+)
 from ..control.assembler import AssemblyController
 from ..control.assembly import Formation, PlannerConfig
 from ..control.planar import (
@@ -75,11 +83,15 @@ def start_positions(traj: Trajectory, rng: np.random.Generator) -> np.ndarray:
     return traj(0.0) + rng.uniform(-0.003, 0.003, (traj.n, 2))
 
 
-def _check_run(duration: float, generators: str) -> None:
+def _check_run(duration: float, generators: str, backend: str) -> None:
     if not (math.isfinite(duration) and duration >= CONTROL_PERIOD):
         raise ConfigError(f"duration must be at least one period ({CONTROL_PERIOD:g} s) and finite, got {duration}")
+    if duration > MAX_DURATION:
+        raise ConfigError(f"duration must be at most {MAX_DURATION:g} s (a week), got {duration:g}")
     if generators not in GENERATOR_KINDS:
         raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}, got {generators!r}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
 
 
 @dataclass
@@ -139,13 +151,13 @@ class SphereRunConfig:
             self.controller = from_table(SphereControllerSettings, self.controller, "[controller]")
         if not 1 <= self.objects <= 8:
             raise ConfigError(f"objects must be between 1 and 8, got {self.objects}")
-        _check_run(self.duration, self.generators)
+        _check_run(self.duration, self.generators, self.backend)
         if self.mode not in ("amplitude", "gradient"):
             raise ConfigError(f"mode must be amplitude or gradient, got {self.mode!r}")
         if self.trajectory not in SPHERE_TRAJECTORIES:
             raise ConfigError(f"unknown trajectory {self.trajectory!r}; choose {', '.join(SPHERE_TRAJECTORIES)}")
-        if self.period is not None and not (math.isfinite(self.period) and self.period > 0):
-            raise ConfigError("period must be positive")
+        if self.period is not None and not (math.isfinite(self.period) and 1.0 <= self.period <= 3600.0):
+            raise ConfigError(f"period must be between 1 and 3600 s (the trajectory's), got {self.period:g}")
         if self.camera_kind not in ("model", "render"):
             raise ConfigError("camera must be model (delay and noise) or render (frames through the detector)")
         if self.generators == "ports" and not self.generator_ports:
@@ -183,7 +195,7 @@ class TriangleRunConfig:
     def __post_init__(self) -> None:
         if self.actuator not in ("field", "model"):
             raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
-        _check_run(self.duration, self.generators)
+        _check_run(self.duration, self.generators, self.backend)
         if self.shaping not in SHAPING:
             raise ConfigError(f"shaping must be one of {', '.join(SHAPING)}, got {self.shaping!r}")
         if self.parameters is not None and self.parameters not in TRIANGLE_PARAMETERS:
@@ -233,7 +245,7 @@ class AssemblyRunConfig:
     qr_scale_assembled: float | None = 10.0
 
     def __post_init__(self) -> None:
-        _check_run(self.duration, self.generators)
+        _check_run(self.duration, self.generators, self.backend)
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if self.shaping not in SHAPING:

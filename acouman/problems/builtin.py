@@ -29,7 +29,7 @@ def amplitude(f, t, o):
     "local_max",
     features=("p", "px", "py"),
     targets=[AMPLITUDE],
-    options=[OptionSpec("wp", 1.0, "weight of the amplitude term against the zero gradient (3.7)")],
+    options=[OptionSpec("wp", 1.0, "weight of the amplitude term against the zero gradient (3.7)", gt=0)],
 )
 def local_max(f, t, o):
     """Amplitude with zero spatial gradient in x and y (3.7), the thesis's first-order maximum."""
@@ -43,9 +43,9 @@ def local_max(f, t, o):
     features=("p", "px", "py"),
     targets=[GX, GY],
     options=[
-        OptionSpec("gradient_scale", GRADIENT_CAP, "Pa^2/m that count as one unit of residual"),
+        OptionSpec("gradient_scale", GRADIENT_CAP, "Pa^2/m that count as one unit of residual", gt=0),
         OptionSpec("ceiling", 2450.0, "largest |P| allowed at the point, Pa (a one-sided penalty; "
-                   "set it high, e.g. 1e9, for the bare criterion 3.8)"),
+                   "set it high, e.g. 1e9, for the bare criterion 3.8)", gt=0),
     ],
 )
 def gradient(f, t, o):
@@ -65,14 +65,15 @@ def gradient(f, t, o):
     features=("p", "px", "py", "pxx", "pyy", "pxy"),
     targets=[AMPLITUDE],
     options=[
-        OptionSpec("wp", 1.0, "weight of the amplitude term"),
+        OptionSpec("wp", 1.0, "weight of the amplitude term", gt=0),
         OptionSpec(
             "curvature",
             0.05,
             "required curvature: the xy Hessian of |P|^2 must have every eigenvalue below "
             "-curvature * k^2 A^2 (a lone focus of the 16x16 array reaches about -0.25)",
+            ge=0,
         ),
-        OptionSpec("wh", 1.0, "weight of the curvature term"),
+        OptionSpec("wh", 1.0, "weight of the curvature term", ge=0),
     ],
 )
 def true_max(f, t, o):

@@ -119,6 +119,7 @@ def python_function(fn: ca.Function) -> Callable[..., tuple[list[float], ...]]:
     import math
 
     src = python_source(fn, "f")
-    namespace: dict = {"_m": math, "_pow": _pow, "_sign": _sign}
+    # constants print as ``nan`` and ``inf`` (a criterion may hold them): give the names a value
+    namespace: dict = {"_m": math, "_pow": _pow, "_sign": _sign, "nan": math.nan, "inf": math.inf}
     exec(compile(src, f"<acouman generated {fn.name()}>", "exec"), namespace)
     return namespace["f"]

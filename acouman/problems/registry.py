@@ -65,11 +65,30 @@ class TargetSpec:
 
 @dataclass(frozen=True)
 class OptionSpec:
-    """A scalar parameter of a criterion with a default (a CasADi input, not a constant)."""
+    """A scalar parameter of a criterion with a default (a CasADi input, not a constant).
+
+    ``gt``, ``ge`` and ``le`` bound the values it may take (the default too): a weight is
+    ``gt=0``; a value outside is refused in one line rather than solved with.
+    """
 
     name: str
     default: float
     doc: str = ""
+    gt: float | None = None
+    ge: float | None = None
+    le: float | None = None
+
+    def check(self, value: float, criterion: str) -> float:
+        """``value`` if it is finite and within the bounds, else a :class:`CriterionDefinitionError`."""
+        v = float(value)
+        bad = (not math.isfinite(v) or (self.gt is not None and not v > self.gt)
+               or (self.ge is not None and not v >= self.ge) or (self.le is not None and not v <= self.le))
+        if bad:
+            bounds = [f"> {self.gt:g}" if self.gt is not None else "", f">= {self.ge:g}" if self.ge is not None else "",
+                      f"<= {self.le:g}" if self.le is not None else ""]
+            need = " and ".join(b for b in bounds if b) or "finite"
+            raise CriterionDefinitionError(f"criterion {criterion!r}: option {self.name!r} must be {need}, got {v:g}")
+        return v
 
 
 class Complex:
@@ -204,10 +223,7 @@ class Criterion:
                 raise CriterionDefinitionError(
                     f"criterion {self.name!r} has no option {key!r}; options: {list(values) or 'none'}"
                 )
-            val = float(val)
-            if not math.isfinite(val):
-                raise CriterionDefinitionError(f"option {key!r} must be finite, got {val}")
-            values[key] = val
+            values[key] = next(o for o in self.options if o.name == key).check(val, self.name)
         return np.array([values[o.name] for o in self.options], dtype=float)
 
     # ---------------------------------------------------------------- symbolic
@@ -372,6 +388,7 @@ def register(c: Criterion, *, replace: bool = False) -> Criterion:
     for o in c.options:
         if not math.isfinite(float(o.default)):
             raise CriterionDefinitionError(f"criterion {c.name!r}: option {o.name!r} default is not finite")
+        o.check(o.default, c.name)
     kinds = [t.kind for t in c.targets]
     if kinds.count("gradient_x") != kinds.count("gradient_y") or kinds.count("gradient_x") > 1:
         raise CriterionDefinitionError(

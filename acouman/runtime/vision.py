@@ -65,12 +65,20 @@ class Calibration:
     def load(cls, path: str | Path) -> "Calibration":
         try:
             d = json.loads(Path(path).read_text())
+            if not isinstance(d, dict) or "H" not in d:
+                raise ValueError("expected a JSON object with H (a 3x3 matrix) and correction")
             H = np.array(d["H"], float)
             if H.shape != (3, 3) or not np.all(np.isfinite(H)):
-                raise ValueError("H must be a finite 3x3 matrix")
-            return cls(H, float(d.get("correction", 1.0)))
-        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"calibration file {path}: {exc}") from None
+                raise ValueError(f"H must be a finite 3x3 matrix, got {json.dumps(d['H'])[:60]}")
+            # a homography maps the image plane onto the world plane: it must be invertible
+            if np.linalg.cond(H) > 1e12:
+                raise ValueError("H is singular (all zero, or it maps the image onto a line): calibrate again")
+            corr = d.get("correction", 1.0)
+            if isinstance(corr, bool) or not isinstance(corr, (int, float)) or not (math.isfinite(corr) and 0 < corr <= 1):
+                raise ValueError(f"correction must be a number in (0, 1], got {corr!r}")
+            return cls(H, float(corr))
+        except (OSError, ValueError, TypeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"calibration file {path}: {getattr(exc, 'strerror', None) or exc}") from None
 
     @staticmethod
     def parallax(gap_mm: float) -> float:
