@@ -78,9 +78,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt as exc:
         why = f" ({exc})" if str(exc) else ""
-        print(f"acouman: interrupted{why}; outputs are off and logs are written up to the interruption",
-              file=sys.stderr)
+        summary = getattr(exc, "summary", None)  # a run's, written to summary.json and marked interrupted
+        if summary:
+            print(f"acouman: interrupted{why} after {summary.get('periods')} period(s); outputs off at exit "
+                  f"(measured): {summary.get('outputs_off_at_exit')}; log and summary.json written: "
+                  f"{summary.get('log')}", file=sys.stderr)
+        else:
+            print(f"acouman: interrupted{why}; logs are written up to the interruption", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # the system refused a file (a full disk, a read-only folder): one line naming it
+        if args.debug or not exc.filename:
+            if args.debug:
+                raise
+            print(f"acouman: internal error: {type(exc).__name__}: {exc} (rerun with --debug for a traceback)",
+                  file=sys.stderr)
+            return EXIT_INTERNAL
+        print(f"acouman: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
     except Exception as exc:  # a bug: still one line, with the way to see more
         if args.debug:
             raise

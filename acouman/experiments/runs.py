@@ -11,6 +11,8 @@ log, its summary and its run folder.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict
 from datetime import datetime
 from pathlib import Path
@@ -24,7 +26,7 @@ from ..control.assembly import Formation, load_formation
 from ..errors import ConfigError, InputError
 from ..models import CONTROL_PERIOD
 from ..runtime.edges import Edges
-from ..runtime.log import RunLog, json_text
+from ..runtime.log import LogWriteError, RunLog, json_text
 from ..runtime.loop import STAGES, Loop
 from ..runtime.ticker import Ticker
 from ..simrig.edges import simulated_edges
@@ -46,35 +48,67 @@ RunConfig = SphereRunConfig | TriangleRunConfig | AssemblyRunConfig
 _CONFIGS: dict[str, type] = {"spheres": SphereRunConfig, "triangles": TriangleRunConfig, "assembly": AssemblyRunConfig}
 
 
+#: run folders this process made, so that a run that fails to start removes its own empty folder
+_MADE: set[Path] = set()
+
+
 def default_run_dir(kind: str, root: str | Path = "runs") -> Path:
     """``runs/<timestamp>-<kind>/``, created here so that runs started in the same second
     (in parallel) never share a folder."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     base = Path(root) / f"{stamp}-{kind}"
-    base.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        base.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot make the run folder {base}: {exc.strerror or exc}") from None
     p, i = base, 1
     while True:
         try:
             p.mkdir()
+            _MADE.add(p.resolve())
             return p
         except FileExistsError:
             p = Path(f"{base}-{i}")
             i += 1
+        except OSError as exc:
+            raise InputError(f"cannot make the run folder {p}: {exc.strerror or exc}") from None
 
 
 def _run_folder(out: str | Path) -> Path:
     """The run folder, made if need be; a one-line error when it cannot be."""
     out = Path(out)
+    existed = out.is_dir()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot make the run folder {out}: {exc.strerror or exc}") from None
+    if not existed:
+        _MADE.add(out.resolve())
     return out
 
 
+@contextmanager
+def _starting(out: str | Path) -> Iterator[None]:
+    """The start of a run in ``out``: if it fails, a folder this process made for it and that
+    is still empty is removed again, so a failed start leaves no empty run folder."""
+    try:
+        yield
+    except BaseException:
+        p = Path(out).resolve()
+        if p in _MADE and p.is_dir() and not any(p.iterdir()):
+            p.rmdir()
+            _MADE.discard(p)
+        raise
+
+
 def write_summary(summary: dict[str, Any], path: Path) -> None:
-    """``summary.json``: valid JSON (NaN as null)."""
-    path.write_text(json_text(summary, indent=1))
+    """``summary.json``: valid JSON (NaN as null); a full disk or a read-only folder is a
+    :class:`LogWriteError` naming the file."""
+    try:
+        path.write_text(json_text(summary, indent=1))
+    except OSError as exc:
+        path.unlink(missing_ok=True)
+        raise LogWriteError(f"cannot write the run summary {path}: {exc.strerror or exc}") from None
 
 
 def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: TransducerArray,
@@ -89,14 +123,19 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
     log = RunLog(out / "log.npz", {"transducers": array.positions, **task.static}, config)
     loop = Loop(task.controller, task.shaper, edges, log, CONTROL_PERIOD, ticker)
     summary: dict[str, Any] = {}
+    interrupted: str | None = None
     try:
         loop.run(task.periods, progress, until)
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the summary says so, the caller is told
+        interrupted = str(exc) or "SIGINT"
+        exc.summary = summary  # type: ignore[attr-defined]
+        raise
     finally:
         if loop.result is not None and len(log):
-            summary = summarise(out / "log.npz", array)
+            summary.update(summarise(out / "log.npz", array))
             summary.update(loop.result.summary())
             summary.update({"task": task.name, "where": where, "log": str(out / "log.npz"),
-                            "generators": edges.report()})
+                            "generators": edges.report(), "interrupted": interrupted})
             if outcome is not None:
                 summary.update(outcome())
             write_summary(summary, out / "summary.json")
@@ -110,10 +149,11 @@ def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = N
     behind the edges ``cfg.generators`` names; unpaced unless ``paced``."""
     array = array or TransducerArray.acouman16()
     out = _run_folder(out)  # before any board is started
-    task = build_task(cfg, array, formation, "simulated")
-    rng = np.random.default_rng(cfg.seed)
-    plant, camera = task.simulated_rig(rng)
-    edges = simulated_edges(cfg.generators, plant, camera, getattr(cfg, "generator_ports", None))
+    with _starting(out):
+        task = build_task(cfg, array, formation, "simulated")
+        rng = np.random.default_rng(cfg.seed)
+        plant, camera = task.simulated_rig(rng)
+        edges = simulated_edges(cfg.generators, plant, camera, getattr(cfg, "generator_ports", None))
     where = {"emulated": "simulated rig behind emulated generators", "direct": "simulated rig",
              "ports": "simulated rig, phases also sent to external ports"}[cfg.generators]
 
@@ -185,30 +225,32 @@ def run_on_rig(config: str | Path, out: str | Path, *, task: str | None = None, 
     """
     from ..runtime.rig import RigEdges, load_rig_config
 
-    rig = load_rig_config(config)
-    name = task or rig.run.get("task", "spheres")
-    fpath = formation or rig.run.get("formation")
-    overrides: dict[str, Any] = {"duration": duration, "seed": seed}
-    if trajectory is not None:
-        overrides["trajectory"] = trajectory
-    cfg = run_config(name, rig.run, rig.controller, str(config), **overrides)
-    form = None
-    if name == "assembly":
-        if fpath is None:
-            raise ConfigError(f"{config}: the assembly task needs a formation ([run] formation or --formation)")
-        form = load_formation(fpath)
-    notes = []
-    if rig.generators.trigger == "none":
-        notes.append("trigger = 'none': the boards must run standalone (applying each frame on receipt); chained "
-                     "boards would acknowledge every frame and apply none, which the host cannot see")
+    with _starting(out):
+        rig = load_rig_config(config)
+        name = task or rig.run.get("task", "spheres")
+        fpath = formation or rig.run.get("formation")
+        overrides: dict[str, Any] = {"duration": duration, "seed": seed}
+        if trajectory is not None:
+            overrides["trajectory"] = trajectory
+        cfg = run_config(name, rig.run, rig.controller, str(config), **overrides)
+        form = None
+        if name == "assembly":
+            if fpath is None:
+                raise ConfigError(f"{config}: the assembly task needs a formation ([run] formation or --formation)")
+            form = load_formation(fpath)
+        notes = []
+        if rig.generators.trigger == "none":
+            notes.append("trigger = 'none': the boards must run standalone (applying each frame on receipt); chained "
+                         "boards would acknowledge every frame and apply none, which the host cannot see")
+        if not rig.controller:
+            notes.append(f"{config} has no [controller] parameters identified on this rig: the thesis's are used "
+                         "(acouman identify writes them)")
+        array = TransducerArray.acouman16()
+        out = _run_folder(out)
+        t = build_task(cfg, array, form, "rig")
+        edges = RigEdges.open(rig, t.controller.n, t.controller.pose_dims, array.n)
     if not rig.controller:
-        notes.append(f"{config} has no [controller] parameters identified on this rig: the thesis's are used "
-                      "(acouman identify writes them)")
-        _log.warning(notes[-1])
-    array = TransducerArray.acouman16()
-    out = _run_folder(out)
-    t = build_task(cfg, array, form, "rig")
-    edges = RigEdges.open(rig, t.controller.n, t.controller.pose_dims, array.n)
+        _log.warning(notes[-1])  # once the rig is open: a start that fails says one line only
     where = f"rig on {', '.join(rig.ports)}"
     return run_task(t, edges, out, where=where, array=array, ticker=Ticker(CONTROL_PERIOD), progress=progress,
                     extra_config={"rig": {"config": str(config), "generators": asdict(rig.generators),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 import threading
@@ -282,6 +283,11 @@ class EmulatorProcess:
 
 
 def _serve(boards: int, faults: dict) -> None:
+    # Like real boards, the emulated ones do not hear the terminal's Ctrl-C or a SIGTERM sent
+    # to the process group: the parent switches them off first, then closes their input
+    # (which its death closes too). Without this they died first, with a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     emu = GeneratorEmulator(boards, chained=False, faults=Faults(**faults) if faults else None)
     try:
         print(json.dumps(emu.paths), flush=True)

@@ -96,7 +96,17 @@ class RunLog:
     def record(self, **values: Any) -> None:
         """Append one period; every period must give the same keys. Arrays are kept as given
         (not copied) until their chunk is written: a caller may complete a row after recording
-        it, before the next :meth:`record`."""
+        it, before the next :meth:`record`.
+
+        Raises
+        ------
+        LogWriteError
+            Once the writer could not write a chunk (a full disk): the run stops rather than
+            go on unlogged; the chunks written so far stay readable by :func:`load_log`.
+        """
+        if self._error is not None:
+            raise LogWriteError(f"cannot write the run log: {self._error}; the periods written so far are in "
+                                f"{self.chunks}")
         if self._keys is None:
             self._keys = tuple(values)
         elif set(values) != set(self._keys):
@@ -238,6 +248,8 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return _recover(p, chunks)
     if not p.is_file():
         raise InputError(f"run log {str(p)!r} does not exist")
+    if not zipfile.is_zipfile(p):
+        raise InputError(f"{p}: not a run log (not an .npz archive)")
     try:
         with np.load(p, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -268,8 +280,11 @@ def _recover(path: Path, chunks: Path) -> tuple[dict[str, np.ndarray], dict[str,
     if version != SCHEMA_VERSION:
         raise InputError(f"{chunks}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
     config = json.loads(str(meta.pop("config")))
+    if "t" not in arrays:
+        raise InputError(f"{chunks}: the run log {path} holds no period (the run stopped before its first chunk "
+                         "was written)")
     arrays.update(meta)
-    n = len(arrays["t"]) if "t" in arrays else 0
+    n = len(arrays["t"])
     arrays.update({"periods": np.array(n), "complete": np.array(False), "outputs_off_at_exit": np.array(False),
                    "recovered": np.array(True)})
     return arrays, config

@@ -15,7 +15,7 @@ from ..models import CONTROL_PERIOD
 from ..phases import degrees_to_phases
 from ..shaping import FieldShaper
 from .edges import Edges
-from .log import RunLog, sigterm_as_interrupt
+from .log import LogWriteError, RunLog, sigterm_as_interrupt
 from .ticker import Ticker
 
 __all__ = ["Loop", "LoopResult", "STAGES"]
@@ -202,7 +202,10 @@ class Loop:
             finally:
                 complete = stopped or self.k >= periods
                 self.log.static["outputs_off_at_exit"] = np.array(outputs_off)
-                self.log.flush(complete=complete)
+                try:
+                    self.log.flush(complete=complete)
+                except LogWriteError as exc:  # a full disk: say what the outputs did, in the same line
+                    raise LogWriteError(f"{exc}; outputs off at exit (measured): {outputs_off}") from None
                 overruns = self.overruns + (self.ticker.overruns if self.ticker is not None else 0)
                 self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s), overruns,
                                          self.failed_periods, self.solve_failures, self.missed_periods, outputs_off,
