@@ -1,9 +1,18 @@
 """Bad input at the command line ends in one line on stderr and exit code 2: never a
-traceback, never "internal error", never a run with an absurd setting."""
+traceback, never "internal error", never a run with an absurd setting. Interrupted runs
+write their summary, failed starts leave no empty run folder, a full disk keeps the log
+written so far, and every kind of input file, broken at random, gives one line or a valid
+configuration."""
 
+import json
+import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 CASES = [
@@ -106,3 +115,399 @@ def test_failed_solves_keep_the_last_phases_for_a_while_then_switch_off():
     assert all(np.array_equal(b.phases, good.phases) for b in bad) and "outputs off" in bad[-1].message
     again = sh.solve("amplitude", np.array([[0.0, 0.0, 0.075]]), np.array([2000.0]))
     assert again.ok and again.duties.any()
+
+
+# ------------------------------------------------------------------------------ more of item 10, in-process
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+FORMATION = str(EXAMPLES / "formations" / "two-triangles.toml")
+
+_HEAD = "from acouman.problems import OptionSpec, TargetSpec, criterion\nimport casadi as ca\nimport math\n"
+_AMP = "features=('p',), targets=[TargetSpec('amplitude', 'Pa', 'amplitude')]"
+CRITERIA_FILES = {
+    "nan_constant.py": _HEAD + f"@criterion('nan_constant', {_AMP})\ndef nan_constant(f, t, o):\n"
+                               "    return (f.abs2 - t.amplitude**2) / t.amplitude**2 * math.nan\n",
+    "nan_default.py": _HEAD + f"@criterion('nan_default', {_AMP}, options=[OptionSpec('w', math.nan)])\n"
+                              "def nan_default(f, t, o):\n    return (f.abs2 - t.amplitude**2) * o.w\n",
+    "nan_at_run_time.py": _HEAD + f"@criterion('nan_sqrt', {_AMP})\ndef nan_sqrt(f, t, o):\n"
+                                  "    return [ca.sqrt(-f.abs2 - 1.0)]\n",
+    "raises.py": _HEAD + f"@criterion('raises', {_AMP})\ndef raises(f, t, o):\n    raise ZeroDivisionError('boom')\n",
+    "syntax.py": "this is not python(\n",
+}
+
+P = "--point 0,0,0.075:2000"
+#: (command line, words the one line must hold); {d} is the folder of broken files
+IN_PROCESS = [
+    # numbers
+    ("simulate spheres --seed -1 --duration 1 --generators direct", "seed"),
+    ("simulate assembly --formation {formation} --seed -1 --duration 1", "seed"),
+    ("simulate assembly --formation {formation} --duration inf", "duration"),
+    ("demo --duration 0.01 --out {d}/demo", "duration"),
+    ("demo --seed -1 --out {d}/demo", "seed"),
+    ("emulate-generators --duration inf", "--duration"),
+    ("emulate-generators --duration -1", "--duration"),
+    ("emulate-generators --seed -1 --duration 0.1", "--seed"),
+    ("bench spheres --seeds 0", "--seeds"),
+    ("rig map --config {d}/rig.toml --dwell -1", "--dwell"),
+    ("rig map --config {d}/rig.toml --transducers 0", "--transducers"),
+    (f"field solve {P} --tolerance -1", "--tolerance"),
+    (f"field solve {P} --tolerance nan", "--tolerance"),
+    (f"field solve {P} --option wp=-5", "'wp' must be > 0"),
+    ("field solve --criterion gradient --point 0,0,0.075:3e8,0 --option ceiling=0", "'ceiling' must be > 0"),
+    ("field solve --criterion true_max --point 0,0,0.075:2000 --option curvature=-1", "'curvature' must be >= 0"),
+    (f"field plot {P} --extent 0 --out {{d}}/f.png", "--extent"),
+    # output paths: a folder, a file in the way, a path that cannot be made
+    (f"field plot {P} --out {{d}}", "is a folder"),
+    (f"field plot {P} --out {{d}}/afile/x.png", "cannot make its folder"),
+    (f"field plot {P} --out /proc/acouman-none/x.png", "cannot make its folder"),
+    ("figure pseudo-forces --out {d}", "is a folder"),
+    ("calibrate {d}/no-such.png", "does not exist"),
+    ("simulate spheres --duration 1 --generators direct --out {d}/afile", "cannot make the run folder"),
+    ("simulate spheres --duration 1 --generators direct --out /proc/acouman-none/run", "cannot make the run folder"),
+    ("run --duration 1 --unpaced --out {d}/afile", "cannot make the run folder"),
+    ("tune kalman {d}/whole.npz --plot {d}", "is a folder"),
+    # configuration files
+    ("simulate spheres --config {d}/objects_true.toml", "[run] objects must be an integer"),
+    ("simulate spheres --config {d}/run_5.toml", "[run] must be a table"),
+    ("simulate spheres --config {d}/binary.toml", "not valid TOML"),
+    ("simulate spheres --config {d}/backend_gpu.toml", "[run] backend must be one of"),
+    ("simulate spheres --config {d}/period_huge.toml", "period must be between"),
+    ("simulate spheres --config {d}/duration_huge.toml", "duration must be at most"),
+    ("simulate spheres --config {d}/ports_string.toml", "[run] generator_ports must be an array of strings"),
+    ("run --sim-config {d}/objects_true.toml", "[run] objects must be an integer"),
+    ("run --config {d}/rig_ports_int.toml", "[generators] ports item 1 must be a string"),
+    ("run --config {d}/rig_ports_string.toml", "[generators] ports must be an array of strings"),
+    ("run --config {d}/rig_cal_list.toml", "H must be a finite 3x3 matrix"),
+    ("run --config {d}/rig_cal_zero.toml", "H is singular"),
+    ("run --config {d}/rig_cal_not_object.toml", "calibration file"),
+    # logs
+    ("identify --model sphere-amplitude {d}/empty.npz", "not an .npz archive"),
+    ("identify --model sphere-amplitude {d}/truncated.npz", "truncated.npz"),
+    ("identify --model sphere-amplitude {d}/array.npy", "not an .npz archive"),
+    ("tune kalman {d}/empty.npz", "empty.npz"),
+    ("tune kalman {d}/truncated.npz", "truncated.npz"),
+    ("tune kalman {d}/chunks_only/log.npz", "holds no period"),
+    ("tune kalman {d}/whole.npz --rest {d}/short.npz", "at least 30 periods"),
+    # criteria files
+    (f"field solve --criteria {{d}}/nan_constant.py --criterion nan_constant {P} --backend numpy", "NaN"),
+    (f"field solve --criteria {{d}}/nan_default.py --criterion nan_default {P}", "not finite"),
+    (f"field solve --criteria {{d}}/nan_at_run_time.py --criterion nan_sqrt {P}", "nan_at_run_time.py"),
+    (f"field solve --criteria {{d}}/nan_at_run_time.py --criterion nan_sqrt {P} --backend numpy", "NaN"),
+    (f"field solve --criteria {{d}}/raises.py --criterion raises {P}", "boom"),
+    (f"field solve --criteria {{d}}/syntax.py {P}", "syntax.py"),
+]
+
+
+def _write_log(path: Path, periods: int) -> None:
+    from acouman.runtime.log import RunLog
+
+    log = RunLog(path, {"transducers": np.zeros((4, 3))}, {"task": "spheres", "controller": {"delay": 2}})
+    rng = np.random.default_rng(0)
+    for k in range(periods):
+        log.record(t=k * 0.04, measured=rng.normal(0, 1e-3, (3, 2)), u=np.zeros((3, 2)))
+    log.flush(complete=True)
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory):
+    """A folder of broken inputs: configuration files, calibrations, logs, criteria files."""
+    d = tmp_path_factory.mktemp("bad")
+    (d / "afile").write_text("a file, not a folder\n")
+    toml = {
+        "objects_true.toml": "[run]\nobjects = true\n",
+        "run_5.toml": "run = 5\n",
+        "backend_gpu.toml": '[run]\nbackend = "gpu"\nduration = 1\ngenerators = "direct"\n',
+        "period_huge.toml": '[run]\nperiod = 1e308\nduration = 1\ngenerators = "direct"\n',
+        "duration_huge.toml": '[run]\nduration = 1e12\ngenerators = "direct"\n',
+        "ports_string.toml": '[run]\ngenerators = "ports"\ngenerator_ports = "/dev/x"\n',
+        "rig.toml": "[generators]\nports = ['/dev/acouman-none']\n",
+        "rig_ports_int.toml": "[generators]\nports = [1, 2]\n",
+        "rig_ports_string.toml": "[generators]\nports = '/dev/x'\n",
+    }
+    for name, text in toml.items():
+        (d / name).write_text(text)
+    (d / "binary.toml").write_bytes(bytes(range(256)) * 4)
+    for name, cal in {"list": '{"H": [1, 2, 3]}', "zero": '{"H": [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}',
+                      "not_object": "[1, 2, 3]"}.items():
+        (d / f"cal_{name}.json").write_text(cal)
+        (d / f"rig_cal_{name}.toml").write_text(
+            f"[generators]\nports = ['/dev/acouman-none']\n[positions]\ncalibration = '{d / f'cal_{name}.json'}'\n")
+    (d / "empty.npz").write_bytes(b"")
+    _write_log(d / "whole.npz", 200)
+    _write_log(d / "short.npz", 12)
+    data = (d / "whole.npz").read_bytes()
+    (d / "truncated.npz").write_bytes(data[: len(data) // 2])
+    np.save(d / "array.npy", np.arange(10))
+    chunks = d / "chunks_only" / "log.npz.d"  # a run that died before its first chunk was on disk
+    chunks.mkdir(parents=True)
+    np.savez(chunks / "meta.npz", config=np.array("{}"), schema_version=np.array(1))
+    for name, text in CRITERIA_FILES.items():
+        (d / name).write_text(text)
+    return d
+
+
+@pytest.fixture
+def no_new_criteria():
+    """The criteria a test's files register are unregistered after it."""
+    from acouman.problems import criteria
+    from acouman.problems.registry import unregister
+
+    before = set(criteria())
+    yield
+    for name in set(criteria()) - before:
+        unregister(name)
+
+
+def _one_line(capsys, args: list[str]) -> tuple[int, str]:
+    """Exit code and the one line on stderr of ``acouman ARGS`` run in this process."""
+    from acouman.cli import main
+
+    code = main(args)
+    err = capsys.readouterr().err
+    lines = [line for line in err.replace("\r", "\n").splitlines() if line.strip() and "period/s" not in line]
+    assert "Traceback" not in err and "internal error" not in err, err
+    assert len(lines) == 1 and lines[0].startswith("acouman"), err
+    return code, lines[0]
+
+
+@pytest.mark.parametrize("args, words", IN_PROCESS)
+def test_bad_input_in_process_is_one_line_and_exit_2(capsys, monkeypatch, bad_files, no_new_criteria, args, words):
+    monkeypatch.chdir(bad_files)
+    code, line = _one_line(capsys, args.format(d=bad_files, formation=FORMATION).split())
+    assert code == 2 and words in line, line
+
+
+def test_option_bounds_are_checked_for_user_criteria_too(no_new_criteria):
+    """A criterion's own bounds on an option: its default must meet them, and so must a value given."""
+    from acouman.errors import CriterionDefinitionError
+    from acouman.problems import OptionSpec, TargetSpec, criterion, get_criterion
+
+    def declare(default):
+        @criterion("bounded", features=("p",), targets=[TargetSpec("amplitude", "Pa", "amplitude")],
+                   options=[OptionSpec("w", default, gt=0, le=10)], replace=True)
+        def bounded(f, t, o):
+            """A weighted amplitude."""
+            return o.w * (f.abs2 - t.amplitude**2) / t.amplitude**2
+
+    with pytest.raises(CriterionDefinitionError, match="'w' must be > 0 and <= 10, got 0"):
+        declare(0.0)
+    declare(2.0)
+    c = get_criterion("bounded")
+    assert c.option_values({"w": 10}).tolist() == [10.0]
+    for bad in (11, -1, float("nan"), float("inf")):
+        with pytest.raises(CriterionDefinitionError, match="'w'"):
+            c.option_values({"w": bad})
+
+
+def test_a_nan_constant_evaluates_as_nan_in_the_python_backend():
+    """The generated Python of a criterion holding a NaN constant ran into NameError: nan."""
+    import casadi as ca
+
+    from acouman.problems.pyfunc import python_function
+
+    x = ca.SX.sym("x")
+    f = python_function(ca.Function("f", [x], [x * float("nan") + float("inf")]))
+    assert np.isnan(f([1.0])[0][0])
+
+
+def test_field_plot_writes_the_file_it_names(capsys, tmp_path):
+    """``--out NAME`` without a suffix writes NAME.png and says so (it said NAME, and wrote NAME.png)."""
+    from acouman.cli import main
+
+    code = main(["field", "plot", "--point", "0,0,0.075:2000", "--out", str(tmp_path / "sub" / "field")])
+    out = capsys.readouterr().out
+    assert code == 0 and (tmp_path / "sub" / "field.png").is_file() and not (tmp_path / "sub" / "field").exists()
+    assert out.strip().splitlines()[-1] == f"wrote {tmp_path / 'sub' / 'field.png'}"
+
+
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A folder nothing may be written in: a read-only tmpfs when running as root (root ignores
+    the permission bits), else a folder without write permission."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    if os.geteuid() != 0:
+        d.chmod(0o555)
+        yield d
+        d.chmod(0o755)
+        return
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(d)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a read-only tmpfs: {r.stderr.decode().strip()}")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", str(d)], check=False)
+
+
+@pytest.mark.parametrize("args", ["simulate spheres --duration 1 --generators direct --out {ro}/run",
+                                  "run --duration 1 --unpaced --out {ro}/run",
+                                  "field plot --point 0,0,0.075:2000 --out {ro}/f.png",
+                                  "figure pseudo-forces --out {ro}/f.png",
+                                  "calibrate {png} --out {ro}/cal.json",
+                                  "emulate-generators --duration 0.1 --record {ro}/r.npz"])
+def test_a_read_only_folder_is_one_line(capsys, tmp_path, read_only_dir, args):
+    png = tmp_path / "plate.png"
+    png.write_bytes(b"")
+    code, line = _one_line(capsys, args.format(ro=read_only_dir, png=png).split())
+    assert code == 2 and str(read_only_dir) in line, line
+
+
+def test_json_output_is_valid_json_everywhere(capsys, tmp_path, bad_files, no_new_criteria):
+    """Every --json output parses with a reader that refuses NaN and Infinity: a run shorter
+    than the settling time (no tracking figures: None, not NaN), a field solve, the criteria,
+    identification and Kalman tuning of that run's log (or one line when the log is too short)."""
+    from acouman.cli import main
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in --json output"))
+
+    run = tmp_path / "run"
+    assert main(["run", "--duration", "2", "--unpaced", "--out", str(run), "--json"]) == 0
+    s = strict(capsys.readouterr().out)
+    assert s["rms_error_mm"] == [None, None, None] and s["interrupted"] is None
+    strict((run / "summary.json").read_text())
+    assert main(["field", "solve", "--point", "0,0,0.075:2000", "--json"]) == 0
+    assert strict(capsys.readouterr().out)["status"] == "converged"
+    assert main(["criteria", "--criteria", str(bad_files / "nan_at_run_time.py"), "--json"]) == 0
+    assert "nan_sqrt" in [c["name"] for c in strict(capsys.readouterr().out)]
+    for args in (["identify", "--model", "sphere-amplitude", str(run / "log.npz"), "--json"],
+                 ["tune", "kalman", str(run / "log.npz"), "--json"]):
+        code = main(args)
+        out, err = capsys.readouterr()
+        assert (code == 0 and strict(out)) or (code == 2 and not out and len(err.strip().splitlines()) == 1), err
+
+
+# ------------------------------------------------------------------------------ failed starts
+@pytest.mark.parametrize("args", [
+    "simulate spheres --duration 1 --generator-ports /dev/acouman-none --out {tmp}/run",
+    "run --config {d}/rig_cal_zero.toml --out {tmp}/run",
+    "run --config {d}/rig.toml",  # the default folder, runs/<timestamp>-run-rig/
+])
+def test_a_failed_start_leaves_no_empty_run_folder(capsys, monkeypatch, tmp_path, bad_files, args):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    code, _ = _one_line(capsys, args.format(tmp=tmp_path, d=bad_files).split())
+    assert code == 2
+    assert not (tmp_path / "run").exists() and list((tmp_path / "runs").iterdir()) == []
+
+
+def test_a_failed_start_keeps_a_folder_it_did_not_make(capsys, tmp_path):
+    (tmp_path / "mine").mkdir()
+    code, _ = _one_line(capsys, ["simulate", "spheres", "--duration", "1", "--generator-ports", "/dev/acouman-none",
+                                 "--out", str(tmp_path / "mine")])
+    assert code == 2 and (tmp_path / "mine").is_dir()
+
+
+# ------------------------------------------------------------------------------ interruptions
+def _start_run(out: Path, *extra: str) -> subprocess.Popen:
+    """``acouman run`` (paced, behind emulated boards in their own process) in a session of its
+    own, as a terminal's foreground job is; returned once its log has its first chunk on disk."""
+    p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--duration", "30", "--out", str(out), *extra],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 90
+    while not (out / "log.npz.d" / "meta.npz").exists() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.1)
+    time.sleep(0.5)
+    return p
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, group", [(signal.SIGINT, True), (signal.SIGTERM, True), (signal.SIGINT, False)],
+                         ids=["ctrl-c-to-the-group", "sigterm-to-the-group", "sigint-to-the-run"])
+def test_an_interrupted_run_writes_its_summary_marked_interrupted(tmp_path, sig, group):
+    """Ctrl-C (SIGINT to the terminal's process group) or SIGTERM to the group: the emulated
+    boards' process ignores both (it printed a KeyboardInterrupt traceback and died before the
+    run could switch its boards off); the run switches the boards off, measures it, writes
+    log.npz and summary.json, marked interrupted, and says so in its last line (it claimed
+    "outputs are off" after three "could not switch off" lines)."""
+    from acouman.runtime.log import load_log
+
+    out = tmp_path / "run"
+    p = _start_run(out)
+    (os.killpg if group else os.kill)(p.pid, sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err and "could not switch off" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("acouman: interrupted") and "outputs off at exit (measured): True" in last, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] == ("SIGTERM" if sig == signal.SIGTERM else "SIGINT")
+    assert s["complete"] is False and s["outputs_off_at_exit"] is True and 0 < s["periods"] < 750
+    assert s["generators"]["outputs_off_per_board"] == [True] * 4
+    a, _ = load_log(out / "log.npz")
+    assert len(a["t"]) == s["periods"] and bool(a["outputs_off_at_exit"]) and not bool(a["complete"])
+
+
+# ------------------------------------------------------------------------------ a full disk
+def _fill(folder: Path) -> None:
+    """Fill the file system of ``folder`` to the last byte."""
+    with open(folder / "filler", "wb", buffering=0) as fh:
+        for size in (1 << 16, 1):
+            try:
+                while True:
+                    fh.write(b"\0" * size)
+            except OSError:
+                pass
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 4 MB tmpfs mounted for the test (needs root; skipped elsewhere, where the
+    RLIMIT_FSIZE test below still runs)."""
+    d = tmp_path / "disk"
+    d.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(d)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], check=False)
+
+
+@pytest.mark.slow
+def test_a_disk_that_fills_during_a_run_keeps_the_log_so_far(small_disk):
+    """A real small file system (a 4 MB tmpfs), filled to the last byte once the run's first
+    chunk is on disk: the next chunk cannot be written and the run stops (it went on unlogged
+    to its end before), the boards switched off; one line names the chunk file and the
+    measured outputs, exit 2; the chunks written so far read with load_log."""
+    from acouman.runtime.log import load_log
+
+    out = small_disk / "run"
+    p = _start_run(out)
+    while not list((out / "log.npz.d").glob("chunk-*.npz")) and p.poll() is None:
+        time.sleep(0.05)
+    _fill(small_disk)
+    t0 = time.time()
+    _, err = p.communicate(timeout=60)
+    lines = [line for line in err.splitlines() if line.startswith("acouman")]
+    assert p.returncode == 2 and "Traceback" not in err and len(lines) == 1, err
+    assert "No space left on device" in lines[0] and str(out / "log.npz.d" / "chunk-") in lines[0]
+    assert "outputs off at exit (measured): True" in lines[0] and time.time() - t0 < 20
+    a, _ = load_log(out / "log.npz")
+    assert 20 <= len(a["t"]) < 750 and not bool(a["complete"]) and np.isfinite(a["t"]).all()
+
+
+@pytest.mark.slow
+def test_a_file_size_limit_keeps_the_log_so_far(tmp_path):
+    """RLIMIT_FSIZE (works without root; Python ignores SIGXFSZ, so a write past it fails with
+    EFBIG): every chunk of a paced run (a second, about 90 kB) fits under 150 kB, the joined
+    log.npz of 8 s (about 260 kB compressed) does not. The join fails; the periods of its last
+    second, in memory, go to one more chunk (they were lost); the one line names log.npz and
+    the chunks, which read with load_log, every period in them."""
+    import resource
+
+    from acouman.runtime.log import load_log
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
+
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "acouman.cli", "run", "--duration", "8", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, preexec_fn=limit)
+    lines = [line for line in p.stderr.splitlines() if line.startswith("acouman")]
+    assert p.returncode == 2 and "Traceback" not in p.stderr and len(lines) == 1, p.stderr
+    assert f"cannot write the run log {out / 'log.npz'}: File too large" in lines[0]
+    assert f"every period is in {out / 'log.npz.d'}" in lines[0]
+    assert "outputs off at exit (measured): True" in lines[0]
+    a, _ = load_log(out / "log.npz")
+    assert len(a["t"]) + int(a["missed"].sum()) == 200 and bool(a["recovered"]) and np.all(np.diff(a["t"]) > 0)

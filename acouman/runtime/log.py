@@ -176,15 +176,31 @@ class RunLog:
         try:
             _save(self.path, arrays, compressed=True)
         except OSError as exc:
+            kept = self._keep_tail()
             raise LogWriteError(f"cannot write the run log {self.path}: {exc.strerror or exc}"
-                                + (f"; the periods written so far are in {self.chunks}" if self.chunks.is_dir()
-                                   else "")) from None
+                                + (f"; {kept} in {self.chunks}" if kept else "")) from None
         if self.chunks.is_dir():
             shutil.rmtree(self.chunks, ignore_errors=True)
         # the log now holds every row: later rows start a new chunk series
         self._rows, self._chunk = {}, 0
         self._rows = {k: [np.asarray(x) for x in arrays[k]] for k in (self._keys or ())}
         return self.path
+
+
+    def _keep_tail(self) -> str:
+        """After the joined log could not be written: the periods still in memory as one more
+        chunk (a small file, where the large join did not fit), so that :func:`load_log` reads
+        every period. What is on disk, for the message ('' when nothing is)."""
+        try:
+            if not self.chunks.is_dir():
+                self.chunks.mkdir(parents=True)
+                _save(self.chunks / "meta.npz", self._meta(complete=False), compressed=False)
+            if self._rows:
+                _save(self.chunks / f"chunk-{self._chunk:06d}.npz", {k: np.stack(v) for k, v in self._rows.items()},
+                      compressed=False)
+            return "every period is"
+        except OSError:
+            return "the periods written so far are" if (self.chunks / "meta.npz").is_file() else ""
 
 
 def _save(path: Path, arrays: dict[str, np.ndarray], compressed: bool) -> None:

@@ -160,10 +160,10 @@ class Loop:
             true=self._nan_truth if truth is None else truth, estimate=c.estimate, u=targets.u,
             compute_s=compute, solve_ok=res.ok, solve_iterations=res.iterations, generator_ok=acked,
             stage_s=stages, late_s=late, missed=max(missed, 0), **c.record())
+        self.k += 1  # the period is logged: it counts, even if advancing is interrupted (Ctrl-C)
         t5 = clock()
         self.edges.advance(self.period)
         stages[6:] = (t5 - t4, clock() - t5)
-        self.k += 1
         limit = self.edges.stop_after_failed
         if limit is not None and self._failed_in_a_row >= limit:
             raise GeneratorError(f"{self._failed_in_a_row} periods in a row not acknowledged by every generator "
