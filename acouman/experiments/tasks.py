@@ -25,6 +25,7 @@ from ..config import (
     SPHERE_TRAJECTORIES,
     TRIANGLE_TRAJECTORIES,
     from_table,
+    setting,
 )
 from ..control.assembler import AssemblyController
 from ..control.assembly import Formation, PlannerConfig
@@ -100,21 +101,23 @@ class SphereControllerSettings:
     rig), and the controller's settings (:class:`~acouman.control.spheres.SphereControllerConfig`)."""
 
     parameters: str | None = None
-    d: float | None = None
-    g: float | None = None
-    R: float | None = None
-    V: float | None = None
-    delay: int | None = None
+    d: float | None = setting(None, gt=0, le=100, unit="1/s")
+    g: float | None = setting(None, ge=-1, le=1)
+    R: float | None = setting(None, gt=0)
+    V: float | None = setting(None, gt=0, le=1e-2, unit="m^2")
+    delay: int | None = setting(None, ge=0, le=25)
     offset: float | None = None
-    repulsion: float | None = None
-    lost_after: int | None = None
+    repulsion: float | None = setting(None, ge=0, le=1e-3, unit="m^3/s^2")
+    lost_after: int | None = setting(None, ge=1, le=90000)
     feedforward: bool | None = None
-    disturbance: float | None = None
+    disturbance: float | None = setting(None, ge=0, le=1.0, unit="m^2/s^4")
 
     def __post_init__(self) -> None:
         if self.parameters is not None and self.parameters not in SPHERE_PARAMETERS:
             raise ConfigError(f"[controller] parameters must be one of {', '.join(SPHERE_PARAMETERS)}, "
                               f"got {self.parameters!r}")
+        if self.g == 0:
+            raise ConfigError("g must not be 0 (the input would not move the ball)")
 
     def config(self, mode: str, where: str) -> SphereControllerConfig:
         """The controller's configuration for ``mode`` on the rig or the simulated rig."""
@@ -202,8 +205,9 @@ class TriangleRunConfig:
             raise ConfigError(f"parameters must be one of {', '.join(TRIANGLE_PARAMETERS)}, got {self.parameters!r}")
         for name in ("translation", "rotation"):
             v = getattr(self, name)
-            if v is not None and not (len(v) == 2 and v[0] > 0 and np.isfinite(v[1]) and v[1] != 0):
-                raise ConfigError(f"{name} must be (d > 0, g != 0), got {v!r}")
+            if v is not None and not (len(v) == 2 and 0 < v[0] <= 100 and np.isfinite(v[1]) and v[1] != 0
+                                      and abs(v[1]) <= 1e3):
+                raise ConfigError(f"{name} must be (0 < d <= 100 1/s, 0 < |g| <= 1e3), got {v!r}")
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if not 1 <= self.objects <= 4:

@@ -27,6 +27,9 @@ class CameraConfig:
             raise ConfigError("camera noise variance must be >= 0")
         if not 0 <= self.miss_probability < 1:
             raise ConfigError("miss_probability must be in [0, 1)")
+        if self.delay > 100 or not self.noise_variance <= 1e-2:
+            raise ConfigError(f"camera delay must be at most 100 periods and noise variance at most 1e-2 m^2, got "
+                              f"{self.delay}, {self.noise_variance}")
 
 
 class SimulatedCamera:

@@ -104,6 +104,12 @@ class PlantConfig:
             raise ConfigError("substeps must be at least 1")
         if self.force_gain is not None and not self.force_gain > 0:
             raise ConfigError("force_gain must be positive")
+        # upper limits: beyond them a run hangs (substeps, rim points) or the model is meaningless
+        for name, top in (("drag", 100.0), ("rim_points", 1000), ("substeps", 1000), ("pool_half_width", 0.5)):
+            if not getattr(self, name) <= top:
+                raise ConfigError(f"{name} must be at most {top:g}, got {getattr(self, name)!r}")
+        if not 0 < self.z <= 0.5:
+            raise ConfigError(f"z (the water surface above the array) must be in (0, 0.5] m, got {self.z!r}")
 
     @property
     def footprint(self) -> float:
