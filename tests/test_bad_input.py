@@ -4,6 +4,7 @@ write their summary, failed starts leave no empty run folder, a full disk keeps 
 written so far, and every kind of input file, broken at random, gives one line or a valid
 configuration."""
 
+import functools
 import json
 import os
 import signal
@@ -511,3 +512,292 @@ def test_a_file_size_limit_keeps_the_log_so_far(tmp_path):
     assert "outputs off at exit (measured): True" in lines[0]
     a, _ = load_log(out / "log.npz")
     assert len(a["t"]) + int(a["missed"].sum()) == 200 and bool(a["recovered"]) and np.all(np.diff(a["t"]) > 0)
+
+
+# ------------------------------------------------------------------------------ broken files, at random
+from hypothesis import HealthCheck, event, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+FILES = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                        HealthCheck.function_scoped_fixture])
+#: what a careless or hostile user writes: wrong types, NaN and infinities, negative, huge, empty
+JUNK = (st.sampled_from([0, -1, -0.5, 1e308, -1e308, float("nan"), float("inf"), 2**62, -2**63, "", "gpu", [], {},
+                         True, "/dev/x", [1, 2, 3], [[0, 0, 0]] * 3])
+        | st.integers(-2**63, 2**63 - 1) | st.floats() | st.text(max_size=6)
+        | st.lists(st.integers(-5, 5) | st.floats(), max_size=3))
+
+
+@st.composite
+def _broken(draw, base: dict) -> dict:
+    """``base`` (a file's tables) with one to three changes: a value replaced by junk, a key
+    removed, an unknown key added, or a whole table replaced by a value."""
+    doc = json.loads(json.dumps(base))
+    for _ in range(draw(st.integers(1, 3))):
+        table = draw(st.sampled_from(sorted(doc)))
+        what = draw(st.sampled_from(["value", "value", "value", "remove", "unknown", "table"]))
+        if not isinstance(doc[table], dict) or what == "table":
+            doc[table] = draw(JUNK)
+            continue
+        keys = sorted(doc[table])
+        if what == "unknown" or not keys:
+            doc[table][draw(st.sampled_from(["bogus", "Objects", "duration_s", "port"]))] = draw(JUNK)
+        elif what == "remove":
+            del doc[table][draw(st.sampled_from(keys))]
+        else:
+            doc[table][draw(st.sampled_from(keys))] = draw(JUNK)
+    return doc
+
+
+def _toml(doc: dict) -> str:
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "nan" if v != v else ("inf" if v == float("inf") else "-inf" if v == float("-inf") else repr(v))
+        if isinstance(v, (int, str)):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return "{" + ", ".join(f"{json.dumps(k)} = {value(x)}" for k, x in v.items()) + "}"
+
+    top = "".join(f"{json.dumps(k)} = {value(v)}\n" for k, v in doc.items() if not isinstance(v, dict))
+    return top + "".join(f"[{k}]\n" + "".join(f"{json.dumps(a)} = {value(b)}\n" for a, b in v.items())
+                         for k, v in doc.items() if isinstance(v, dict))
+
+
+SPHERE_RUN = {"run": {"objects": 2, "trajectory": "hold", "mode": "amplitude", "duration": 1.0, "seed": 1,
+                      "backend": "numpy", "generators": "direct", "period": 20.0},
+              "plant": {"radius": 0.005, "drag": 2.2, "rim_points": 12, "substeps": 8, "pool_half_width": 0.06},
+              "camera": {"delay": 2, "noise_variance": 1.17e-6, "miss_probability": 0.02},
+              "controller": {"d": 2.48, "V": 1.17e-6, "delay": 2, "repulsion": 2e-6, "lost_after": 10}}
+TRIANGLE_RUN = {"run": {"controller": "lqr", "objects": 1, "trajectory": "hold", "duration": 1.0, "seed": 0,
+                        "backend": "numpy", "generators": "direct", "qr_scale": 1.0, "shaping": "subaperture",
+                        "radius": 0.025, "orbit_period": 30.0},
+                "controller": {"translation": [0.814, 5.99e-6], "rotation": [1.16, 0.0243]}}
+ASSEMBLY_RUN = {"run": {"controller": "lqr", "duration": 1.0, "seed": 0, "backend": "numpy", "generators": "direct",
+                        "qr_scale": 33.0, "position_tolerance": 0.0015, "shaping": "lm",
+                        "planner": {"cv": 0.8, "ca": 0.2}, "contact": {}}}
+
+
+def _config_or_one_line(path: Path, load) -> object | None:
+    """What ``load(path)`` gives: a configuration, or None after a ConfigError of one line that names the file."""
+    from acouman.errors import AcoumanError
+
+    try:
+        return load(path)
+    except AcoumanError as exc:
+        assert "\n" not in str(exc) and str(path) in str(exc), exc
+        event(str(exc).replace(str(path), "FILE")[:50])
+        return None
+
+
+@functools.lru_cache(maxsize=1)
+def _array_and_formation():
+    from acouman.array import TransducerArray
+    from acouman.control.assembly import load_formation
+
+    return TransducerArray.acouman16(), load_formation(FORMATION)
+
+
+@pytest.mark.parametrize("task, base", [("spheres", SPHERE_RUN), ("triangles", TRIANGLE_RUN),
+                                        ("assembly", ASSEMBLY_RUN)])
+@FILES
+@given(doc=_broken(SPHERE_RUN) | st.binary(max_size=64))
+def test_any_broken_run_config_gives_one_line_or_a_task(tmp_path_factory, task, base, doc):
+    """Broken run.toml files of each task (the run, plant, camera and controller tables; the
+    sphere tables given to the other tasks too): a ConfigError of one line naming the file, or
+    a configuration the task and the simulated rig are built from."""
+    from acouman.errors import AcoumanError
+    from acouman.experiments.runs import load_run_config
+    from acouman.experiments.tasks import build_task
+
+    p = tmp_path_factory.getbasetemp() / f"run-{task}.toml"
+    p.write_bytes(doc) if isinstance(doc, bytes) else p.write_text(_toml(doc))
+    cfg = _config_or_one_line(p, lambda q: load_run_config(q, task))
+    if cfg is None:
+        return
+    event("loaded")
+    assert 0.04 <= cfg.duration <= 7 * 24 * 3600 and cfg.backend in ("auto", "numpy", "c", "c-float")
+    array, formation = _array_and_formation()
+    try:
+        t = build_task(cfg, array, formation, "simulated")
+        t.simulated_rig(np.random.default_rng(cfg.seed))
+    except AcoumanError as exc:  # found only where the task is built: still one line
+        assert "\n" not in str(exc)
+        event("refused when built")
+
+
+@pytest.mark.parametrize("task, base", [("triangles", TRIANGLE_RUN), ("assembly", ASSEMBLY_RUN)])
+@FILES
+@given(data=st.data())
+def test_any_broken_planar_run_config_gives_one_line_or_a_task(tmp_path_factory, task, base, data):
+    """The same for the triangle and assembly tasks' own tables."""
+    doc = data.draw(_broken(base))
+    test_any_broken_run_config_gives_one_line_or_a_task.hypothesis.inner_test(tmp_path_factory, task, base, doc)
+
+
+RIG = {"generators": {"ports": ["/dev/acouman-none-0", "/dev/acouman-none-1"], "trigger": "none", "attempts": 3,
+                      "timeout": 0.01, "budget": 0.02, "stop_after_failed": 25},
+       "positions": {"source": "shm", "calibration": "cal.json", "stale_after": 0.5, "stop_after": 1.0},
+       "run": {"task": "spheres", "duration": 1.0, "objects": 2},
+       "controller": {"d": 2.48, "g": 1.34e-4}}
+
+
+@FILES
+@given(doc=_broken(RIG))
+def test_any_broken_rig_config_is_one_line_and_no_run_folder(tmp_path_factory, capsys, doc):
+    """``acouman run --config`` on broken rig.toml files: exit 2 and one line, whatever is
+    wrong (a valid file fails at its missing ports or calibration, also in one line), and no
+    run folder is left behind."""
+    from acouman.cli import main
+
+    folder = tmp_path_factory.getbasetemp()
+    p = folder / "rig.toml"
+    p.write_text(_toml(doc))
+    code = main(["run", "--config", str(p), "--out", str(folder / "rig-run")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "internal error" not in err, err
+    assert not (folder / "rig-run").exists()
+    event(err.replace(str(p), "FILE")[15:60])
+
+
+CALIBRATION = {"H": [[-1e-4, 0, 0.032], [0, -1e-4, 0.024], [0, 0, 1]], "correction": 0.53}
+
+
+@FILES
+@given(st.one_of(*[_broken({"cal": CALIBRATION}).map(lambda d: d["cal"])] * 6, st.just(CALIBRATION), JUNK,
+                 st.binary(max_size=40)))
+def test_any_broken_calibration_gives_one_line_or_an_invertible_map(tmp_path_factory, doc):
+    from acouman.runtime.vision import Calibration
+
+    p = tmp_path_factory.getbasetemp() / "cal.json"
+    p.write_bytes(doc) if isinstance(doc, bytes) else p.write_text(json.dumps(doc))
+    cal = _config_or_one_line(p, Calibration.load)
+    if cal is not None:
+        assert np.isfinite(cal.H).all() and abs(np.linalg.det(cal.H)) > 0 and 0 < cal.correction <= 1
+        x, y = cal.to_world(320.0, 240.0)
+        assert np.allclose(cal.to_image(x, y), [320.0, 240.0])
+        event("loaded")
+
+
+ROWS = [f"{i},{i % 2},{i // 2}" for i in range(8)]
+ROW = (st.tuples(st.integers(-2, 9), st.integers(-1, 2), st.integers(-1, 65)).map(lambda r: ",".join(map(str, r)))
+       | st.text(max_size=12) | st.sampled_from(["1,0", "1.5,0,0", "nan,0,0", "# a comment", ""]))
+
+
+@st.composite
+def _map_rows(draw) -> list[str]:
+    rows = list(ROWS)
+    for _ in range(draw(st.integers(0, 2))):
+        k = draw(st.integers(0, len(rows) - 1))
+        what = draw(st.sampled_from(["replace", "drop", "repeat", "add"]))
+        if what == "replace":
+            rows[k] = draw(ROW)
+        elif what == "drop":
+            rows.pop(k)
+        elif what == "repeat":
+            rows.append(rows[k])
+        else:
+            rows.append(draw(ROW))
+        if not rows:
+            break
+    return draw(st.permutations(rows))
+
+
+@FILES
+@given(_map_rows(), st.booleans())
+def test_any_broken_board_map_gives_one_line_or_a_one_to_one_map(tmp_path_factory, rows, header):
+    """Board maps of 8 transducers on 2 boards: rows out of range, repeated, missing, not numbers."""
+    from acouman.runtime.generators import BoardMap
+
+    p = tmp_path_factory.getbasetemp() / "map.csv"
+    p.write_text(("transducer,board,channel\n" if header else "") + "\n".join(rows) + "\n")
+    m = _config_or_one_line(p, lambda q: BoardMap.load(str(q), 8, 2))
+    if m is not None:
+        pairs = set(zip(m.board.tolist(), m.channel.tolist()))
+        assert len(pairs) == 8 and all(0 <= b < 2 and 0 <= c < 64 for b, c in pairs)
+        event("loaded")
+
+
+@FILES
+@given(st.sampled_from(["math.nan", "math.inf", "-math.inf", "1e308", "0.0", "1.0"]),
+       st.sampled_from(["math.nan", "-1.0", "0.0", "2.0", "'x'", "None"]),
+       st.sampled_from(["f.abs2 - t.amplitude**2", "ca.sqrt(-f.abs2 - 1)", "ca.log(f.abs2 - 1e12)",
+                        "1 / (f.abs2 - f.abs2)", "[]", "t.nope", "undefined_name"]))
+def test_any_broken_criteria_file_is_one_line(tmp_path_factory, capsys, constant, default, residual):
+    """Criteria files with NaN, infinite or huge constants, bad option defaults and residuals
+    that are NaN at run time or fail: field solve gives a solution or one line, exit 2."""
+    from acouman.cli import main
+    from acouman.problems import criteria
+    from acouman.problems.registry import unregister
+
+    p = tmp_path_factory.getbasetemp() / "crit.py"
+    p.write_text(_HEAD + f"@criterion('random_file', {_AMP}, options=[OptionSpec('w', {default})], replace=True)\n"
+                 f"def random_file(f, t, o):\n    return ({residual}) * {constant} * o.w / t.amplitude**2\n")
+    before = set(criteria())
+    try:
+        code = main(["field", "solve", "--criteria", str(p), "--criterion", "random_file", "--point",
+                     "0,0,0.075:2000", "--backend", "numpy", "--json"])
+    finally:
+        for name in set(criteria()) - before:
+            unregister(name)
+    out, err = capsys.readouterr()
+    event(f"exit {code}")
+    if code == 0:
+        assert np.isfinite(json.loads(out)["max_residual"])
+    else:
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "internal error" not in err, err
+
+
+@st.composite
+def _broken_log(draw) -> dict:
+    n = draw(st.sampled_from([0, 1, 12, 150, 150]))
+    rng = np.random.default_rng(0)
+    arrays = {"t": np.arange(n) * 0.04, "measured": rng.normal(0, 1e-3, (n, 3, 2)), "u": np.zeros((n, 3, 2)),
+              "config": np.array(json.dumps({"task": "spheres", "run": {"mode": "amplitude"}})),
+              "schema_version": np.array(1)}
+    for _ in range(draw(st.integers(0, 3))):
+        key = draw(st.sampled_from(sorted(arrays)))
+        what = draw(st.sampled_from(["drop", "nan", "shape", "text"]))
+        if what == "drop":
+            arrays.pop(key)
+        elif what == "nan":
+            arrays[key] = np.full(np.shape(arrays[key]) or (1,), np.nan)
+        elif what == "shape":
+            arrays[key] = np.zeros(draw(st.sampled_from([(2,), (n, 5), (3, 3, 3), ()])))
+        else:
+            arrays[key] = np.array(draw(st.sampled_from(["", "{", "[]", "null", '{"task": 5}'])))
+    return arrays
+
+
+@FILES
+@given(_broken_log(), st.integers(0, 100), st.sampled_from(["identify", "tune"]))
+def test_any_broken_log_is_one_line(tmp_path_factory, capsys, arrays, cut, command):
+    """Logs with arrays missing, NaN, of the wrong shape, a configuration that is not JSON,
+    or the file cut short: identify and tune kalman give a result or one line, exit 2."""
+    from acouman.cli import main
+
+    p = tmp_path_factory.getbasetemp() / "log.npz"
+    np.savez(p, **arrays)
+    if cut < 100:
+        data = p.read_bytes()
+        p.write_bytes(data[: len(data) * cut // 100])
+    args = ["identify", "--model", "sphere-amplitude"] if command == "identify" else ["tune", "kalman"]
+    code = main([*args, str(p), "--json"])
+    out, err = capsys.readouterr()
+    lines = [line for line in err.splitlines() if line.strip()]
+    event(f"exit {code}")
+    assert (code == 0 and json.loads(out)) or (code == 2 and len(lines) == 1), err
+    assert "internal error" not in err and "Traceback" not in err
+
+
+def test_numpy_warnings_do_not_add_lines(tmp_path):
+    """A criterion with an infinite constant: numpy warned in two more lines on stderr
+    ("RuntimeWarning: invalid value encountered in matmul") before the one-line error."""
+    crit = tmp_path / "inf_constant.py"
+    crit.write_text(_HEAD + f"@criterion('inf_constant', {_AMP})\ndef inf_constant(f, t, o):\n"
+                            "    return (f.abs2 - t.amplitude**2) * math.inf / t.amplitude**2\n")
+    r = subprocess.run([sys.executable, "-m", "acouman.cli", "field", "solve", "--criteria", str(crit), "--criterion",
+                        "inf_constant", "--point", "0,0,0.075:2000", "--backend", "numpy"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "NaN or infinite" in r.stderr, r.stderr

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -69,6 +70,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "func"):
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    with warnings.catch_warnings():
+        if not args.debug:
+            # numpy's warnings about NaN and overflow are two lines each on stderr; what they
+            # warn of is checked where it matters (a solve with NaN residuals fails and is
+            # reported, a run counts its failed solves), so the user sees that, in one line
+            warnings.simplefilter("ignore", RuntimeWarning)
+        return _call(args)
+
+
+def _call(args: argparse.Namespace) -> int:
+    """The command of ``args``; every error the user can cause is one line and exit code 2."""
     try:
         return int(args.func(args) or 0)
     except AcoumanError as exc:

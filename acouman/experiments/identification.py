@@ -133,6 +133,9 @@ def tune_kalman_log(log: str | Path, rest: str | Path | None = None) -> tuple[di
         if key not in a:
             raise IdentificationError(f"the log has no {key!r} array; it is not a run log")
     meas = np.asarray(a["measured"], float)
+    if meas.ndim != 3 or len(meas) < 100:
+        raise IdentificationError(f"tuning needs at least 100 periods of measurements, the log {log} has "
+                                  f"{len(meas) if meas.ndim else 0}")
     ctrl = cfg.get("controller", {})
     delay = int(ctrl.get("delay", 2))
     ys, us = subsystem_series(meas), subsystem_series(a["u"], angles=False)

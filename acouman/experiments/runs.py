@@ -178,7 +178,7 @@ def run_config(task: str, run: dict[str, Any], controller: dict[str, Any] | None
     for the rig's identified parameters), with ``overrides`` (command-line options; None
     values are left out) on top; every key checked against the task's configuration."""
     if task not in TASKS:
-        raise ConfigError(f"unknown task {task!r}; use {', '.join(TASKS)}")
+        raise ConfigError(f"{where}: [run] task must be one of {', '.join(TASKS)}, got {task!r}")
     table = {k: v for k, v in run.items() if k not in ("task", "formation")}
     table.update({k: v for k, v in overrides.items() if v is not None})
     controller = dict(controller or {})

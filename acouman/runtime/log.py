@@ -273,14 +273,29 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         raise InputError(f"{p}: not a readable run log ({type(exc).__name__}: {exc})") from None
     if "config" not in arrays or "t" not in arrays:
         raise InputError(f"{p}: not a run log (no config or t)")
-    version = int(arrays.pop("schema_version", 0))
+    version = _version(arrays.pop("schema_version", 0))
     if version != SCHEMA_VERSION:
         raise InputError(f"{p}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
+    return arrays, _config(arrays.pop("config"), p)
+
+
+def _config(value: np.ndarray, path: Path) -> dict[str, Any]:
+    """The configuration a log stores as JSON text; an :class:`InputError` naming ``path`` when it is not."""
     try:
-        config = json.loads(str(arrays.pop("config")))
+        config = json.loads(str(value))
     except json.JSONDecodeError as exc:
-        raise InputError(f"{p}: the log's configuration is not JSON: {exc}") from None
-    return arrays, config
+        raise InputError(f"{path}: the log's configuration is not JSON: {exc}") from None
+    if not isinstance(config, dict):
+        raise InputError(f"{path}: the log's configuration is not a JSON object")
+    return config
+
+
+def _version(value: Any) -> int | str:
+    """The schema version stored in a log, or what was stored there when it is not one integer."""
+    v = np.asarray(value)
+    if v.shape == () and np.issubdtype(v.dtype, np.integer):
+        return int(v)
+    return repr(v.tolist())[:20]
 
 
 def _recover(path: Path, chunks: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -292,10 +307,12 @@ def _recover(path: Path, chunks: Path) -> tuple[dict[str, np.ndarray], dict[str,
         arrays = _read_chunks(chunks)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(f"{chunks}: the chunks of the run log {path} cannot be read ({exc})") from None
-    version = int(meta.pop("schema_version", 0))
+    version = _version(meta.pop("schema_version", 0))
     if version != SCHEMA_VERSION:
         raise InputError(f"{chunks}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
-    config = json.loads(str(meta.pop("config")))
+    if "config" not in meta:
+        raise InputError(f"{chunks}: not the chunks of a run log (no config)")
+    config = _config(meta.pop("config"), chunks / "meta.npz")
     if "t" not in arrays:
         raise InputError(f"{chunks}: the run log {path} holds no period (the run stopped before its first chunk "
                          "was written)")
