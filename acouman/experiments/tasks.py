@@ -17,7 +17,16 @@ from typing import Any, Callable
 import numpy as np
 
 from ..array import TransducerArray
-from ..config import GENERATOR_KINDS, SHAPING, SPHERE_TRAJECTORIES, TRIANGLE_TRAJECTORIES, from_table
+from ..config import (
+    BACKENDS,
+    GENERATOR_KINDS,
+    MAX_DURATION,
+    SHAPING,
+    SPHERE_TRAJECTORIES,
+    TRIANGLE_TRAJECTORIES,
+    from_table,
+    setting,
+)
 from ..control.assembler import AssemblyController
 from ..control.assembly import Formation, PlannerConfig
 from ..control.planar import (
@@ -75,11 +84,15 @@ def start_positions(traj: Trajectory, rng: np.random.Generator) -> np.ndarray:
     return traj(0.0) + rng.uniform(-0.003, 0.003, (traj.n, 2))
 
 
-def _check_run(duration: float, generators: str) -> None:
+def _check_run(duration: float, generators: str, backend: str) -> None:
     if not (math.isfinite(duration) and duration >= CONTROL_PERIOD):
         raise ConfigError(f"duration must be at least one period ({CONTROL_PERIOD:g} s) and finite, got {duration}")
+    if duration > MAX_DURATION:
+        raise ConfigError(f"duration must be at most {MAX_DURATION:g} s (a week), got {duration:g}")
     if generators not in GENERATOR_KINDS:
         raise ConfigError(f"generators must be one of {', '.join(GENERATOR_KINDS)}, got {generators!r}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
 
 
 @dataclass
@@ -88,21 +101,23 @@ class SphereControllerSettings:
     rig), and the controller's settings (:class:`~acouman.control.spheres.SphereControllerConfig`)."""
 
     parameters: str | None = None
-    d: float | None = None
-    g: float | None = None
-    R: float | None = None
-    V: float | None = None
-    delay: int | None = None
+    d: float | None = setting(None, gt=0, le=100, unit="1/s")
+    g: float | None = setting(None, ge=-1, le=1)
+    R: float | None = setting(None, gt=0)
+    V: float | None = setting(None, gt=0, le=1e-2, unit="m^2")
+    delay: int | None = setting(None, ge=0, le=25)
     offset: float | None = None
-    repulsion: float | None = None
-    lost_after: int | None = None
+    repulsion: float | None = setting(None, ge=0, le=1e-3, unit="m^3/s^2")
+    lost_after: int | None = setting(None, ge=1, le=90000)
     feedforward: bool | None = None
-    disturbance: float | None = None
+    disturbance: float | None = setting(None, ge=0, le=1.0, unit="m^2/s^4")
 
     def __post_init__(self) -> None:
         if self.parameters is not None and self.parameters not in SPHERE_PARAMETERS:
             raise ConfigError(f"[controller] parameters must be one of {', '.join(SPHERE_PARAMETERS)}, "
                               f"got {self.parameters!r}")
+        if self.g == 0:
+            raise ConfigError("g must not be 0 (the input would not move the ball)")
 
     def config(self, mode: str, where: str) -> SphereControllerConfig:
         """The controller's configuration for ``mode`` on the rig or the simulated rig."""
@@ -139,13 +154,13 @@ class SphereRunConfig:
             self.controller = from_table(SphereControllerSettings, self.controller, "[controller]")
         if not 1 <= self.objects <= 8:
             raise ConfigError(f"objects must be between 1 and 8, got {self.objects}")
-        _check_run(self.duration, self.generators)
+        _check_run(self.duration, self.generators, self.backend)
         if self.mode not in ("amplitude", "gradient"):
             raise ConfigError(f"mode must be amplitude or gradient, got {self.mode!r}")
         if self.trajectory not in SPHERE_TRAJECTORIES:
             raise ConfigError(f"unknown trajectory {self.trajectory!r}; choose {', '.join(SPHERE_TRAJECTORIES)}")
-        if self.period is not None and not (math.isfinite(self.period) and self.period > 0):
-            raise ConfigError("period must be positive")
+        if self.period is not None and not (math.isfinite(self.period) and 1.0 <= self.period <= 3600.0):
+            raise ConfigError(f"period must be between 1 and 3600 s (the trajectory's), got {self.period:g}")
         if self.camera_kind not in ("model", "render"):
             raise ConfigError("camera must be model (delay and noise) or render (frames through the detector)")
         if self.generators == "ports" and not self.generator_ports:
@@ -183,15 +198,16 @@ class TriangleRunConfig:
     def __post_init__(self) -> None:
         if self.actuator not in ("field", "model"):
             raise ConfigError(f"actuator must be field or model, got {self.actuator!r}")
-        _check_run(self.duration, self.generators)
+        _check_run(self.duration, self.generators, self.backend)
         if self.shaping not in SHAPING:
             raise ConfigError(f"shaping must be one of {', '.join(SHAPING)}, got {self.shaping!r}")
         if self.parameters is not None and self.parameters not in TRIANGLE_PARAMETERS:
             raise ConfigError(f"parameters must be one of {', '.join(TRIANGLE_PARAMETERS)}, got {self.parameters!r}")
         for name in ("translation", "rotation"):
             v = getattr(self, name)
-            if v is not None and not (len(v) == 2 and v[0] > 0 and np.isfinite(v[1]) and v[1] != 0):
-                raise ConfigError(f"{name} must be (d > 0, g != 0), got {v!r}")
+            if v is not None and not (len(v) == 2 and 0 < v[0] <= 100 and np.isfinite(v[1]) and v[1] != 0
+                                      and abs(v[1]) <= 1e3):
+                raise ConfigError(f"{name} must be (0 < d <= 100 1/s, 0 < |g| <= 1e3), got {v!r}")
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if not 1 <= self.objects <= 4:
@@ -233,7 +249,7 @@ class AssemblyRunConfig:
     qr_scale_assembled: float | None = 10.0
 
     def __post_init__(self) -> None:
-        _check_run(self.duration, self.generators)
+        _check_run(self.duration, self.generators, self.backend)
         if self.controller not in ("lqr", "mpc"):
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if self.shaping not in SHAPING:

@@ -96,7 +96,17 @@ class RunLog:
     def record(self, **values: Any) -> None:
         """Append one period; every period must give the same keys. Arrays are kept as given
         (not copied) until their chunk is written: a caller may complete a row after recording
-        it, before the next :meth:`record`."""
+        it, before the next :meth:`record`.
+
+        Raises
+        ------
+        LogWriteError
+            Once the writer could not write a chunk (a full disk): the run stops rather than
+            go on unlogged; the chunks written so far stay readable by :func:`load_log`.
+        """
+        if self._error is not None:
+            raise LogWriteError(f"cannot write the run log: {self._error}; the periods written so far are in "
+                                f"{self.chunks}")
         if self._keys is None:
             self._keys = tuple(values)
         elif set(values) != set(self._keys):
@@ -166,15 +176,31 @@ class RunLog:
         try:
             _save(self.path, arrays, compressed=True)
         except OSError as exc:
+            kept = self._keep_tail()
             raise LogWriteError(f"cannot write the run log {self.path}: {exc.strerror or exc}"
-                                + (f"; the periods written so far are in {self.chunks}" if self.chunks.is_dir()
-                                   else "")) from None
+                                + (f"; {kept} in {self.chunks}" if kept else "")) from None
         if self.chunks.is_dir():
             shutil.rmtree(self.chunks, ignore_errors=True)
         # the log now holds every row: later rows start a new chunk series
         self._rows, self._chunk = {}, 0
         self._rows = {k: [np.asarray(x) for x in arrays[k]] for k in (self._keys or ())}
         return self.path
+
+
+    def _keep_tail(self) -> str:
+        """After the joined log could not be written: the periods still in memory as one more
+        chunk (a small file, where the large join did not fit), so that :func:`load_log` reads
+        every period. What is on disk, for the message ('' when nothing is)."""
+        try:
+            if not self.chunks.is_dir():
+                self.chunks.mkdir(parents=True)
+                _save(self.chunks / "meta.npz", self._meta(complete=False), compressed=False)
+            if self._rows:
+                _save(self.chunks / f"chunk-{self._chunk:06d}.npz", {k: np.stack(v) for k, v in self._rows.items()},
+                      compressed=False)
+            return "every period is"
+        except OSError:
+            return "the periods written so far are" if (self.chunks / "meta.npz").is_file() else ""
 
 
 def _save(path: Path, arrays: dict[str, np.ndarray], compressed: bool) -> None:
@@ -238,6 +264,8 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return _recover(p, chunks)
     if not p.is_file():
         raise InputError(f"run log {str(p)!r} does not exist")
+    if not zipfile.is_zipfile(p):
+        raise InputError(f"{p}: not a run log (not an .npz archive)")
     try:
         with np.load(p, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -245,14 +273,29 @@ def load_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         raise InputError(f"{p}: not a readable run log ({type(exc).__name__}: {exc})") from None
     if "config" not in arrays or "t" not in arrays:
         raise InputError(f"{p}: not a run log (no config or t)")
-    version = int(arrays.pop("schema_version", 0))
+    version = _version(arrays.pop("schema_version", 0))
     if version != SCHEMA_VERSION:
         raise InputError(f"{p}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
+    return arrays, _config(arrays.pop("config"), p)
+
+
+def _config(value: np.ndarray, path: Path) -> dict[str, Any]:
+    """The configuration a log stores as JSON text; an :class:`InputError` naming ``path`` when it is not."""
     try:
-        config = json.loads(str(arrays.pop("config")))
+        config = json.loads(str(value))
     except json.JSONDecodeError as exc:
-        raise InputError(f"{p}: the log's configuration is not JSON: {exc}") from None
-    return arrays, config
+        raise InputError(f"{path}: the log's configuration is not JSON: {exc}") from None
+    if not isinstance(config, dict):
+        raise InputError(f"{path}: the log's configuration is not a JSON object")
+    return config
+
+
+def _version(value: Any) -> int | str:
+    """The schema version stored in a log, or what was stored there when it is not one integer."""
+    v = np.asarray(value)
+    if v.shape == () and np.issubdtype(v.dtype, np.integer):
+        return int(v)
+    return repr(v.tolist())[:20]
 
 
 def _recover(path: Path, chunks: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -264,12 +307,17 @@ def _recover(path: Path, chunks: Path) -> tuple[dict[str, np.ndarray], dict[str,
         arrays = _read_chunks(chunks)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(f"{chunks}: the chunks of the run log {path} cannot be read ({exc})") from None
-    version = int(meta.pop("schema_version", 0))
+    version = _version(meta.pop("schema_version", 0))
     if version != SCHEMA_VERSION:
         raise InputError(f"{chunks}: log schema version {version}, this acouman reads version {SCHEMA_VERSION}")
-    config = json.loads(str(meta.pop("config")))
+    if "config" not in meta:
+        raise InputError(f"{chunks}: not the chunks of a run log (no config)")
+    config = _config(meta.pop("config"), chunks / "meta.npz")
+    if "t" not in arrays:
+        raise InputError(f"{chunks}: the run log {path} holds no period (the run stopped before its first chunk "
+                         "was written)")
     arrays.update(meta)
-    n = len(arrays["t"]) if "t" in arrays else 0
+    n = len(arrays["t"])
     arrays.update({"periods": np.array(n), "complete": np.array(False), "outputs_off_at_exit": np.array(False),
                    "recovered": np.array(True)})
     return arrays, config

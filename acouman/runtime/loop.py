@@ -15,7 +15,7 @@ from ..models import CONTROL_PERIOD
 from ..phases import degrees_to_phases
 from ..shaping import FieldShaper
 from .edges import Edges
-from .log import RunLog, sigterm_as_interrupt
+from .log import LogWriteError, RunLog, sigterm_as_interrupt
 from .ticker import Ticker
 
 __all__ = ["Loop", "LoopResult", "STAGES"]
@@ -160,10 +160,10 @@ class Loop:
             true=self._nan_truth if truth is None else truth, estimate=c.estimate, u=targets.u,
             compute_s=compute, solve_ok=res.ok, solve_iterations=res.iterations, generator_ok=acked,
             stage_s=stages, late_s=late, missed=max(missed, 0), **c.record())
+        self.k += 1  # the period is logged: it counts, even if advancing is interrupted (Ctrl-C)
         t5 = clock()
         self.edges.advance(self.period)
         stages[6:] = (t5 - t4, clock() - t5)
-        self.k += 1
         limit = self.edges.stop_after_failed
         if limit is not None and self._failed_in_a_row >= limit:
             raise GeneratorError(f"{self._failed_in_a_row} periods in a row not acknowledged by every generator "
@@ -202,7 +202,10 @@ class Loop:
             finally:
                 complete = stopped or self.k >= periods
                 self.log.static["outputs_off_at_exit"] = np.array(outputs_off)
-                self.log.flush(complete=complete)
+                try:
+                    self.log.flush(complete=complete)
+                except LogWriteError as exc:  # a full disk: say what the outputs did, in the same line
+                    raise LogWriteError(f"{exc}; outputs off at exit (measured): {outputs_off}") from None
                 overruns = self.overruns + (self.ticker.overruns if self.ticker is not None else 0)
                 self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s), overruns,
                                          self.failed_periods, self.solve_failures, self.missed_periods, outputs_off,
