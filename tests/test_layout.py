@@ -17,6 +17,7 @@ LAYERS = [
     ("runtime", ["acouman.runtime"]),
     ("simulated rig", ["acouman.simrig"]),
     ("experiments and figures", ["acouman.experiments", "acouman.figures"]),
+    ("console", ["acouman.console"]),
     ("command line", ["acouman.cli"]),
 ]
 

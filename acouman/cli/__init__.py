@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from ..errors import AcoumanError
-from . import bench, codegen, field, identify, rig, simulate
+from . import bench, codegen, console, field, identify, rig, simulate
 
 # parse_point stays importable as before: ``from acouman.cli import main, parse_point``
 from .common import (
@@ -34,11 +34,11 @@ if TYPE_CHECKING:
 
 __all__ = ["main", "build_parser"]
 
-_MODULES = (field, simulate, rig, identify, codegen, bench)
+_MODULES = (field, simulate, rig, identify, codegen, bench, console)
 
 #: the order of the commands in ``acouman --help``; commands not listed here follow it
 COMMAND_ORDER = ("field", "criteria", "simulate", "figure", "run", "rig", "identify", "tune", "calibrate",
-                 "demo", "emulate-generators", "codegen", "bench")
+                 "demo", "emulate-generators", "console", "codegen", "bench")
 
 
 def _registrars() -> dict[str, Registrar]:

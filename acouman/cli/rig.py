@@ -7,12 +7,13 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ..config import TASKS
 from ..errors import BoardLostError, InputError
 from ..runtime.log import json_text
 from .common import _float, _Parser
+from .console import add_console_options, attach_console
 
 #: exit code of a run whose outputs were not measured off at its end
 EXIT_OUTPUTS_ON = 3
@@ -81,7 +82,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> dict:
-    """The run of ``acouman run``: on the rig of --config, else on the simulated rig."""
+    """The run of ``acouman run``: on the rig of --config, else on the simulated rig; with
+    --console, the operator's page serves it."""
+    if args.console and args.unpaced:
+        raise InputError("--console goes with a paced run: drop --unpaced")
+    server, operator, on_start = attach_console(args)
+    try:
+        return _run_task(args, operator, on_start)
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _run_task(args: argparse.Namespace, operator: Any, on_start: Any) -> dict:
     from ..control.assembly import load_formation
     from ..experiments.runs import default_run_dir, load_run_config, run_on_rig, simulate
     from .common import progress_bar
@@ -91,7 +104,7 @@ def _run(args: argparse.Namespace) -> dict:
         # the rig's [run] task, unless given here; checked once by the loader
         out = Path(args.out) if args.out else default_run_dir(f"run-{task or 'rig'}")
         return run_on_rig(args.config, out, task=task, duration=args.duration, formation=args.formation,
-                          trajectory=args.trajectory, seed=args.seed)
+                          trajectory=args.trajectory, seed=args.seed, operator=operator, on_start=on_start)
     task = task or "spheres"
     if args.formation and task != "assembly":
         raise InputError("--formation goes with --task assembly")
@@ -102,7 +115,8 @@ def _run(args: argparse.Namespace) -> dict:
     cfg = load_run_config(args.sim_config, task, **overrides)
     out = Path(args.out) if args.out else default_run_dir(f"run-{task}")
     with progress_bar(int(round(cfg.duration / 0.04)), task, args.progress and not args.json) as update:
-        return simulate(cfg, out, formation=form, progress=update, paced=not args.unpaced)
+        return simulate(cfg, out, formation=form, progress=update, paced=not args.unpaced, operator=operator,
+                        on_start=on_start)
 
 
 def cmd_rig_map(args: argparse.Namespace) -> int:
@@ -217,6 +231,7 @@ def _register_run(sub: Subparsers) -> None:
     p.add_argument("--unpaced", action="store_true", help="do not wait for the 40 ms ticks (simulated rig only)")
     p.add_argument("--progress", action="store_true", help="a progress bar on stderr (simulated rig)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_console_options(p)
     p.set_defaults(func=cmd_run)
 
 

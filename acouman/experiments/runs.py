@@ -26,6 +26,7 @@ from ..models import CONTROL_PERIOD
 from ..runtime.edges import Edges
 from ..runtime.log import RunLog, json_text
 from ..runtime.loop import STAGES, Loop
+from ..runtime.operator import OperatorPort
 from ..runtime.ticker import Ticker
 from ..simrig.edges import simulated_edges
 from .summaries import summarise
@@ -80,14 +81,16 @@ def write_summary(summary: dict[str, Any], path: Path) -> None:
 def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: TransducerArray,
              extra_config: dict[str, Any] | None = None, ticker: Ticker | None = None,
              progress: Callable[[int], None] | None = None, until: Callable[[], bool] | None = None,
-             outcome: Callable[[], dict[str, Any]] | None = None) -> dict[str, Any]:
+             outcome: Callable[[], dict[str, Any]] | None = None,
+             operator: OperatorPort | None = None) -> dict[str, Any]:
     """Run ``task`` through the loop on ``edges``; write ``log.npz`` and ``summary.json`` in
-    ``out`` (the summary also when the run is interrupted) and return the summary."""
+    ``out`` (the summary also when the run is interrupted) and return the summary.
+    ``operator``: a console's port (:mod:`acouman.console`); its stop request ends the run."""
     out = _run_folder(out)
     config = {"task": task.name, "where": where, **task.config, "array": array.describe(), "period": CONTROL_PERIOD,
               "stages": list(STAGES), **(extra_config or {})}
     log = RunLog(out / "log.npz", {"transducers": array.positions, **task.static}, config)
-    loop = Loop(task.controller, task.shaper, edges, log, CONTROL_PERIOD, ticker)
+    loop = Loop(task.controller, task.shaper, edges, log, CONTROL_PERIOD, ticker, operator)
     task.shaper.prepare()  # a first-use build happens here, not in a period
     summary: dict[str, Any] = {}
     try:
@@ -106,9 +109,12 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
 
 def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = None,
              array: TransducerArray | None = None, progress: Callable[[int], None] | None = None,
-             paced: bool = False) -> dict[str, Any]:
+             paced: bool = False, operator: OperatorPort | None = None,
+             on_start: Callable[[Task, Any, Edges], None] | None = None) -> dict[str, Any]:
     """Run the task of ``cfg`` on the simulated rig: seeded start poses, the plant and camera,
-    behind the edges ``cfg.generators`` names; unpaced unless ``paced``."""
+    behind the edges ``cfg.generators`` names; unpaced unless ``paced``. ``operator`` attaches
+    a console (its sleep paces the loop, so an emergency stop acts at once); ``on_start(task,
+    plant, edges)`` is called before the first period."""
     array = array or TransducerArray.acouman16()
     out = _run_folder(out)  # before any board is started
     task = build_task(cfg, array, formation, "simulated")
@@ -128,9 +134,16 @@ def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = N
                         "attached_early": [f.names[i] for i in sup.attached]})
         return res
 
+    if on_start is not None:
+        on_start(task, plant, edges)
     return run_task(task, edges, out, where=where, array=array, extra_config={"plant": plant.describe()},
-                    ticker=Ticker(CONTROL_PERIOD) if paced else None, progress=progress,
-                    until=task.until(plant) if task.until else None, outcome=outcome)
+                    ticker=_ticker(operator) if paced else None, progress=progress,
+                    until=task.until(plant) if task.until else None, outcome=outcome, operator=operator)
+
+
+def _ticker(operator: OperatorPort | None) -> Ticker:
+    """25 Hz pacing; with a console, its sleep (an emergency stop wakes the loop)."""
+    return Ticker(CONTROL_PERIOD) if operator is None else Ticker(CONTROL_PERIOD, sleep=operator.sleep)
 
 
 def run_config(task: str, run: dict[str, Any], controller: dict[str, Any] | None = None, where: str = "config",
@@ -177,7 +190,8 @@ def load_run_config(path: str | Path | None, task: str = "spheres", /, **overrid
 
 def run_on_rig(config: str | Path, out: str | Path, *, task: str | None = None, duration: float | None = None,
                formation: str | None = None, trajectory: str | None = None, seed: int | None = None,
-               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+               progress: Callable[[int], None] | None = None, operator: OperatorPort | None = None,
+               on_start: Callable[[Task, Any, Edges], None] | None = None) -> dict[str, Any]:
     """Run a task on the real rig of ``config`` (``rig.toml``), paced at 25 Hz.
 
     The task comes from ``task`` or ``[run] task`` (default spheres); the run's settings from
@@ -211,7 +225,10 @@ def run_on_rig(config: str | Path, out: str | Path, *, task: str | None = None, 
     t = build_task(cfg, array, form, "rig")
     edges = RigEdges.open(rig, t.controller.n, t.controller.pose_dims, array.n)
     where = f"rig on {', '.join(rig.ports)}"
-    return run_task(t, edges, out, where=where, array=array, ticker=Ticker(CONTROL_PERIOD), progress=progress,
+    if on_start is not None:
+        on_start(t, None, edges)
+    return run_task(t, edges, out, where=where, array=array, ticker=_ticker(operator), progress=progress,
+                    operator=operator,
                     extra_config={"rig": {"config": str(config), "generators": asdict(rig.generators),
                                           "positions": asdict(rig.positions)}, "notes": notes},
                     outcome=lambda: {"notes": notes})

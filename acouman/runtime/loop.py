@@ -13,12 +13,19 @@ from ..control.targets import Controller
 from ..errors import GeneratorError
 from ..models import CONTROL_PERIOD
 from ..phases import degrees_to_phases
-from ..shaping import FieldShaper
+from ..shaping import FieldShaper, FieldTargets
 from .edges import Edges
 from .log import RunLog, sigterm_as_interrupt
+from .operator import OperatorPort, PointTarget, Snapshot
 from .ticker import Ticker
 
 __all__ = ["Loop", "LoopResult", "STAGES"]
+
+
+def _point_targets(point: PointTarget, u: np.ndarray) -> FieldTargets:
+    """The operator's pressure point instead of the controller's targets (object 0's row)."""
+    return FieldTargets("amplitude", np.array([0]), np.array([[point.x, point.y, point.z]]),
+                        np.array([point.amplitude]), None, np.zeros_like(u))
 
 #: The stages of one period, timed every period and logged as ``stage_s`` (T, 8) in this order.
 #: ``compute`` (what ``compute_s`` logs) is measure to quantise; ``advance`` is the simulated
@@ -85,11 +92,20 @@ class Loop:
         s (40 ms).
     ticker : Ticker, optional
         Paces the loop in real time; None runs as fast as it can (the simulated rig).
+    operator : OperatorPort, optional
+        A console's commands, emergency stop and snapshots (:mod:`acouman.runtime.operator`):
+        commands run at the start of a period, the emergency stop is checked again just
+        before sending, and one snapshot is published after each period.
     """
 
     def __init__(self, controller: Controller, shaper: FieldShaper, edges: Edges, log: RunLog,
-                 period: float = CONTROL_PERIOD, ticker: Ticker | None = None) -> None:
+                 period: float = CONTROL_PERIOD, ticker: Ticker | None = None,
+                 operator: OperatorPort | None = None) -> None:
         self.controller, self.shaper, self.edges, self.log = controller, shaper, edges, log
+        self.operator = operator
+        self._record: dict = {}
+        self._u: np.ndarray | None = None
+        self._phases_deg = np.zeros(shaper.array.n)
         self.period = period
         self.ticker = ticker
         self.k = 0
@@ -108,6 +124,9 @@ class Loop:
 
     def step(self) -> None:
         """One control period."""
+        op = self.operator
+        if op is not None:
+            op.begin(self)  # the operator's commands, between periods, never during one
         c = self.controller
         if self.ticker is not None:  # the loop's time is the clock's grid point
             grid, late = self.ticker.k, max(0.0, self.ticker.lateness())
@@ -121,17 +140,27 @@ class Loop:
             self.missed_periods += missed
         self._grid = grid
         t = grid * self.period
+        if op is not None and op.estopped:
+            self._off_period(c, op, t, late, missed)
+            return
         clock = time.perf_counter
         t0 = clock()
         measured = self.edges.measure()
         t1 = clock()
         targets = c.step(measured, t)
+        if op is not None and op.point is not None:
+            targets = _point_targets(op.point, targets.u)
         self.edges.command(targets.u)
         t2 = clock()
         res = self.shaper.shape(targets)
         t3 = clock()
         compute = t3 - t0
-        acked = self.edges.apply(res.phases_deg, res.duties)
+        duties = res.duties
+        if op is not None and op.estopped:  # requested during this period's compute
+            duties = np.zeros_like(duties)
+        acked = self.edges.apply(res.phases_deg, duties)
+        if op is not None and op.estopped and acked:
+            op.sent_off()
         t4 = clock()
         est = min(c.estimate_s, t2 - t1)
         # the row is completed after it is recorded (log and advance are timed then); the log
@@ -150,16 +179,22 @@ class Loop:
         if res.message:
             self.messages.append(f"t={t:.2f}s: {res.message}")
         truth = self.edges.truth()
+        rec = c.record()
         points, amps, grads = targets.per_object(c.n)
         poses = np.full((c.n, 3), np.nan)
         poses[:, : measured.shape[1]] = measured
         self.log.record(
             t=t, phases=degrees_to_phases(res.phases_deg), phases_deg=res.phases_deg.astype(np.int16),
-            duties=res.duties.astype(np.int16), points=points, amplitudes=amps, gradients=grads,
+            duties=np.asarray(duties).astype(np.int16), points=points, amplitudes=amps, gradients=grads,
             reference=c.reference, measured=measured, poses=poses,
             true=self._nan_truth if truth is None else truth, estimate=c.estimate, u=targets.u,
             compute_s=compute, solve_ok=res.ok, solve_iterations=res.iterations, generator_ok=acked,
-            stage_s=stages, late_s=late, missed=max(missed, 0), **c.record())
+            stage_s=stages, late_s=late, missed=max(missed, 0), **rec)
+        self._phases_deg, self._u = res.phases_deg, targets.u
+        if op is not None:
+            self._record = rec
+            op.publish(self._snapshot(c, t, measured, truth, points, amps, compute, acked, res.phases_deg, duties,
+                                      op))
         t5 = clock()
         self.edges.advance(self.period)
         stages[6:] = (t5 - t4, clock() - t5)
@@ -168,6 +203,55 @@ class Loop:
         if limit is not None and self._failed_in_a_row >= limit:
             raise GeneratorError(f"{self._failed_in_a_row} periods in a row not acknowledged by every generator "
                                  "board: the run stops with every output off")
+
+    def _snapshot(self, c: Controller, t: float, measured: np.ndarray, truth: np.ndarray | None,
+                  points: np.ndarray, amps: np.ndarray, compute: float, acked: bool, phases_deg: np.ndarray,
+                  duties: np.ndarray, op: OperatorPort) -> Snapshot:
+        """The period for the console: small arrays copied (at most 256 phases)."""
+        bus = getattr(self.edges, "bus", None)
+        held = getattr(getattr(c, "trajectory", None), "held", None)
+        return Snapshot(k=self.k, t=t, wall=time.monotonic(), measured=np.array(measured, float),
+                        estimate=np.array(c.estimate, float), reference=np.array(c.reference, float),
+                        truth=None if truth is None else np.array(truth, float), points=points, amplitudes=amps,
+                        compute_s=compute, period_s=self.period, acked=bool(acked),
+                        boards_failed=list(bus.failed_by_board) if bus is not None else [],
+                        phases_deg=np.array(phases_deg, np.int16), duties_on=int(np.count_nonzero(duties)),
+                        estopped=op.estopped, overruns=self.overruns + (self.ticker.overruns if self.ticker else 0),
+                        mode="point" if op.point is not None else getattr(getattr(c, "config", None), "mode", ""),
+                        held=np.zeros(c.n, bool) if held is None else held.copy())
+
+    def _off_period(self, c: Controller, op: OperatorPort, t: float, late: float, missed: int) -> None:
+        """A period under the emergency stop: measured, every output sent off, logged; neither
+        the controller nor the shaper is called, so nothing they do can keep an output on."""
+        clock = time.perf_counter
+        t0 = clock()
+        measured = self.edges.measure()
+        duties = np.zeros(self.shaper.array.n, np.int16)
+        phases_deg = np.asarray(self._phases_deg).copy()
+        acked = self.edges.apply(phases_deg, duties)
+        if acked:
+            op.sent_off()
+        t1 = clock()
+        self.compute_s.append(0.0)
+        if not acked:
+            self.failed_periods += 1
+        n = c.n
+        u = np.zeros((n, 2)) if self._u is None else np.zeros_like(self._u)
+        poses = np.full((n, 3), np.nan)
+        poses[:, : measured.shape[1]] = measured
+        truth = self.edges.truth()
+        nan3 = np.full((n, 3), np.nan)
+        self.log.record(
+            t=t, phases=degrees_to_phases(phases_deg), phases_deg=phases_deg.astype(np.int16), duties=duties,
+            points=nan3, amplitudes=np.full(n, np.nan), gradients=np.full((n, 2), np.nan),
+            reference=np.array(c.reference, float), measured=measured, poses=poses,
+            true=self._nan_truth if truth is None else truth, estimate=np.array(c.estimate, float), u=u,
+            compute_s=0.0, solve_ok=True, solve_iterations=0, generator_ok=acked,
+            stage_s=np.array([0, 0, 0, 0, 0, t1 - t0, 0, 0.0]), late_s=late, missed=max(missed, 0),
+            **{k: np.asarray(v).copy() for k, v in self._record.items()})
+        op.publish(self._snapshot(c, t, measured, truth, nan3, np.full(n, np.nan), 0.0, acked, phases_deg, duties, op))
+        self.edges.advance(self.period)
+        self.k += 1
 
     def run(self, periods: int, progress: Callable[[int], None] | None = None,
             until: Callable[[], bool] | None = None) -> LoopResult:
@@ -192,6 +276,9 @@ class Loop:
                     if progress is not None:
                         progress(1)
                     if until is not None and until():
+                        stopped = True
+                        break
+                    if self.operator is not None and self.operator.stop_requested:
                         stopped = True
                         break
                     if self.ticker is not None:

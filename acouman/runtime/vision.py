@@ -20,8 +20,8 @@ import numpy as np
 
 from ..errors import ConfigError, VisionError
 
-__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "detect", "Detection",
-           "detect_all", "detect_poses"]
+__all__ = ["VisionError", "Calibration", "plate_world_points", "calibrate_from_plate", "find_plate_dots",
+           "plate_residual", "detect", "Detection", "detect_all", "detect_poses"]
 
 
 def plate_world_points(dots: int = 8, pitch: float = 0.010) -> np.ndarray:
@@ -80,6 +80,24 @@ class Calibration:
 def calibrate_from_plate(image: np.ndarray, dots: int = 8, pitch: float = 0.010,
                          correction: float = 1.0) -> Calibration:
     """Find the plate's dark dots, order them as the image shows them and fit the homography."""
+    img = find_plate_dots(image, dots)
+    H, inliers = cv2.findHomography(img, plate_world_points(dots, pitch), 0)
+    if H is None:
+        raise VisionError("no homography fits the dots")
+    return Calibration(H, correction)
+
+
+def plate_residual(calibration: Calibration, dots_px: np.ndarray, dots: int = 8, pitch: float = 0.010) -> np.ndarray:
+    """Each dot's distance (m, in the homography's plane) between where ``calibration`` maps its
+    pixel and where it is on the plate: what a calibration leaves unexplained."""
+    uv1 = np.column_stack([dots_px, np.ones(len(dots_px))]) @ calibration.H.T
+    world = uv1[:, :2] / uv1[:, 2:]
+    return np.linalg.norm(world - plate_world_points(dots, pitch), axis=1)
+
+
+def find_plate_dots(image: np.ndarray, dots: int = 8) -> np.ndarray:
+    """The centres (pixels, (dots^2, 2)) of the plate's dark dots, row by row as the image
+    shows them: the points :func:`calibrate_from_plate` fits."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     _, mask = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
@@ -93,11 +111,7 @@ def calibrate_from_plate(image: np.ndarray, dots: int = 8, pitch: float = 0.010,
         raise VisionError("the plate's dots differ too much in size: is the whole plate in view?")
     order = np.argsort(pts[:, 1])
     rows = [pts[order[r * dots:(r + 1) * dots]] for r in range(dots)]
-    img = np.vstack([row[np.argsort(row[:, 0])] for row in rows])
-    H, inliers = cv2.findHomography(img, plate_world_points(dots, pitch), 0)
-    if H is None:
-        raise VisionError("no homography fits the dots")
-    return Calibration(H, correction)
+    return np.vstack([row[np.argsort(row[:, 0])] for row in rows])
 
 
 @dataclass

@@ -1,0 +1,120 @@
+"""``acouman console``: the operator's page in a browser, served beside the loop; and the
+``--console`` of ``acouman run``, which serves the same page for that one run."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import sys
+from typing import TYPE_CHECKING, Any
+
+from ..config import GENERATOR_KINDS, TASKS
+from ..errors import InputError
+from .common import _Parser  # noqa: F401  (the parser class every command uses)
+
+if TYPE_CHECKING:
+    from ..console.server import ConsoleServer
+    from ..console.state import ConsoleSession
+    from .common import Subparsers
+
+__all__ = ["COMMANDS", "open_console", "add_console_options"]
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def open_console(session: "ConsoleSession", host: str, port: int) -> "ConsoleServer":
+    """Start the server for ``session``; print where it listens (and the token, where one is
+    needed: on any address but the loopback)."""
+    from ..console.server import ConsoleServer
+
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port must be 0 to 65535, got {port}")
+    server = ConsoleServer(session, host, port).start()
+    print(f"acouman console on {server.url}", flush=True)
+    if session.lock.token is not None:
+        print(f"control token: {session.lock.token} (observers watch without it)", flush=True)
+    return server
+
+
+def _token(host: str) -> str | None:
+    from ..console.state import new_token
+
+    return None if _loopback(host) else new_token()
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    from ..console.state import ConsoleSession
+
+    if not (args.duration > 0.04 and args.duration < 1e6):
+        raise InputError(f"--duration must be more than one period, got {args.duration:g}")
+    ports = args.generator_ports.split(",") if args.generator_ports else None
+    session = ConsoleSession(rig_config=args.config, generators=args.generators, generator_ports=ports,
+                             token=_token(args.host), duration=args.duration, runs_root=args.runs,
+                             formations=args.formations)
+    server = open_console(session, args.host, args.port)
+    try:
+        if args.task:
+            spec: dict[str, Any] = {"task": args.task, "objects": args.objects}
+            if args.task == "assembly":
+                spec["formation"] = args.formation or (session.formation_files() or [None])[0]
+            session.start(spec)
+        while True:  # the runs started from the page run here, in the main thread
+            session.serve_runs()
+    except KeyboardInterrupt:  # a run going on has switched its outputs off and written its log
+        pass
+    finally:
+        server.stop()
+    print("console stopped", file=sys.stderr)
+    return 0
+
+
+def add_console_options(p: argparse.ArgumentParser) -> None:
+    """``--console``, ``--host``, ``--port`` for ``acouman run``."""
+    p.add_argument("--console", action="store_true", help="serve the operator's page for this run")
+    p.add_argument("--host", default="127.0.0.1", help="with --console: address to listen on (default 127.0.0.1; "
+                   "any other address prints a token that control needs)")
+    p.add_argument("--port", type=int, default=8000, help="with --console: port (default 8000)")
+
+
+def attach_console(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """For ``acouman run --console``: (server, operator port, on_start) or three Nones."""
+    if not getattr(args, "console", False):
+        return None, None, None
+    from ..console.state import ConsoleSession
+    from ..runtime.operator import OperatorPort
+
+    session = ConsoleSession(token=_token(args.host))
+    port = OperatorPort()
+    on_start = session.attach(port)
+    server = open_console(session, args.host, args.port)
+    return server, port, on_start
+
+
+def _register(sub: "Subparsers") -> None:
+    p = sub.add_parser("console", help="the operator's page: live view, steering, emergency stop, calibration, replay")
+    p.add_argument("--config", metavar="rig.toml", help="runs go to this rig (default: the simulated rig)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1; any other prints a token that control needs)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    p.add_argument("--task", choices=TASKS, default=None, help="start this task at once (else from the page)")
+    p.add_argument("--objects", type=int, default=1, help="with --task spheres: balls (default 1)")
+    p.add_argument("--formation", default=None, help="with --task assembly: a formation file name of --formations")
+    p.add_argument("--formations", default=None, metavar="DIR",
+                   help="formation files offered on the page (default examples/formations)")
+    p.add_argument("--generators", choices=GENERATOR_KINDS, default="emulated",
+                   help="the simulated rig's generator path (default emulated boards in another process)")
+    p.add_argument("--generator-ports", dest="generator_ports", default=None, metavar="P1,P2,P3,P4",
+                   help="simulated rig: also drive these serial ports (boards or an emulator) with the sphere task")
+    p.add_argument("--duration", type=float, default=600.0, help="longest run started from the page, s (default 600)")
+    p.add_argument("--runs", default="runs", metavar="DIR", help="run folders (and the logs offered for replay)")
+    p.set_defaults(func=cmd_console)
+
+
+COMMANDS = {"console": _register}
