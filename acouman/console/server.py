@@ -231,7 +231,8 @@ class ConsoleServer:
         elif kind == "stop":
             s.stop()
         elif kind == "target":
-            s.submit("target", lambda r: C.hold_command(r.held, cmd.get("object", 0), cmd.get("x"), cmd.get("y")))
+            k = s.submit("target", lambda r: C.hold_command(r.held, cmd.get("object", 0), cmd.get("x"), cmd.get("y")))
+            return {"queued_after": k}
         elif kind == "release_targets":
             s.submit("release", lambda r: C.release_command(r.held, cmd.get("object")))
         elif kind == "trajectory":
@@ -287,7 +288,7 @@ class ConsoleServer:
         return st
 
     async def _broadcast(self) -> None:
-        last_k, last_status, last_paths = -1, 0.0, None
+        last_k, last_run, last_status, last_paths = -1, -1, 0.0, None
         while True:
             await asyncio.sleep(STATE_EVERY)
             if not self.clients:
@@ -295,11 +296,15 @@ class ConsoleServer:
             run = self.session.run
             now = time.monotonic()
             msgs = []
-            snap = run.port.latest() if run is not None else None
-            if run is not None and snap is not None and (snap.k, self.session.run_id) != last_k:
-                last_k = (snap.k, self.session.run_id)
+            if run is not None and self.session.run_id != last_run:
+                last_k, last_run = -1, self.session.run_id
+            snaps = run.port.since(last_k) if run is not None else []
+            for snap in snaps:
                 msgs.append(self._state(run, snap))
                 self.sent_states += 1
+            if snaps:
+                snap = snaps[-1]
+                last_k = snap.k
                 key = (self.session.run_id, id(run.held.base) if run.held is not None else None)
                 if key != last_paths:
                     last_paths = key

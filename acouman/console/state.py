@@ -255,11 +255,15 @@ class ConsoleSession:
         self.run.port.clear_emergency_stop()
         self.note("emergency stop cleared: the controller drives the outputs again")
 
-    def submit(self, name: str, build: Callable[[RunState], C.Command]) -> None:
-        """Check and build a command for the run, and queue it for the loop."""
+    def submit(self, name: str, build: Callable[[RunState], C.Command]) -> int:
+        """Check and build a command for the run and queue it for the loop; the period of the
+        loop's latest snapshot when it was queued (-1 before the first)."""
         if self.run is None or not self.running:
             raise InputError("no run is going on")
-        self.run.port.submit(name, build(self.run))
+        cmd = build(self.run)
+        snap = self.run.port.latest()
+        self.run.port.submit(name, cmd)
+        return -1 if snap is None else snap.k
 
 
 def _sphere_factory(task: Task, held: HeldTrajectory | None, where: str) -> Callable[[str], Any]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import InputError
 from .trajectories import Trajectory
 
 __all__ = ["HeldTrajectory", "install_override"]
@@ -44,9 +44,9 @@ class HeldTrajectory(Trajectory):
     def hold(self, i: int, x: float, y: float) -> None:
         """Hold object ``i`` at (x, y) m from now on."""
         if not 0 <= i < self.n:
-            raise ConfigError(f"object {i} does not exist (0..{self.n - 1})")
+            raise InputError(f"object {i} does not exist (0..{self.n - 1})")
         if not (np.isfinite(x) and np.isfinite(y)):
-            raise ConfigError("a held position must be finite")
+            raise InputError("a held position must be finite")
         at, mask = self._at.copy(), self._mask.copy()  # swapped whole: a reader never sees half a hold
         at[i, :2] = (x, y)
         mask[i, :2] = True
@@ -66,7 +66,7 @@ class HeldTrajectory(Trajectory):
     def switch(self, base: Trajectory) -> None:
         """Follow ``base`` from now on (the holds stay)."""
         if base.n != self.n:
-            raise ConfigError(f"the new trajectory has {base.n} objects, the run {self.n}")
+            raise InputError(f"the new trajectory has {base.n} objects, the run {self.n}")
         self.base = base
         self.name, self.params = base.name, dict(base.params)
 

@@ -13,12 +13,14 @@ never waits on it:
   request whatever the controller does (the controller and the shaper are not even called
   while it holds);
 - after each period the loop publishes a small snapshot into a latest-only slot (one
-  reference assignment, no lock, a few small copies); readers take the newest one and never
-  hold the loop.
+  reference assignment, no lock, a few small copies; the last 16 are also kept in a bounded
+  deque, so a reader that polls a little late still gets every period); readers never hold
+  the loop.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -91,6 +93,7 @@ class OperatorPort:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._latest: Snapshot | None = None
+        self._recent: collections.deque[Snapshot] = collections.deque(maxlen=16)
         #: when the emergency stop was requested (``time.monotonic``, s), and when the loop
         #: first sent every output off after it
         self.estop_requested_at: float | None = None
@@ -134,6 +137,11 @@ class OperatorPort:
         """The newest snapshot (None before the first period)."""
         return self._latest
 
+    def since(self, k: int) -> list[Snapshot]:
+        """The snapshots after period ``k`` still held (the last 16), oldest first: a reader
+        that polls slower than the loop now and then still gets every period."""
+        return [s for s in list(self._recent) if s.k > k]
+
     # ------------------------------------------------------------ the loop's thread
     def begin(self, loop: Any) -> None:
         """Run the queued commands on ``loop``, without blocking; a failing one is reported."""
@@ -157,6 +165,7 @@ class OperatorPort:
             self.estop_sent_at = time.monotonic()
 
     def publish(self, snap: Snapshot) -> None:
+        self._recent.append(snap)  # one append and one assignment: no lock, no wait
         self._latest = snap
 
     def sleep(self, seconds: float) -> None:

@@ -6,7 +6,7 @@
   const S = {
     ws: null, client: null, status: {}, state: null, paths: [], goals: [], slice: null, image: null,
     imgW: 480, imgH: 480, H: null, Hinv: null, corr: 1, errors: [], computes: [], states: 0, rateT: performance.now(),
-    rate: 0, lastFail: null, boardBad: [], replay: null, replayFrame: null, dragging: false, lastDrag: 0, cal: null,
+    rate: 0, lastFail: null, boardBad: [], replay: null, replayFrame: null, dragging: false, lastDrag: 0, cal: null, lastOk: {}, received: [],
   };
 
   // ---- geometry: world (m) <-> image pixel <-> canvas pixel, through the camera's homography
@@ -76,6 +76,7 @@
   }
 
   function onOk(m) {
+    S.lastOk[m.command] = m;
     if (m.command === "calibrate") showCalibration(m.calibration);
     else if (m.command === "calibration_save") say("calibration saved to " + m.saved);
     else if (m.command === "replay_open") openReplay(m.replay);
@@ -115,6 +116,7 @@
 
   function onState(m) {
     S.state = m; S.states++;
+    S.received.push(m.k); if (S.received.length > 500) S.received.shift();
     const now = performance.now();
     if (now - S.rateT > 1000) { S.rate = S.states * 1000 / (now - S.rateT); S.states = 0; S.rateT = now; }
     let e = 0, c = 0;
@@ -258,7 +260,7 @@
     const rect = view.getBoundingClientRect();
     const [x, y] = toWorld((ev.clientX - rect.left) * view.width / rect.width, (ev.clientY - rect.top) * view.height / rect.height);
     if ($("point-mode").checked) send({ type: "point", x: x, y: y, amplitude: Number($("amp").value) });
-    else send({ type: "target", object: Number($("object").value), x: x, y: y });
+    else { S.lastTarget = [x, y]; send({ type: "target", object: Number($("object").value), x: x, y: y }); }
   }
   view.addEventListener("mousedown", (ev) => { S.dragging = true; pointerTarget(ev); });
   view.addEventListener("mousemove", (ev) => {
@@ -284,6 +286,7 @@
   $("replay-close").onclick = () => { S.replay = null; S.replayFrame = null; $("timeline").disabled = true; send({ type: "replay_close" }); say("live view"); };
   $("timeline").oninput = () => send({ type: "replay_seek", k: Number($("timeline").value) });
 
+  S.toCanvas = toCanvas; S.toWorld = toWorld;
   window.acoumanConsole = S;  // for tests and for a look from the browser's developer tools
   connect();
   requestAnimationFrame(draw);
