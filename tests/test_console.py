@@ -206,6 +206,33 @@ def test_stop_request_ends_the_run_with_outputs_off(tmp_path):
     assert res.periods == 1 and res.complete and res.outputs_off
 
 
+def test_lock_one_operator_and_the_token():
+    from acouman.cli.console import _loopback
+    from acouman.console.state import Lock
+
+    lock = Lock("s3cret")
+    with pytest.raises(InputError, match="token"):
+        lock.take("a", "wrong")
+    with pytest.raises(InputError, match="token"):
+        lock.take("a", None)
+    lock.take("a", "s3cret")
+    lock.check("a")
+    with pytest.raises(InputError, match="another operator"):
+        lock.take("b", "s3cret")
+    with pytest.raises(InputError, match="take control first"):
+        lock.check("b")
+    lock.release("b")  # not the holder: nothing happens
+    assert lock.holder == "a"
+    lock.release("a")
+    lock.take("b", "s3cret")
+    assert lock.holder == "b"
+    open_lock = Lock(None)
+    open_lock.take("c")
+    assert open_lock.holder == "c"
+    assert _loopback("127.0.0.1") and _loopback("localhost") and _loopback("::1")
+    assert not _loopback("0.0.0.0") and not _loopback("192.0.2.1")
+
+
 def test_plate_calibration_reports_dots_and_residual():
     from acouman.simrig.render import render_plate
 

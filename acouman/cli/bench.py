@@ -12,6 +12,7 @@ from ..experiments.sweeps import parallel_backend, parse_seeds
 from ..errors import InputError
 from ..runtime.log import json_text
 from .common import _float, _load_user_criteria, _Parser
+from .console import add_bench_console
 
 if TYPE_CHECKING:
     from .common import Registrar, Subparsers
@@ -267,6 +268,7 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--json", metavar="FILE")
     _sweep_options(p)
     p.set_defaults(func=cmd_bench_triangles)
+    add_bench_console(bsub)  # `acouman bench console` lives in cli/console.py
 
 
 #: the top-level commands of this module and how each adds itself to ``acouman``

@@ -92,9 +92,44 @@ def attach_console(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 
     session = ConsoleSession(token=_token(args.host))
     port = OperatorPort()
-    on_start = session.attach(port)
+    on_start = session.attach(port, "rig" if getattr(args, "config", None) else "simulated")
     server = open_console(session, args.host, args.port)
     return server, port, on_start
+
+
+def cmd_bench_console(args: argparse.Namespace) -> int:
+    from ..console.bench import bench_console
+    from ..runtime.log import json_text
+
+    if not (args.duration >= 2.0 and args.duration <= 3600) or not 1 <= args.pairs <= 20:
+        raise InputError("--duration must be 2 to 3600 s and --pairs 1 to 20")
+    r = bench_console(args.duration, args.pairs, args.seed, browsers=not args.no_browsers, out=args.out)
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).write_text(json_text(r, indent=1))
+    for name in ("without", "with"):
+        for row in r["runs"][name]:
+            extra = (f", server CPU {100 * row['server_cpu_share']:.1f} % of a core, {row['states_sent']} states sent"
+                     if name == "with" else "")
+            print(f"{name:>7} console: p50 {row['compute_ms_p50']:.2f} ms, p99 {row['compute_ms_p99']:.2f} ms, "
+                  f"{row['overruns']} overrun(s), {row['periods']} periods{extra}")
+    print(f"p99 with/without: {r['p99_ratio']:.3f} (medians of {r['pairs']} run(s) each); overruns (median) "
+          f"{r['overruns_median']['without']:g} without, {r['overruns_median']['with']:g} with; watchers: {r['clients']}")
+    return 0
+
+
+def add_bench_console(bsub: Any) -> None:
+    """``acouman bench console``, added to ``acouman bench``."""
+    p = bsub.add_parser("console", help="the loop's compute p99 and overruns with the console and two browsers "
+                                        "against without; the server's CPU share")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds per run (default 20)")
+    p.add_argument("--pairs", type=int, default=2, help="runs without and with, alternately (default 2 each)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-browsers", action="store_true", help="two websocket clients instead of chromium pages")
+    p.add_argument("--out", default=None, help="folder for the runs (default a temporary one)")
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_bench_console)
 
 
 def _register(sub: "Subparsers") -> None:

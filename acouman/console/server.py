@@ -14,6 +14,7 @@ import logging
 import secrets
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +99,8 @@ class ConsoleServer:
 
     async def _main(self) -> None:
         self._aloop = asyncio.get_running_loop()
+        # the camera image, |P| slice, replay and calibration work: two named workers
+        self._aloop.set_default_executor(ThreadPoolExecutor(2, thread_name_prefix="acouman-console-worker"))
         self._stopped = asyncio.Event()
         app = web.Application()
         app.router.add_get("/", self._index)

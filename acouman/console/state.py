@@ -167,10 +167,11 @@ class ConsoleSession:
 
         return started
 
-    def attach(self, port: OperatorPort) -> Callable[[Task, Any, Any], None]:
-        """For ``acouman run --console``: the run is started by the command, the console serves it."""
+    def attach(self, port: OperatorPort, where: str = "rig") -> Callable[[Task, Any, Any], None]:
+        """For ``acouman run --console``: the run is started by the command (on the rig or the
+        simulated rig, ``where``), the console serves it."""
         self.attached = True
-        return self.on_start(port, None, "rig")
+        return self.on_start(port, None, where)
 
     def start(self, spec: dict[str, Any]) -> None:
         """Start a run from the page: ``task`` spheres, triangles or assembly, with

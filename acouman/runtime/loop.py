@@ -228,11 +228,12 @@ class Loop:
         measured = self.edges.measure()
         duties = np.zeros(self.shaper.array.n, np.int16)
         phases_deg = np.asarray(self._phases_deg).copy()
+        t1 = clock()
         acked = self.edges.apply(phases_deg, duties)
         if acked:
             op.sent_off()
-        t1 = clock()
-        self.compute_s.append(0.0)
+        t2 = clock()
+        self.compute_s.append(t1 - t0)  # the measurement: nothing else is computed
         if not acked:
             self.failed_periods += 1
         n = c.n
@@ -246,10 +247,11 @@ class Loop:
             points=nan3, amplitudes=np.full(n, np.nan), gradients=np.full((n, 2), np.nan),
             reference=np.array(c.reference, float), measured=measured, poses=poses,
             true=self._nan_truth if truth is None else truth, estimate=np.array(c.estimate, float), u=u,
-            compute_s=0.0, solve_ok=True, solve_iterations=0, generator_ok=acked,
-            stage_s=np.array([0, 0, 0, 0, 0, t1 - t0, 0, 0.0]), late_s=late, missed=max(missed, 0),
+            compute_s=t1 - t0, solve_ok=True, solve_iterations=0, generator_ok=acked,
+            stage_s=np.array([t1 - t0, 0, 0, 0, 0, t2 - t1, 0, 0.0]), late_s=late, missed=max(missed, 0),
             **{k: np.asarray(v).copy() for k, v in self._record.items()})
-        op.publish(self._snapshot(c, t, measured, truth, nan3, np.full(n, np.nan), 0.0, acked, phases_deg, duties, op))
+        op.publish(self._snapshot(c, t, measured, truth, nan3, np.full(n, np.nan), t1 - t0, acked, phases_deg, duties,
+                                  op))
         self.edges.advance(self.period)
         self.k += 1
 

@@ -60,7 +60,7 @@
       if (m.type === "hello") { S.client = m.client; onStatus(m); }
       else if (m.type === "status") onStatus(m);
       else if (m.type === "state") onState(m);
-      else if (m.type === "paths") { S.paths = m.paths || []; S.goals = m.goals || []; }
+      else if (m.type === "paths") { S.paths = m.paths || []; S.goals = m.goals || []; S.dirty = true; }
       else if (m.type === "slice") { S.slice = m; drawSlice(); }
       else if (m.type === "refused") say("Refused: " + m.message, true);
       else if (m.type === "ok") onOk(m);
@@ -71,7 +71,7 @@
     if (S.replay) return;
     const url = URL.createObjectURL(blob);
     const img = new Image();
-    img.onload = () => { if (S.image) URL.revokeObjectURL(S.image.src); S.image = img; };
+    img.onload = () => { if (S.image) URL.revokeObjectURL(S.image.src); S.image = img; S.dirty = true; };
     img.src = url;
   }
 
@@ -80,7 +80,7 @@
     if (m.command === "calibrate") showCalibration(m.calibration);
     else if (m.command === "calibration_save") say("calibration saved to " + m.saved);
     else if (m.command === "replay_open") openReplay(m.replay);
-    else if (m.command === "replay_seek") { S.replayFrame = m.frame; $("replay-info").textContent = `t = ${m.frame.t.toFixed(2)} s`; }
+    else if (m.command === "replay_seek") { S.replayFrame = m.frame; S.dirty = true; $("replay-info").textContent = `t = ${m.frame.t.toFixed(2)} s`; }
     else if (m.command !== "target") say(m.command + ": done");
   }
 
@@ -115,7 +115,7 @@
   }
 
   function onState(m) {
-    S.state = m; S.states++;
+    S.state = m; S.states++; S.dirty = true;
     S.received.push(m.k); if (S.received.length > 500) S.received.shift();
     const now = performance.now();
     if (now - S.rateT > 1000) { S.rate = S.states * 1000 / (now - S.rateT); S.states = 0; S.rateT = now; }
@@ -157,9 +157,11 @@
     const [a, b] = toCanvas(p[0], p[1]), [c, d] = toCanvas(p[0] + 0.008 * Math.cos(p[2]), p[1] + 0.008 * Math.sin(p[2]));
     ctx.beginPath(); ctx.moveTo(a, b); ctx.lineTo(c, d); ctx.strokeStyle = color; ctx.lineWidth = 2; ctx.stroke();
   }
+  // drawn once per animation frame, and only when something new came (a light page for the Pi's network)
   function draw() {
     requestAnimationFrame(draw);
-    if (!S.H) return;
+    if (!S.H || !S.dirty) return;
+    S.dirty = false;
     ctx.fillStyle = "#111"; ctx.fillRect(0, 0, view.width, view.height);
     if (S.image && !S.replay) ctx.drawImage(S.image, 0, 0, view.width, view.height);
     // the manipulation area
@@ -191,8 +193,12 @@
       if (a !== null && a !== undefined) { const [u, v] = toCanvas(p[0], p[1]); ctx.fillStyle = "#f5f"; ctx.fillText(a + " Pa", u + 6, v + 12); }
     });
     if (m.estopped) { ctx.fillStyle = "rgba(200,0,0,0.8)"; ctx.font = "bold 28px sans-serif"; ctx.fillText("EMERGENCY STOP: OUTPUTS OFF", 40, 40); }
-    plot($("plot-error"), S.replay ? S.replay.error_mm : S.errors, "#6f6", S.replay ? S.replayFrame && S.replayFrame.k : null);
-    plot($("plot-compute"), S.replay ? S.replay.compute_ms : S.computes, "#fd4", S.replay ? S.replayFrame && S.replayFrame.k : null, 40);
+    const now = performance.now();
+    if (S.replay || now - (S.plotted || 0) > 200) {  // the plots at 5 Hz: enough to read, lighter to draw
+      S.plotted = now;
+      plot($("plot-error"), S.replay ? S.replay.error_mm : S.errors, "#6f6", S.replay ? S.replayFrame && S.replayFrame.k : null);
+      plot($("plot-compute"), S.replay ? S.replay.compute_ms : S.computes, "#fd4", S.replay ? S.replayFrame && S.replayFrame.k : null, 40);
+    }
   }
   function plot(cv, data, color, mark, line) {
     const c = cv.getContext("2d"), W = cv.width, H = cv.height;
@@ -283,7 +289,7 @@
   $("calibrate").onclick = () => { say("calibrating..."); send({ type: "calibrate" }); };
   $("cal-save").onclick = () => send({ type: "calibration_save", path: $("cal-name").value });
   $("replay-open").onclick = () => send({ type: "replay_open", path: $("logs").value });
-  $("replay-close").onclick = () => { S.replay = null; S.replayFrame = null; $("timeline").disabled = true; send({ type: "replay_close" }); say("live view"); };
+  $("replay-close").onclick = () => { S.replay = null; S.dirty = true; S.replayFrame = null; $("timeline").disabled = true; send({ type: "replay_close" }); say("live view"); };
   $("timeline").oninput = () => send({ type: "replay_seek", k: Number($("timeline").value) });
 
   S.toCanvas = toCanvas; S.toWorld = toWorld;
