@@ -150,7 +150,8 @@ def _loop(tmp_path, controller=None):
     edges = _Edges(1, array)
     port = OperatorPort()
     log = RunLog(tmp_path / "log.npz", {}, {})
-    loop = Loop(ctrl, FieldShaper(array, {"amplitude": "true_max"}, backend="numpy"), edges, log, operator=port)
+    shaper = FieldShaper(array, {"amplitude": "true_max", "gradient": "gradient"}, backend="numpy")
+    loop = Loop(ctrl, shaper, edges, log, operator=port)
     return loop, port, edges, held
 
 
@@ -204,6 +205,70 @@ def test_stop_request_ends_the_run_with_outputs_off(tmp_path):
     port.request_stop()
     res = loop.run(50)
     assert res.periods == 1 and res.complete and res.outputs_off
+
+
+def test_point_mode_trajectory_switch_and_mode_switch_in_the_loop(tmp_path):
+    from acouman.array import DEFAULT_OBJECT_PLANE_Z
+    from acouman.control.spheres import SphereController, SphereControllerConfig
+    from acouman.control.trajectories import double_link
+
+    loop, port, edges, held = _loop(tmp_path)
+    port.submit("point", C.point_command(0.01, -0.02, 2100, loop.shaper.criteria))
+    loop.step()
+    port.submit("point off", C.point_off_command())
+    port.submit("trajectory", C.trajectory_command(held, "double-link", 30))
+    loop.step()
+    made = []
+
+    def make(mode):
+        made.append(SphereController(1, SphereControllerConfig(mode=mode), trajectory=held))
+        return made[-1]
+
+    port.submit("mode", C.mode_command("gradient", make, "amplitude"))
+    loop.step()
+    loop.run(1)
+    a, _ = load_log(tmp_path / "log.npz")
+    assert np.allclose(a["points"][0, 0], [0.01, -0.02, DEFAULT_OBJECT_PLANE_Z]) and a["amplitudes"][0, 0] == 2100
+    assert np.allclose(a["reference"][1], double_link(1, period=30.0)(a["t"][1]))
+    assert loop.controller is made[0] and np.isfinite(a["gradients"][2]).all()  # gradient targets from then on
+    with pytest.raises(InputError, match="amplitude or gradient"):
+        C.mode_command("both", make, "amplitude")
+    with pytest.raises(InputError, match="only the sphere task"):
+        C.mode_command("gradient", None, "amplitude")
+    with pytest.raises(InputError, match="no gradient criterion"):
+        C.mode_command("gradient", make, "amplitude", {"amplitude": "local_max"})
+
+
+def test_a_run_started_by_the_session_assembles_from_a_formation_file(tmp_path):
+    """The page's start of an assembly: a formation picked from the list, run in this (the
+    main) thread until the operator stops it; its log is the assembly task's."""
+    import threading
+
+    from acouman.console.state import ConsoleSession
+
+    session = ConsoleSession(generators="direct", runs_root=tmp_path, duration=30.0)
+    assert "two-triangles.toml" in session.formation_files()
+    with pytest.raises(InputError, match="unknown formation"):
+        session.start({"task": "assembly", "formation": "../../etc/passwd"})
+    session.start({"task": "assembly", "formation": "two-triangles.toml"})
+    with pytest.raises(InputError, match="stop it first"):
+        session.start({"task": "spheres"})
+
+    def stopper():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            run = session.run
+            if run is not None and run.port.latest() is not None and run.port.latest().k >= 5:
+                session.stop()
+                return
+            time.sleep(0.05)
+
+    threading.Thread(target=stopper, daemon=True).start()
+    assert session.serve_runs(timeout=5)
+    assert session.run.task.name == "assembly" and session.run.held is None
+    arrays, config = load_log(session.last_log)
+    assert config["task"] == "assembly" and config["formation"]["name"] == "two-triangles"
+    assert 5 <= len(arrays["t"]) < 30 / CONTROL_PERIOD and session.summary["outputs_off_at_exit"]
 
 
 def test_lock_one_operator_and_the_token():

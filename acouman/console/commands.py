@@ -154,7 +154,8 @@ def point_off_command() -> Command:
     return apply
 
 
-def mode_command(mode: Any, make_controller: Callable[[str], Any] | None, current: str) -> Command:
+def mode_command(mode: Any, make_controller: Callable[[str], Any] | None, current: str,
+                 criteria: dict[str, str] | None = None) -> Command:
     """Switch the sphere controller between amplitude and gradient mode: a new controller of
     that mode, on the same (held) trajectory, replaces the loop's between two periods (its
     estimator starts again from the next measurement)."""
@@ -162,6 +163,8 @@ def mode_command(mode: Any, make_controller: Callable[[str], Any] | None, curren
         raise InputError(f"mode must be amplitude or gradient, got {mode!r}")
     if make_controller is None:
         raise InputError("only the sphere task has an amplitude and a gradient mode")
+    if criteria is not None and mode not in criteria:
+        raise InputError(f"this run's field shaper has no {mode} criterion")
     try:
         ctrl = make_controller(mode)
     except AcoumanError as exc:

@@ -247,7 +247,8 @@ class ConsoleServer:
             s.submit("point off", lambda r: C.point_off_command())
         elif kind == "mode":
             s.submit("mode", lambda r: C.mode_command(cmd.get("mode"), r.make_controller,
-                                                      getattr(getattr(r.task.controller, "config", None), "mode", "")))
+                                                      getattr(getattr(r.task.controller, "config", None), "mode", ""),
+                                                      r.task.shaper.criteria))
         elif kind == "calibrate":
             res = await asyncio.get_running_loop().run_in_executor(None, self._calibrate)
             return {"calibration": res}
