@@ -396,6 +396,33 @@ def _message(page, contains, timeout=5.0):
 
 
 @pytest.mark.slow
+def test_run_with_console_serves_that_run(tmp_path):
+    """``acouman run --console``: the page serves the command's own run, which cannot be
+    replaced from the page, and the run ends as without it (outputs off, exit 0)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--task", "spheres", "--duration", "4",
+                             "--out", str(tmp_path / "run"), "--console", "--port", "0", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("acouman console on http://"), line + proc.stderr.read()
+        url = line.split()[-1]
+        deadline = time.monotonic() + 60
+        st = _get(url + "api/status")
+        while time.monotonic() < deadline and not st["running"]:
+            time.sleep(0.1)
+            st = _get(url + "api/status")
+        assert st["running"] and st["attached"] and st["task"] == "spheres" and not st["token_required"]
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["outputs_off_at_exit"] and summary["periods"] == 100
+
+
+@pytest.mark.slow
 def test_console_in_a_browser(console, browsers):
     url, emu = console["url"], console["emu"]
     a = _page(browsers[0], url)
