@@ -11,7 +11,6 @@ both processes).
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import subprocess
@@ -156,7 +155,7 @@ def _loop(tmp_path, controller=None):
 
 
 def test_loop_runs_commands_between_periods_and_never_dies_of_one(tmp_path):
-    loop, port, edges, held = _loop(tmp_path)
+    loop, port, _, held = _loop(tmp_path)
     port.submit("target", C.hold_command(held, 0, 0.02, -0.01))
 
     def bad(loop):
@@ -201,7 +200,7 @@ def test_emergency_stop_during_a_period_zeroes_that_period(tmp_path):
 
 
 def test_stop_request_ends_the_run_with_outputs_off(tmp_path):
-    loop, port, edges, _ = _loop(tmp_path)
+    loop, port, _, _ = _loop(tmp_path)
     port.request_stop()
     res = loop.run(50)
     assert res.periods == 1 and res.complete and res.outputs_off
@@ -212,7 +211,7 @@ def test_point_mode_trajectory_switch_and_mode_switch_in_the_loop(tmp_path):
     from acouman.control.spheres import SphereController, SphereControllerConfig
     from acouman.control.trajectories import double_link
 
-    loop, port, edges, held = _loop(tmp_path)
+    loop, port, _, held = _loop(tmp_path)
     port.submit("point", C.point_command(0.01, -0.02, 2100, loop.shaper.criteria))
     loop.step()
     port.submit("point off", C.point_off_command())
