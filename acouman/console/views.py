@@ -73,7 +73,8 @@ class CameraView:
             if truth.shape[1] == 2:
                 img = render_frame(SIMULATED_CALIBRATION, balls=truth, scale=6000.0)
             else:
-                img = render_frame(SIMULATED_CALIBRATION, triangles=truth, scale=6000.0)
+                img = render_frame(SIMULATED_CALIBRATION, triangles=truth, triangle=getattr(run.plant, "tri", None),
+                                   scale=6000.0)
         if img is None:
             return None
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])

@@ -139,7 +139,7 @@
     });
     if (!m.boards.length) b.textContent = "no generator boards on this path";
     $("outputs").textContent = `${m.duties_on} outputs on` + (m.estopped ? " (emergency stop)" : "") +
-      `, mode ${m.mode}, ${m.overruns} overrun(s), last period ${m.acked ? "acknowledged" : "NOT acknowledged"}`;
+      `, mode ${m.mode || "(the task's)"}, ${m.overruns} overrun(s), last period ${m.acked ? "acknowledged" : "NOT acknowledged"}`;
     $("clock").textContent = `t = ${m.t.toFixed(2)} s`;
     $("rate").textContent = `${S.rate.toFixed(1)} updates/s`;
   }
