@@ -464,6 +464,34 @@ def test_console_in_a_browser(console, browsers):
     assert at.size and 1 <= at[0] - k_queued <= 2  # within two periods of the command's arrival
     assert np.all(np.abs(ref[at[0]:] - target) < 1e-12)  # neither the second browser nor the bad click moved it
 
+    # drag: the hold follows the pointer, the last position sent is where the ball is held
+    u0, v0 = a.evaluate("window.acoumanConsole.toCanvas(0.02, -0.015)")
+    u1, v1 = a.evaluate("window.acoumanConsole.toCanvas(-0.01, 0.02)")
+    box = a.locator("#view").bounding_box()
+    sx, sy = box["width"] / 560, box["height"] / 560
+    a.mouse.move(box["x"] + u0 * sx, box["y"] + v0 * sy)
+    a.mouse.down()
+    a.mouse.move(box["x"] + u1 * sx, box["y"] + v1 * sy, steps=8)
+    time.sleep(0.2)
+    a.mouse.move(box["x"] + u1 * sx + 1, box["y"] + v1 * sy, steps=1)
+    a.mouse.up()
+    last = a.evaluate("window.acoumanConsole.lastTarget")
+    assert np.allclose(last, (-0.01, 0.02), atol=1e-3)
+    a.wait_for_function(f"Math.abs(window.acoumanConsole.state.reference[0][0] - {last[0]}) < 1e-5 && "
+                        f"Math.abs(window.acoumanConsole.state.reference[0][1] - {last[1]}) < 1e-5",
+                        timeout=5000)  # the page's poses are rounded to 0.01 mm
+
+    # the pressure-point mode: its slider stops at the cap; a click drives one point there
+    assert a.locator("#amp").get_attribute("max") == "2500"
+    a.check("#point-mode")
+    a.locator("#amp").fill("2500")
+    _click_world(a, 0.01, 0.01)
+    a.wait_for_function("window.acoumanConsole.state.mode === 'point' && "
+                        "window.acoumanConsole.state.amplitudes[0] === 2500", timeout=5000)
+    assert np.allclose(_state(a)["points"][0], (0.01, 0.01), atol=1e-3)
+    a.uncheck("#point-mode")
+    a.wait_for_function("window.acoumanConsole.state.mode === 'amplitude'", timeout=5000)
+
     # the screenshot of docs/console.md
     shot = os.environ.get("ACOUMAN_CONSOLE_SCREENSHOT")
     if shot:
