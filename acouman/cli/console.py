@@ -110,8 +110,11 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json_text(r, indent=1))
     for name in ("without", "with"):
         for row in r["runs"][name]:
-            extra = (f", server CPU {100 * row['server_cpu_share']:.1f} % of a core, {row['states_sent']} states sent"
-                     if name == "with" else "")
+            extra = ""
+            if name == "with":
+                extra = f", server CPU {100 * row['server_cpu_share']:.1f} % of a core, {row['states_sent']} states sent"
+                if row.get("browsers_cpu_share") is not None:
+                    extra += f", browsers {100 * row['browsers_cpu_share']:.0f} % of a core"
             print(f"{name:>7} console: p50 {row['compute_ms_p50']:.2f} ms, p99 {row['compute_ms_p99']:.2f} ms, "
                   f"{row['overruns']} overrun(s), {row['periods']} periods{extra}")
     print(f"p99 with/without: {r['p99_ratio']:.3f} (medians of {r['pairs']} run(s) each); overruns (median) "

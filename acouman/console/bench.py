@@ -41,6 +41,26 @@ def _thread_cpu(prefix: str) -> float:
     return total
 
 
+def _browser_cpu(marker: str) -> float:
+    """CPU seconds (user + system) of the live processes whose command line holds ``marker``
+    (the benchmark's chromium processes, by their profile folders)."""
+    import os
+
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if marker.encode() not in (d / "cmdline").read_bytes():
+                continue
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
 class _Watchers:
     """Two clients on the page for the length of a run: browsers if possible."""
 
@@ -50,6 +70,11 @@ class _Watchers:
         self._thread = threading.Thread(target=self._run, args=(browsers,), daemon=True, name="bench-watchers")
         self._ready = threading.Event()
         self.messages = 0
+        self.marker = "acouman-bench-chromium-"
+
+    def cpu(self) -> float | None:
+        """CPU seconds of the browsers so far (None without browsers)."""
+        return _browser_cpu(self.marker) if self.kind.endswith("pages") else None
 
     def __enter__(self) -> "_Watchers":
         self._thread.start()
@@ -74,7 +99,7 @@ class _Watchers:
     def _browsers(self, sync_playwright: Any) -> None:
         args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run"]
-        dirs = [tempfile.mkdtemp(prefix="acouman-bench-") for _ in range(2)]
+        dirs = [tempfile.mkdtemp(prefix=self.marker) for _ in range(2)]
         try:
             with sync_playwright() as p:
                 ctxs = [p.chromium.launch_persistent_context(d, executable_path=CHROMIUM, headless=True, args=args)
@@ -127,11 +152,12 @@ def _run(duration: float, seed: int, out: Path, console: bool, browsers: bool) -
     try:
         with _Watchers(server.url, browsers) as w:
             time.sleep(1.0)
-            cpu0, t0 = _thread_cpu("acouman-console"), time.perf_counter()
+            cpu0, b0, t0 = _thread_cpu("acouman-console"), w.cpu(), time.perf_counter()
             s = simulate(cfg, out, paced=True, operator=port, on_start=session.on_start(port, out, "simulated"))
-            wall, cpu = time.perf_counter() - t0, _thread_cpu("acouman-console") - cpu0
+            wall, cpu, b1 = time.perf_counter() - t0, _thread_cpu("acouman-console") - cpu0, w.cpu()
         res = _figures(s, wall)
         res.update({"clients": w.kind, "server_cpu_s": cpu, "server_cpu_share": cpu / wall,
+                    "browsers_cpu_share": None if b0 is None or b1 is None else (b1 - b0) / wall,
                     "states_sent": server.sent_states})
         return res
     finally:

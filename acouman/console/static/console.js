@@ -130,18 +130,24 @@
     if (S.lastFail && m.boards.length === S.lastFail.length)
       m.boards.forEach((f, i) => { if (f > S.lastFail[i]) S.boardBad[i] = now; });
     S.lastFail = m.boards.slice();
-    const b = $("boards"); b.innerHTML = "";
-    m.boards.forEach((f, i) => {
-      const s = document.createElement("span");
+    // the text round the view changes the page's layout: only when it changed, and at most 5 times a second
+    if (now - (S.texted || 0) < 200 && !m.estopped) return;
+    S.texted = now;
+    const html = m.boards.length ? m.boards.map((f, i) => {
       const bad = S.boardBad[i] && now - S.boardBad[i] < 1000;
-      s.className = bad ? "bad" : ""; s.textContent = `board ${i}: ${bad ? "NO ACK" : "ack"} (${f} failed)`;
-      b.appendChild(s);
-    });
-    if (!m.boards.length) b.textContent = "no generator boards on this path";
-    $("outputs").textContent = `${m.duties_on} outputs on` + (m.estopped ? " (emergency stop)" : "") +
-      `, mode ${m.mode || "(the task's)"}, ${m.overruns} overrun(s), last period ${m.acked ? "acknowledged" : "NOT acknowledged"}`;
-    $("clock").textContent = `t = ${m.t.toFixed(2)} s`;
-    $("rate").textContent = `${S.rate.toFixed(1)} updates/s`;
+      return `<span class="${bad ? "bad" : ""}">board ${i}: ${bad ? "NO ACK" : "ack"} (${f} failed)</span>`;
+    }).join("") : "no generator boards on this path";
+    setText("boards", html, true);
+    setText("outputs", `${m.duties_on} outputs on` + (m.estopped ? " (emergency stop)" : "") +
+      `, mode ${m.mode || "(the task's)"}, ${m.overruns} overrun(s), last period ${m.acked ? "acknowledged" : "NOT acknowledged"}`);
+    setText("clock", `t = ${m.t.toFixed(2)} s`);
+    setText("rate", `${S.rate.toFixed(1)} updates/s`);
+  }
+  const shown = {};
+  function setText(id, text, html) {
+    if (shown[id] === text) return;
+    shown[id] = text;
+    if (html) $(id).innerHTML = text; else $(id).textContent = text;
   }
   function push(a, v) { a.push(v); if (a.length > 250) a.shift(); }
 
