@@ -260,8 +260,12 @@ class ConsoleServer:
 
     # ------------------------------------------------------------ calibration
     def _calibrate(self) -> dict[str, Any]:
-        run = self.session.run
-        frame, truth_cal = self.camera.plate_frame(run.edges if run and self.session.running else None)
+        run = self.session.run if self.session.running else None
+        on_rig = (run is not None and run.plant is None) or (run is None and self.session.rig_config is not None)
+        if on_rig and getattr(getattr(run.edges if run else None, "reader", None), "frame", None) is None:
+            raise InputError("no camera frame to calibrate from: the rig's frames come from a run whose [positions] "
+                             "source is the camera; start one with the plate in view")
+        frame, truth_cal = self.camera.plate_frame(run.edges if run else None)
         cal, result = calibration_from_frame(frame)
         self.pending_calibration = cal
         if truth_cal is not None:
