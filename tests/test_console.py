@@ -456,6 +456,11 @@ def test_console_in_a_browser(console, browsers):
     _click_world(a, 0.057, 0.0)
     assert "outside the pool" in _message(a, "Refused")
 
+    # the screenshot of docs/console.md: the ball held, the bad click refused
+    shot = os.environ.get("ACOUMAN_CONSOLE_SCREENSHOT")
+    if shot:
+        a.screenshot(path=shot)
+
     time.sleep(1.3)  # the log hands its rows to the writer every second
     log = Path(_get(url + "api/status")["log"])
     arrays, _ = load_log(log)
@@ -491,11 +496,6 @@ def test_console_in_a_browser(console, browsers):
     assert np.allclose(_state(a)["points"][0], (0.01, 0.01), atol=1e-3)
     a.uncheck("#point-mode")
     a.wait_for_function("window.acoumanConsole.state.mode === 'amplitude'", timeout=5000)
-
-    # the screenshot of docs/console.md
-    shot = os.environ.get("ACOUMAN_CONSOLE_SCREENSHOT")
-    if shot:
-        a.screenshot(path=shot)
 
     # the emergency stop: every board's duties 0 within one period, as the boards record it
     before = [len(s.applied) for s in emu.states]
