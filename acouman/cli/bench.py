@@ -1,4 +1,4 @@
-"""``acouman bench field|mpc|assembly|spheres``: the benchmarks behind docs/benchmarks.md."""
+"""``acouman bench field|mpc|assembly|spheres|period|faults|soak``: the benchmarks behind docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -137,6 +137,89 @@ def cmd_bench_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
+def _probability(text: str, name: str) -> float:
+    p = _float(text, name)
+    if not (math.isfinite(p) and 0 <= p <= 0.5):
+        raise InputError(f"{name} must be a per-byte probability between 0 and 0.5, got {text}")
+    return p
+
+
+def cmd_bench_faults(args: argparse.Namespace) -> int:
+    from ..experiments.reliability import bench_faults
+    from .common import progress_bar
+
+    if args.periods < 1:
+        raise InputError(f"--periods must be at least 1, got {args.periods}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.attempts < 1:
+        raise InputError(f"--attempts must be at least 1, got {args.attempts}")
+    if not (math.isfinite(args.budget) and 0.001 <= args.budget <= 0.040):
+        raise InputError(f"--budget must be between 0.001 and 0.040 s, got {args.budget:g}")
+    lost, corrupt = _probability(args.lost, "--lost"), _probability(args.corrupt, "--corrupt")
+    with progress_bar(args.periods, "faults", args.progress) as update:
+        res = bench_faults(args.periods, lost, corrupt, chained=args.chained, seed=args.seed, attempts=args.attempts,
+                           budget=args.budget, progress=update)
+    if args.json:
+        Path(args.json).write_text(json_text(res, indent=1))
+    st = res["settings"]
+    print(f"{res['periods']} periods, {st['mode']}, {st['lost_per_byte']:g} lost and {st['corrupt_per_byte']:g} "
+          f"corrupted per byte (seed {st['seed']}); line faults injected: {sum(res['bytes_lost'])} bytes lost, "
+          f"{sum(res['bytes_corrupted'])} corrupted")
+    rows = [("acknowledged", f"{res['acknowledged']} ({res['acknowledged_share']:.2%})"),
+            ("applied on every board", f"{res['periods_applied']} ({res['applied_share']:.2%})"),
+            ("failed periods", f"{res['failed_periods']} (per board {res['failed_periods_per_board']})"),
+            ("applications recorded", str(res["applications"])),
+            ("wrong frames applied", f"{res['wrong']} (corrupted past the CRC {res['wrong_corrupted']}, "
+                                     f"misaligned {res['wrong_misaligned']})")]
+    if st["mode"] == "standalone":
+        rows.append(("  of them replaced within their period", f"{res['wrong_replaced_within_period']} "
+                     f"(longest driven {res['wrong_longest_s'] * 1e3:.1f} ms)"))
+    else:
+        rows.append(("triggered periods with another period's or wrong data", str(res["triggered_wrong"])))
+    rows += [("acceptances seen in resynchronisation", str(res["unexpected_accepts"])),
+             ("serial time per period (ms)", f"p50 {res['send_ms']['p50']:.2f}, p99 {res['send_ms']['p99']:.2f}, "
+                                             f"max {res['send_ms']['max']:.2f}"),
+             ("outputs off at the end (per board)", str(res["outputs_off_per_board"])),
+             ("wall time", f"{res['wall_s']:.0f} s")]
+    w = max(len(a) for a, _ in rows)
+    for a, b in rows:
+        print(f"{a:<{w}}  {b}")
+    return 0
+
+
+def cmd_bench_soak(args: argparse.Namespace) -> int:
+    from ..experiments.reliability import bench_soak
+    from ..runtime.emulator import parse_faults
+
+    if not (math.isfinite(args.minutes) and 0 < args.minutes <= 24 * 60):
+        raise InputError(f"--minutes must be between 0 and 1440, got {args.minutes:g}")
+    parse_faults(args.faults)  # bad syntax fails here, before anything starts
+    res = bench_soak(args.minutes, faults=args.faults or "", task=args.task, chained=args.chained, seed=args.seed,
+                     folder=args.out)
+    if args.json:
+        print(json_text(res))
+    else:
+        mib = 1024 * 1024
+        rows = [("periods", f"{res['periods']} of {res['planned']}" + ("" if res["complete"] else " (stopped early)")),
+                ("overruns", str(res["overruns"])), ("missed periods", str(res["missed_periods"])),
+                ("failed periods", str(res["failed_periods"])),
+                ("wrong frames applied", f"{res['wrong_frames']} of {res['applications']} applications"),
+                ("compute p50 / p99 (ms)", f"{res['compute_ms_p50']:.2f} / {res['compute_ms_p99']:.2f}"
+                 if res["compute_ms_p50"] is not None else "-"),
+                ("log stage p99 (ms)", f"{res['log_ms_p99']:.3f}" if res["log_ms_p99"] is not None else "-"),
+                ("log size", f"{res['log_bytes'] / mib:.2f} MiB"),
+                ("RSS start / end", f"{res['rss_start_bytes'] / mib:.1f} / {res['rss_end_bytes'] / mib:.1f} MiB "
+                                    f"(growth {res['rss_growth_bytes'] / mib:+.2f} MiB)"),
+                ("outputs off at exit", str(res["outputs_off_at_exit"])), ("run folder", res["folder"])]
+        if res["error"]:
+            rows.append(("stopped by", res["error"]))
+        w = max(len(a) for a, _ in rows)
+        for a, b in rows:
+            print(f"{a:<{w}}  {b}")
+    return 0 if res["outputs_off_at_exit"] else 3
+
+
 def _register_bench(sub: Subparsers) -> None:
     bench = sub.add_parser("bench", help="benchmarks (figures for docs/benchmarks.md)")
     bsub = bench.add_subparsers(dest="bench_command", parser_class=_Parser)
@@ -187,6 +270,28 @@ def _register_bench(sub: Subparsers) -> None:
                    "`acouman identify --iterate` (default) or the thesis's")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_spheres)
+    p = bsub.add_parser("faults", help="the generator driver against emulated boards with per-byte line faults: "
+                        "wrong frames applied, periods acknowledged and applied")
+    p.add_argument("--periods", type=int, default=20000)
+    p.add_argument("--lost", default="0.001", help="probability of a byte lost on the line (default 0.001)")
+    p.add_argument("--corrupt", default="0.001", help="probability of a byte with a bit flipped (default 0.001)")
+    p.add_argument("--chained", action="store_true", help="boards hold their registers until the trigger")
+    p.add_argument("--seed", type=int, default=0, help="seed of the phases and of the faults")
+    p.add_argument("--attempts", type=int, default=3, help="tries per frame (rig.toml [generators] attempts)")
+    p.add_argument("--budget", type=float, default=0.020, help="a period's serial time budget, s (default 0.020)")
+    p.add_argument("--progress", action="store_true", help="a progress bar on stderr")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.set_defaults(func=cmd_bench_faults)
+    p = bsub.add_parser("soak", help="a paced rig run against emulated boards and a shared-memory pose service: "
+                        "periods, overruns, failed periods, wrong frames, log size, memory growth")
+    p.add_argument("--minutes", type=float, required=True)
+    p.add_argument("--faults", default=None, help="the boards' line faults, as emulate-generators --faults")
+    p.add_argument("--task", choices=["spheres", "triangles"], default="spheres")
+    p.add_argument("--chained", action="store_true", help="boards chained behind a trigger line (else standalone)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument("--out", default=None, help="folder for the run, the record and the rig.toml (default temporary)")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.set_defaults(func=cmd_bench_soak)
 
 
 #: the top-level commands of this module and how each adds itself to ``acouman``

@@ -131,24 +131,19 @@ def cmd_rig_map(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate_generators(args: argparse.Namespace) -> int:
+    import os
     import signal
     import time as _time
 
-    from ..runtime.emulator import Faults, GeneratorEmulator
+    from ..runtime.emulator import GeneratorEmulator, exit_with_parent, parse_faults, record_applications
 
-    faults = Faults(seed=args.seed)
-    for item in (args.faults.split(",") if args.faults else []):
-        if "=" not in item:
-            raise InputError(f"--faults {item!r}: expected lost=P, corrupt=P or silence=P")
-        k, v = item.split("=", 1)
-        if k not in ("lost", "corrupt", "silence"):
-            raise InputError(f"--faults: unknown fault {k!r}; use lost, corrupt, silence")
-        p = _float(v, f"--faults {item!r}")
-        if not 0 <= p <= 1:
-            raise InputError(f"--faults {item!r}: a probability between 0 and 1")
-        setattr(faults, k, p)
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
+    faults = parse_faults(args.faults, seed=args.seed)
     if not 1 <= args.boards <= 16:
         raise InputError("--boards must be between 1 and 16")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f"--duration must be a positive number of seconds, got {args.duration:g}")
     standalone = args.standalone
     if args.config:  # the mode the rig's trigger needs: no trigger line, boards standalone
         from ..runtime.rig import load_rig_config
@@ -157,45 +152,42 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
         if args.standalone and trigger != "none":
             raise InputError(f"{args.config} pulses a trigger ({trigger}): its boards run chained, not --standalone")
         standalone = trigger == "none"
-    emu = GeneratorEmulator(args.boards, chained=not standalone, faults=faults)
+    if args.trigger_socket and standalone:
+        raise InputError("--trigger-socket is the trigger line of chained boards: not with standalone boards")
+    if args.trigger_socket and os.path.exists(args.trigger_socket):
+        raise InputError(f"--trigger-socket {args.trigger_socket}: the path exists already")
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    if args.exit_with_parent:
+        exit_with_parent()
+    emu = GeneratorEmulator(args.boards, chained=not standalone, faults=faults)
+    if args.trigger_socket:
+        emu.serve_trigger(args.trigger_socket)
     print(f"{args.boards} emulated generator board(s), {'standalone' if standalone else 'chained'} mode "
           f"(board 0 is the master); ports:", flush=True)
     for p in emu.paths:
         print(p, flush=True)
+    t_end = None if args.duration is None else _time.monotonic() + args.duration
     try:
-        while not stop:
-            _time.sleep(0.2)
-            if args.duration is not None:
-                args.duration -= 0.2
-                if args.duration <= 0:
-                    break
+        while not stop and (t_end is None or _time.monotonic() < t_end):
+            _time.sleep(0.05)
     except KeyboardInterrupt:
         pass
     finally:
         emu.close()
+        if args.trigger_socket:
+            try:
+                os.unlink(args.trigger_socket)
+            except OSError:
+                pass
         for st in emu.states:
             print(f"board {st.index}: {st.frames_good} good frame(s), {st.frames_bad} bad, "
-                  f"{len(st.applied)} application(s)", file=sys.stderr)
+                  f"{len(st.applied)} application(s); line faults: {st.bytes_lost} byte(s) lost, "
+                  f"{st.bytes_corrupted} corrupted", file=sys.stderr)
         if args.record:
-            record_applications(emu.states, args.record)
+            record_applications(emu.states, args.record, emu.triggers)
             print(f"applications recorded in {args.record}", file=sys.stderr)
     return 0
-
-
-def record_applications(states: list, path: str) -> None:
-    """Every board's applications (time, phases, duties) as ``board<i>_t``, ``board<i>_phases``,
-    ``board<i>_duties`` arrays in an ``.npz`` file, for checking what the boards drove."""
-    import numpy as np
-
-    arrays = {}
-    for st in states:
-        a = st.applied
-        arrays[f"board{st.index}_t"] = np.array([x[0] for x in a], float)
-        arrays[f"board{st.index}_phases"] = np.array([x[1] for x in a], np.int16).reshape(len(a), -1)
-        arrays[f"board{st.index}_duties"] = np.array([x[2] for x in a], np.int16).reshape(len(a), -1)
-    np.savez(path, **arrays)
 
 
 def _register_run(sub: Subparsers) -> None:
@@ -242,14 +234,20 @@ def _register_calibrate(sub: Subparsers) -> None:
 def _register_emulate_generators(sub: Subparsers) -> None:
     p = sub.add_parser("emulate-generators", help="emulated FPGA generator boards on pseudo-terminals")
     p.add_argument("--boards", type=int, default=4)
-    p.add_argument("--faults", help="e.g. lost=0.05,corrupt=0.05,silence=0.01 (per-frame probabilities)")
+    p.add_argument("--faults", help="fault probabilities, e.g. lost=0.05,corrupt=0.05,silence=0.01 per frame, "
+                   "byte_lost=0.001,byte_corrupt=0.001 per byte on the line (both directions; a corrupted byte has "
+                   "one bit flipped); seeded by --seed")
     p.add_argument("--standalone", action="store_true", help="apply frames on receipt (no trigger line)")
     p.add_argument("--config", metavar="rig.toml", help="take the mode from the rig's trigger: standalone for "
                    "trigger = 'none', chained otherwise")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection (default 0)")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until stopped)")
     p.add_argument("--record", metavar="FILE.npz", help="at exit, write every board's applications (time, phases, "
-                   "duties) to this file")
+                   "duties, the trigger pulse and the line faults that touched them) to this file")
+    p.add_argument("--trigger-socket", dest="trigger_socket", metavar="PATH",
+                   help="chained boards: their TRIGGER line as a Unix socket at PATH (rig.toml trigger = 'unix:PATH')")
+    p.add_argument("--exit-with-parent", dest="exit_with_parent", action="store_true",
+                   help="stop (and write --record) when the parent process dies, even by SIGKILL")
     p.set_defaults(func=cmd_emulate_generators)
 
 

@@ -4,8 +4,15 @@ Each board reads its port byte by byte as the firmware does: a code byte, then e
 number of data bytes that code takes and a CRC byte, with no inter-byte timeout (a lost byte
 makes it swallow the next frame's first byte); an invalid code byte is answered at once with
 low nibble 8 and a stale high nibble. In chained mode new phases and duties are held until a
-trigger; in standalone mode they apply on receipt. Faults can be injected per frame: a lost
-byte, a corrupted byte, or no reply. Every application is recorded.
+trigger; in standalone mode they apply on receipt. Every application is recorded.
+
+Faults are injected per frame (a lost byte, a corrupted byte, or no reply, drawn once per frame
+a board starts) and per byte on the line (each byte, host to board and reply, lost or with one
+bit flipped with a probability of its own), from seeded generators: one for the per-frame
+faults, one per board for the per-byte faults, so that a board's byte faults depend only on the
+seed and the bytes it received. Each application records which faults touched the bytes of the
+frames it applies (:data:`HIT_CORRUPT`, :data:`HIT_LOST`), so that a wrong application can be
+told apart as a corruption the CRC cannot see or a misaligned frame.
 """
 
 from __future__ import annotations
@@ -22,17 +29,70 @@ from dataclasses import dataclass, field
 
 from . import protocol as P
 
-__all__ = ["BoardState", "EmulatorProcess", "GeneratorEmulator", "Faults"]
+__all__ = ["BoardState", "EmulatorProcess", "GeneratorEmulator", "Faults", "parse_faults", "HIT_CORRUPT", "HIT_LOST",
+           "record_applications"]
+
+#: flags of an application: a byte of the frame(s) it applies was corrupted on the line ...
+HIT_CORRUPT = 1
+#: ... or a byte was lost on the line while the frame was being received
+HIT_LOST = 2
 
 
 @dataclass
 class Faults:
-    """Per-frame fault probabilities."""
+    """Fault probabilities: per frame (``lost``: one of its bytes lost, ``corrupt``: one bit of
+    one of its bytes flipped, ``silence``: no reply) and per byte on the line, in both
+    directions (``byte_lost``, ``byte_corrupt``: one bit flipped); ``seed`` seeds them."""
 
     lost: float = 0.0
     corrupt: float = 0.0
     silence: float = 0.0
+    byte_lost: float = 0.0
+    byte_corrupt: float = 0.0
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        from ..errors import InputError
+
+        for name in ("lost", "corrupt", "silence", "byte_lost", "byte_corrupt"):
+            p = getattr(self, name)
+            if not (isinstance(p, (int, float)) and 0.0 <= p <= 1.0):
+                raise InputError(f"fault {name}={p!r}: a probability between 0 and 1")
+        if self.lost + self.corrupt + self.silence > 1.0:
+            raise InputError("the per-frame faults lost + corrupt + silence add up to more than 1")
+        if self.byte_lost + self.byte_corrupt > 1.0:
+            raise InputError("the per-byte faults byte_lost + byte_corrupt add up to more than 1")
+
+
+#: the keys of ``--faults``
+FAULT_KEYS = ("lost", "corrupt", "silence", "byte_lost", "byte_corrupt")
+
+
+def parse_faults(text: str | None, seed: int = 0) -> Faults:
+    """``lost=P,corrupt=P,silence=P,byte_lost=P,byte_corrupt=P`` (any subset; probabilities in
+    [0, 1]) as :class:`Faults`; a one-line :class:`~acouman.errors.InputError` otherwise."""
+    import math
+
+    from ..errors import InputError
+
+    values: dict[str, float] = {}
+    for item in (text.split(",") if text else []):
+        item = item.strip()
+        if not item:
+            continue
+        if "=" not in item:
+            raise InputError(f"--faults {item!r}: expected KEY=P with KEY one of {', '.join(FAULT_KEYS)}")
+        k, v = (x.strip() for x in item.split("=", 1))
+        if k not in FAULT_KEYS:
+            raise InputError(f"--faults: unknown fault {k!r}; use {', '.join(FAULT_KEYS)}")
+        try:
+            p = float(v)
+        except ValueError:
+            raise InputError(f"--faults {item!r}: {v!r} is not a number") from None
+        if not (math.isfinite(p) and 0 <= p <= 1):
+            raise InputError(f"--faults {item!r}: a probability between 0 and 1")
+        values[k] = p
+    return Faults(seed=seed, **values)
 
 
 @dataclass
@@ -46,6 +106,12 @@ class BoardState:
     pending_phases: list[int] | None = None
     pending_duties: list[int] | None = None
     applied: list[tuple[float, tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
+    #: per application: the trigger pulse that applied it (0, 1, ...; -1 on receipt, standalone)
+    #: and the :data:`HIT_CORRUPT` / :data:`HIT_LOST` flags of the frames it applies
+    applied_info: list[tuple[int, int]] = field(default_factory=list)
+    pending_hits: int = 0
+    bytes_lost: int = 0
+    bytes_corrupted: int = 0
     frames_good: int = 0
     frames_bad: int = 0
     synced: bool = False
@@ -61,15 +127,19 @@ class GeneratorEmulator:
     chained : bool
         Hold new registers until :meth:`trigger` (True) or apply on receipt (standalone).
     faults : Faults
-        Fault injection.
+        Fault injection; :attr:`faults` may be replaced while the boards run.
     """
 
     def __init__(self, boards: int = 4, chained: bool = True, faults: Faults | None = None) -> None:
         self.chained = chained
         self.faults = faults or Faults()
         self._rng = random.Random(self.faults.seed)
+        # per board, for the per-byte faults (a board's faults follow its own bytes only)
+        self._byte_rngs = [random.Random(self.faults.seed * 1_000_003 + 7919 * (i + 1)) for i in range(boards)]
         self._lock = threading.Lock()
         self.states = [BoardState(i, master=(i == 0)) for i in range(boards)]
+        #: trigger pulses so far
+        self.triggers = 0
         self._fds: list[tuple[int, int]] = []
         self.paths: list[str] = []
         for _ in range(boards):
@@ -79,18 +149,64 @@ class GeneratorEmulator:
             self._fds.append((master_fd, slave_fd))
             self.paths.append(os.ttyname(slave_fd))
         self._stop = threading.Event()
-        self._buffers: dict[int, bytearray] = {}
+        self._buffers = [bytearray() for _ in range(boards)]
+        self._flags = [bytearray() for _ in range(boards)]  # per buffered byte: HIT_* of that byte
+        self._hits = [0] * boards  # HIT_* of the bytes taken since the current frame began
         self._threads = [threading.Thread(target=self._serve, args=(i,), daemon=True) for i in range(boards)]
         for t in self._threads:
             t.start()
 
+    # ------------------------------------------------------------------ the line
+    def _line(self, i: int, chunk: bytes) -> None:
+        """Bytes from the host through the line's per-byte faults into board ``i``'s FIFO."""
+        f = self.faults
+        buf, flags = self._buffers[i], self._flags[i]
+        if not (f.byte_lost or f.byte_corrupt):
+            buf.extend(chunk)
+            flags.extend(bytes(len(chunk)))
+            return
+        rng, st = self._byte_rngs[i], self.states[i]
+        lost_before = 0
+        for b in chunk:
+            x = rng.random()
+            if x < f.byte_lost:
+                st.bytes_lost += 1
+                lost_before = HIT_LOST  # the next byte taken follows a gap
+                continue
+            if x < f.byte_lost + f.byte_corrupt:
+                st.bytes_corrupted += 1
+                buf.append(b ^ (1 << rng.randrange(8)))
+                flags.append(HIT_CORRUPT | lost_before)
+            else:
+                buf.append(b)
+                flags.append(lost_before)
+            lost_before = 0
+        if lost_before:  # a gap at the end of a chunk marks the frame being received
+            self._hits[i] |= HIT_LOST
+
+    def _reply(self, i: int, fd: int, byte: int) -> None:
+        """One reply byte through the line's per-byte faults to the host."""
+        f = self.faults
+        if f.byte_lost or f.byte_corrupt:
+            rng = self._byte_rngs[i]
+            x = rng.random()
+            if x < f.byte_lost:
+                return
+            if x < f.byte_lost + f.byte_corrupt:
+                byte ^= 1 << rng.randrange(8)
+        try:
+            os.write(fd, bytes([byte]))
+        except OSError:
+            pass
+
     # ------------------------------------------------------------------ board side
-    def _read(self, fd: int) -> int | None:
+    def _read(self, i: int) -> int | None:
         """The next byte from the host (bytes are taken from the port in chunks and then
         handed to the parser one at a time, as the firmware's UART FIFO does)."""
         import select
 
-        buf = self._buffers.setdefault(fd, bytearray())
+        fd = self._fds[i][0]
+        buf = self._buffers[i]
         while not buf:
             if self._stop.is_set():
                 return None
@@ -100,23 +216,27 @@ class GeneratorEmulator:
                     chunk = os.read(fd, 4096)
                 except OSError:
                     return None
-                buf.extend(chunk)
+                self._line(i, chunk)
+        self._hits[i] |= self._flags[i].pop(0)
         return buf.pop(0)
 
-    def _take(self, fd: int, count: int) -> list[int] | None:
+    def _take(self, i: int, count: int) -> list[int] | None:
         """The next ``count`` bytes, waiting for them as long as it takes (no inter-byte timeout)."""
         out: list[int] = []
-        buf = self._buffers.setdefault(fd, bytearray())
+        buf, flags = self._buffers[i], self._flags[i]
         while len(out) < count:
             if not buf:
-                b = self._read(fd)
+                b = self._read(i)
                 if b is None:
                     return None
                 out.append(b)
                 continue
             k = min(count - len(out), len(buf))
             out.extend(buf[:k])
+            for x in flags[:k]:
+                self._hits[i] |= x
             del buf[:k]
+            del flags[:k]
         return out
 
     def _serve(self, i: int) -> None:
@@ -124,27 +244,30 @@ class GeneratorEmulator:
         st = self.states[i]
         last_reply_high = 0xF0
         while not self._stop.is_set():
-            code = self._read(fd)
+            self._hits[i] = 0
+            code = self._read(i)
             if code is None:
                 return
             if code not in P.DATA_LENGTH:  # answered at once, high nibble stale
-                os.write(fd, bytes([last_reply_high | P.R_INVALID]))
+                self._reply(i, fd, last_reply_high | P.R_INVALID)
                 continue
             with self._lock:
                 fault = self._draw()
             n = P.DATA_LENGTH[code] + 1
             skip_at = self._rng.randrange(n) if fault == "lost" else -1
-            body = self._take(fd, n + (1 if skip_at >= 0 else 0))
+            body = self._take(i, n + (1 if skip_at >= 0 else 0))
             if body is None:
                 return
             if skip_at >= 0:  # one byte of the frame was lost on the line: the board waits for
                 del body[skip_at]  # one more, which is the next frame's first byte
+                self._hits[i] |= HIT_LOST
             if fault == "corrupt":
                 j = self._rng.randrange(n)
                 body[j] ^= 1 << self._rng.randrange(8)
+                self._hits[i] |= HIT_CORRUPT
             data, crc = bytes(body[:-1]), body[-1]
             good = P.crc8(bytes([code]) + data) == crc
-            reply = self._execute(st, code, data) if good else {
+            reply = self._execute(st, code, data, self._hits[i]) if good else {
                 P.SET_PHASES: P.R_PHASES, P.SET_DUTIES: P.R_DUTIES, P.PLL: P.R_PLL}.get(code, P.R_INVALID)
             high = 0xF0 if good else 0x00
             last_reply_high = high
@@ -154,7 +277,7 @@ class GeneratorEmulator:
                 else:
                     st.frames_bad += 1
             if fault != "silence":
-                os.write(fd, bytes([high | reply]))
+                self._reply(i, fd, high | reply)
 
     def _draw(self) -> str | None:
         f, x = self.faults, self._rng.random()
@@ -166,23 +289,25 @@ class GeneratorEmulator:
             return "silence"
         return None
 
-    def _execute(self, st: BoardState, code: int, data: bytes) -> int:
+    def _execute(self, st: BoardState, code: int, data: bytes, hits: int = 0) -> int:
         with self._lock:
             if code == P.SET_PHASES:
                 vals = P.unpack9(data)
                 if self.chained:
                     st.pending_phases = vals
+                    st.pending_hits |= hits
                 else:
                     st.phases = vals
-                    self._record(st)
+                    self._record(st, -1, hits)
                 return P.R_PHASES
             if code == P.SET_DUTIES:
                 vals = P.unpack9(data)
                 if self.chained:
                     st.pending_duties = vals
+                    st.pending_hits |= hits
                 else:
                     st.duties = vals
-                    self._record(st)
+                    self._record(st, -1, hits)
                 return P.R_DUTIES
             if code == P.PLL:
                 return P.R_PLL
@@ -197,8 +322,9 @@ class GeneratorEmulator:
                 s.synced = True
         return P.R_SYNC_DONE
 
-    def _record(self, st: BoardState) -> None:
+    def _record(self, st: BoardState, trigger: int, hits: int) -> None:
         st.applied.append((time.monotonic(), tuple(st.phases), tuple(st.duties)))
+        st.applied_info.append((trigger, hits))
 
     # ----------------------------------------------------------------- host side
     def trigger(self) -> None:
@@ -206,6 +332,8 @@ class GeneratorEmulator:
         if not self.chained:
             return
         with self._lock:
+            pulse = self.triggers
+            self.triggers += 1
             for st in self.states:
                 changed = False
                 if st.pending_phases is not None:
@@ -213,7 +341,49 @@ class GeneratorEmulator:
                 if st.pending_duties is not None:
                     st.duties, st.pending_duties, changed = st.pending_duties, None, True
                 if changed:
-                    self._record(st)
+                    self._record(st, pulse, st.pending_hits)
+                    st.pending_hits = 0
+
+    def serve_trigger(self, path: str) -> None:
+        """Take trigger pulses from a Unix stream socket at ``path`` (the TRIGGER line of boards
+        in another process): each byte received pulses the line, and one byte is sent back once
+        every board has applied, so that the host's pulse is over when its call returns (as a
+        GPIO pulse is)."""
+        import socket
+
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        srv.bind(path)
+        srv.listen(4)
+        srv.settimeout(0.1)
+        self._trigger_socket = srv
+
+        def accept() -> None:
+            while not self._stop.is_set():
+                try:
+                    conn, _ = srv.accept()
+                except (TimeoutError, OSError):
+                    continue
+                threading.Thread(target=pulses, args=(conn,), daemon=True).start()
+
+        def pulses(conn) -> None:
+            with conn:
+                while not self._stop.is_set():
+                    try:
+                        data = conn.recv(64)
+                    except OSError:
+                        return
+                    if not data:
+                        return
+                    for _ in data:
+                        self.trigger()
+                    try:
+                        conn.sendall(b"\x01" * len(data))
+                    except OSError:
+                        return
+
+        th = threading.Thread(target=accept, daemon=True)
+        th.start()
+        self._threads.append(th)
 
     def outputs(self) -> list[tuple[list[int], list[int]]]:
         """(phases, duties) each board drives now."""
@@ -224,6 +394,9 @@ class GeneratorEmulator:
         self._stop.set()
         for t in self._threads:
             t.join(timeout=1.0)
+        srv = getattr(self, "_trigger_socket", None)
+        if srv is not None:
+            srv.close()
         for a, b in self._fds:
             for fd in (a, b):
                 try:
@@ -238,14 +411,58 @@ class GeneratorEmulator:
         self.close()
 
 
+def record_applications(states: list[BoardState], path: str, triggers: int = 0) -> None:
+    """Every board's applications as arrays in an ``.npz`` file, for checking what the boards
+    drove: ``board<i>_t`` (monotonic clock, s), ``board<i>_phases``, ``board<i>_duties``,
+    ``board<i>_trigger`` (the pulse that applied it, -1 on receipt) and ``board<i>_faults``
+    (:data:`HIT_CORRUPT` | :data:`HIT_LOST` of the frames it applies), ``board<i>_bytes_lost``
+    and ``board<i>_bytes_corrupted`` (the line's per-byte faults), and ``triggers``."""
+    import numpy as np
+
+    arrays = {"triggers": np.array(triggers)}
+    for st in states:
+        a = st.applied
+        info = st.applied_info + [(-1, 0)] * (len(a) - len(st.applied_info))
+        arrays[f"board{st.index}_t"] = np.array([x[0] for x in a], float)
+        arrays[f"board{st.index}_phases"] = np.array([x[1] for x in a], np.int16).reshape(len(a), P.CHANNELS)
+        arrays[f"board{st.index}_duties"] = np.array([x[2] for x in a], np.int16).reshape(len(a), P.CHANNELS)
+        arrays[f"board{st.index}_trigger"] = np.array([x[0] for x in info], np.int64)
+        arrays[f"board{st.index}_faults"] = np.array([x[1] for x in info], np.int8)
+        arrays[f"board{st.index}_bytes_lost"] = np.array(st.bytes_lost)
+        arrays[f"board{st.index}_bytes_corrupted"] = np.array(st.bytes_corrupted)
+    tmp = f"{path}.tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def exit_with_parent(sig: int | None = None) -> None:
+    """Have the kernel send this process ``sig`` (SIGTERM by default) when its parent dies,
+    however it dies (Linux ``PR_SET_PDEATHSIG``; nothing elsewhere), and send it at once if the
+    parent is already gone."""
+    import ctypes
+    import signal
+
+    sig = signal.SIGTERM if sig is None else sig
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(sig), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the call
+        os.kill(os.getpid(), sig)
+
+
 class EmulatorProcess:
     """Emulated boards served by a separate interpreter (``python -m acouman.runtime.emulator``),
     so that their threads do not compete with the control loop for the interpreter.
 
     The child is started as a module, not forked or spawned from the caller, so it neither
     inherits the caller's threads nor re-runs the caller's main script. It prints the boards'
-    port paths as one JSON line, serves until its standard input closes or receives a line,
-    then prints the boards' final outputs and exits.
+    port paths as one JSON line, serves until its standard input closes (its parent gone, even
+    killed by SIGKILL) or receives a line, then prints the boards' final outputs, writes their
+    applications to ``record`` (an ``.npz``, see :func:`record_applications`) if given, and
+    exits.
 
     Raises
     ------
@@ -253,13 +470,17 @@ class EmulatorProcess:
         If the child does not report its ports within ``timeout`` seconds.
     """
 
-    def __init__(self, boards: int = 4, faults: dict | None = None, timeout: float = 60.0) -> None:
+    def __init__(self, boards: int = 4, faults: dict | None = None, timeout: float = 60.0,
+                 record: str | None = None) -> None:
         import selectors
 
         from ..errors import AcoumanError
 
         args = [sys.executable, "-m", "acouman.runtime.emulator", str(boards), json.dumps(faults or {})]
+        if record:
+            args.append(str(record))
         self._p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.pid = self._p.pid
         sel = selectors.DefaultSelector()
         sel.register(self._p.stdout, selectors.EVENT_READ)
         line = self._p.stdout.readline() if sel.select(timeout) else ""
@@ -281,14 +502,27 @@ class EmulatorProcess:
             return None
 
 
-def _serve(boards: int, faults: dict) -> None:
+def _serve(boards: int, faults: dict, record: str | None = None) -> None:
+    import signal
+
+    exit_with_parent()  # also a parent whose pipe is held open by another process
+
+    def on_term(signum, frame):  # noqa: ARG001 - the signal module's signature
+        raise SystemExit(0)  # through the finally below: the record is written
+
+    signal.signal(signal.SIGTERM, on_term)
     emu = GeneratorEmulator(boards, chained=False, faults=Faults(**faults) if faults else None)
     try:
         print(json.dumps(emu.paths), flush=True)
-        sys.stdin.readline()  # a line, or the parent gone (end of file), stops the boards
+        try:
+            sys.stdin.readline()  # a line, or the parent gone (end of file), stops the boards
+        except (OSError, ValueError):
+            pass
     finally:
         outs = emu.outputs()
         emu.close()
+        if record:
+            record_applications(emu.states, record, emu.triggers)
         try:
             print(json.dumps([list(map(list, o)) for o in outs]), flush=True)
         except (BrokenPipeError, OSError):
@@ -296,4 +530,4 @@ def _serve(boards: int, faults: dict) -> None:
 
 
 if __name__ == "__main__":
-    _serve(int(sys.argv[1]), json.loads(sys.argv[2]))
+    _serve(int(sys.argv[1]), json.loads(sys.argv[2]), sys.argv[3] if len(sys.argv) > 3 else None)

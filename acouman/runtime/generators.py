@@ -139,6 +139,10 @@ class GeneratorBus:
             self.close()
             raise
         self._duties_sent: list[list[int] | None] = [None] * len(self.ports)
+        #: per board, the bytes sent since its parser was last known at a frame boundary, and
+        #: whether it may be inside a frame now (resynchronised before its next frame)
+        self._since_boundary = [bytearray() for _ in self.ports]
+        self.dirty = [True] * len(self.ports)
         #: frames a board acknowledged during a resynchronisation (it took something not sent)
         self.unexpected_accepts = 0
         self.accepted_wrong = [False] * len(self.ports)
@@ -159,40 +163,86 @@ class GeneratorBus:
         if self._late():
             return None
         s = self.ports[b]
-        s.write(data)
+        self._write(b, data)
         s.flush()
         r = s.read(1)
         return r[0] if r else None
 
-    def resynchronise(self, b: int, tries: int = 200, sent: bytes | None = None) -> bool:
-        """Bring board ``b``'s parser back to a frame boundary (single invalid-code bytes until
-        an invalid-code reply comes back), draining its input before and after.
+    def _write(self, b: int, data: bytes) -> None:
+        """Write to board ``b``, keeping the bytes sent since its parser was last known to be at
+        a frame boundary (what a resynchronisation must reckon with)."""
+        self.ports[b].write(data)
+        held = self._since_boundary[b]
+        held.extend(data)
+        if len(held) > 400:
+            del held[:-200]
 
-        ``sent`` is the frame the board may hold with a byte lost: the first byte sent is then
-        :func:`~acouman.runtime.protocol.resync_byte`, which completes none of its misaligned
-        forms with a good CRC. A good acknowledgement of a frame during the resynchronisation
-        means the board accepted something it was not sent: it is counted in
-        ``unexpected_accepts`` and ``self.accepted_wrong[b]`` is set, for the caller to send
-        the right frame at once.
+    def _read_until_quiet(self, b: int, limit: int) -> bytes:
+        """The replies of board ``b``: the first within the reply timeout, then as long as they
+        keep coming (no gap of a quarter of the timeout, at least 2 ms), at most ``limit``."""
+        s = self.ports[b]
+        s.timeout = self.timeout
+        out = bytearray(s.read(1))
+        if not out:
+            return b""
+        s.timeout = max(self.timeout / 4, 0.002)
+        while len(out) < limit:
+            n = s.in_waiting
+            chunk = s.read(min(n, limit - len(out)) if n else 1)
+            if not chunk:
+                break
+            out.extend(chunk)
+        s.timeout = self.timeout
+        return bytes(out)
+
+    def _at_boundary(self, b: int) -> None:
+        self._since_boundary[b].clear()
+        self.dirty[b] = False
+
+    def resynchronise(self, b: int, tries: int = 3, sent: bytes | None = None) -> bool:
+        """Bring board ``b``'s parser back to a frame boundary without letting it apply a frame
+        that was not sent; True when an invalid-code reply confirmed the boundary.
+
+        The input is drained, then one burst of
+        :func:`~acouman.runtime.protocol.resync_burst` bytes is written (up to ``tries``
+        bursts): invalid codes a bit flip cannot turn into a code, longer than any frame, each
+        byte that completes a frame the board may hold (from the bytes sent since its last
+        boundary, with one of them lost, a lost code byte included) chosen to fail that frame's
+        CRC. The replies are read until the line is quiet: an invalid-code reply means the
+        board is at a boundary. A good acknowledgement of a frame among them means the board
+        accepted something it was not sent: it is counted in ``unexpected_accepts`` and
+        ``self.accepted_wrong[b]`` is set, for the caller to send the right frame at once.
+        ``sent`` is the frame just sent, when the bytes since the boundary are not tracked.
         """
         s = self.ports[b]
         s.reset_input_buffer()
-        first = bytes([P.resync_byte(sent)])
-        for k in range(tries):
-            if self._late():
-                return False
-            r = self._exchange(b, first if k == 0 else b"\x00")
-            if r is None:
-                continue
-            if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
-                self.unexpected_accepts += 1
-                self.accepted_wrong[b] = True
-                log.warning("board %d acknowledged a frame during resynchronisation (a late reply, or a frame "
-                            "it was not sent): the period's frame is sent again", b)
-            if P.reply_kind(r) == P.R_INVALID:
-                time.sleep(0.001)
-                s.reset_input_buffer()
-                return True
+        held = bytes(self._since_boundary[b]) or (sent or b"")
+        try:
+            for _ in range(tries):
+                if self._late():
+                    return False
+                burst = P.resync_burst(held)
+                s.write(burst)
+                s.flush()
+                replies = self._read_until_quiet(b, len(burst) + 1)
+                held = held + burst
+                for r in replies:
+                    if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
+                        self.unexpected_accepts += 1
+                        self.accepted_wrong[b] = True
+                        log.warning("board %d acknowledged a frame during resynchronisation (a frame it was not "
+                                    "sent, or a late reply): the period's frame is sent again", b)
+                if self.accepted_wrong[b]:
+                    self._duties_sent[b] = None  # it may have taken duties: they go again
+                if any(P.reply_kind(r) == P.R_INVALID for r in replies):
+                    if s.in_waiting:
+                        s.read(s.in_waiting)
+                    self._at_boundary(b)
+                    return True
+        finally:
+            s.timeout = self.timeout
+        self._since_boundary[b][:] = held[-200:]
+        self.dirty[b] = True
         return False
 
     def _send_frame(self, b: int, code: int, data: bytes, expect: int) -> int:
@@ -205,9 +255,11 @@ class GeneratorBus:
             attempt += 1
             r = self._exchange(b, fr)
             if r is not None and P.reply_ok(r) and P.reply_kind(r) == expect:
+                self._at_boundary(b)
                 return attempt
             log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
-            self.resynchronise(b, sent=fr)
+            if not self.resynchronise(b, sent=fr):
+                return 0  # no frame goes to a board whose parser may be inside one
             if self.accepted_wrong[b] and attempt == attempts:
                 attempts += 1  # a wrong frame is on the board: the right one goes now, once more
         return 0
@@ -222,6 +274,7 @@ class GeneratorBus:
             for _ in range(self.attempts):
                 r = self._exchange(b, P.frame(P.INQUIRE))
                 if r is not None and P.reply_ok(r) and P.reply_kind(r) in (P.R_MASTER, P.R_SLAVE):
+                    self._at_boundary(b)
                     break
                 self.resynchronise(b)
             if r is None or not P.reply_ok(r):
@@ -248,23 +301,36 @@ class GeneratorBus:
         reply read), then retries board by board for those that failed; attempts used per board
         (0 = failed)."""
         frames = {b: P.frame(code, payloads[b]) for b in boards}
-        for b in boards:
+        used: dict[int, int] = {}
+        ready = []
+        for b in boards:  # a board whose parser may be inside a frame is brought to a boundary first
             self._current = b
-            self.ports[b].write(frames[b])
-        for b in boards:
+            if self.dirty[b] and not self.resynchronise(b):
+                used[b] = 0
+            else:
+                ready.append(b)
+        for b in ready:
+            self._current = b
+            self._write(b, frames[b])
+        for b in ready:
             self._current = b
             self.ports[b].flush()
-        used: dict[int, int] = {}
-        for b in boards:
+        window = time.perf_counter() + self.timeout  # the replies come together: one wait for all
+        for b in ready:
             self._current = b
-            r = self.ports[b].read(1)
+            s = self.ports[b]
+            s.timeout = max(window - time.perf_counter(), 0.0005)
+            r = s.read(1)
+            s.timeout = self.timeout
             if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
+                self._at_boundary(b)
                 used[b] = 1
             else:
                 log.debug("board %d: bad reply %r to 0x%02x (attempt 1)", b, r, code)
                 self.accepted_wrong[b] = False
-                self.resynchronise(b, sent=frames[b])
-                if self.attempts > 1 or self.accepted_wrong[b]:  # a wrong frame on the board is repaired at once
+                if not self.resynchronise(b, sent=frames[b]):
+                    used[b] = 0
+                elif self.attempts > 1 or self.accepted_wrong[b]:  # a wrong frame on the board is repaired at once
                     saved, self.attempts = self.attempts, max(self.attempts - 1, 1)
                     try:
                         a = self._send_frame(b, code, payloads[b], expect)

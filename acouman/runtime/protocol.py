@@ -16,7 +16,8 @@ from ..errors import InputError
 __all__ = [
     "SET_PHASES", "SET_DUTIES", "PLL", "INQUIRE", "SYNC", "DATA_LENGTH", "CHANNELS",
     "R_PHASES", "R_DUTIES", "R_PLL", "R_MASTER", "R_SLAVE", "R_SYNC_DONE", "R_SYNC_IGNORED", "R_INVALID",
-    "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind", "resync_byte",
+    "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind", "resync_byte", "resync_burst", "FILLERS",
+    "parser_states",
 ]
 
 SET_PHASES, SET_DUTIES, PLL, INQUIRE, SYNC = 0x01, 0x02, 0x04, 0x08, 0x10
@@ -100,3 +101,58 @@ def resync_byte(sent: bytes | None = None) -> int:
         if b not in DATA_LENGTH and b not in taken:
             return b
     raise InputError("no resynchronisation byte avoids every misaligned CRC")  # pragma: no cover - 256 > 75
+
+
+#: Bytes a resynchronisation may send: invalid codes at least two bit flips away from every
+#: command code (every code has one bit set, so these have three or more), so that a board at a
+#: frame boundary answers each at once even when one of its bits is flipped on the line.
+FILLERS = tuple(b for b in range(256) if bin(b).count("1") >= 3)
+
+
+def _step(state: tuple[int, int] | None, b: int) -> tuple[int, int] | None:
+    """A board's parser after byte ``b``: None at a frame boundary, else (CRC so far, bytes
+    still needed, the CRC byte included)."""
+    if state is None:
+        return (_TABLE[b], DATA_LENGTH[b] + 1) if b in DATA_LENGTH else None
+    crc, need = state
+    return None if need == 1 else (_TABLE[crc ^ b], need - 1)
+
+
+def parser_states(sent: bytes) -> set[tuple[int, int]]:
+    """Where a board's parser may be after receiving ``sent`` from a frame boundary, with none or
+    one of its bytes lost on the way (a lost code byte, or one made invalid, parses the rest as
+    codes): the set of mid-frame states (CRC so far, bytes still needed); a hypothesis that ends
+    at a frame boundary adds nothing."""
+    prefix: list[tuple[int, int] | None] = [None]
+    for b in sent:
+        prefix.append(_step(prefix[-1], b))
+    out: set[tuple[int, int]] = set()
+    if prefix[-1] is not None:
+        out.add(prefix[-1])
+    for i in range(len(sent)):  # byte i lost
+        st = prefix[i]
+        for b in sent[i + 1:]:
+            st = _step(st, b)
+        if st is not None:
+            out.add(st)
+    return out
+
+
+def resync_burst(sent: bytes = b"", length: int = 80) -> bytes:
+    """The bytes that bring a board that received ``sent`` from a frame boundary back to one,
+    in one write, without letting it apply a frame that was not sent.
+
+    Every byte is one of :data:`FILLERS`, so a board at a boundary answers each with an
+    invalid-code reply and stays there. A board left inside a frame (a lost byte, a code byte
+    lost or corrupted, so that a data byte started a frame) completes it within the burst: for
+    every such state that :func:`parser_states` finds, the byte that completes it is chosen to
+    differ from the CRC it expects, so it fails. ``length`` (80) exceeds the longest frame (74).
+    """
+    states = list(parser_states(sent[-200:]))
+    out = bytearray()
+    for _ in range(length):
+        forbidden = {crc for crc, need in states if need == 1}
+        b = next(x for x in FILLERS if x not in forbidden)  # at most len(states) of 160 ruled out
+        out.append(b)
+        states = [s for s in (_step(s, b) for s in states) if s is not None]
+    return bytes(out)
