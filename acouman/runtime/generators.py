@@ -177,22 +177,27 @@ class GeneratorBus:
         if len(held) > 400:
             del held[:-200]
 
-    def _read_until_quiet(self, b: int, limit: int) -> bytes:
-        """The replies of board ``b``: the first within the reply timeout, then as long as they
-        keep coming (no gap of a quarter of the timeout, at least 2 ms), at most ``limit``."""
+    def _read_until_inquiry(self, b: int, limit: int, window: float) -> bytes:
+        """Board ``b``'s replies until the reply to an inquiry (master or slave, good CRC), at
+        most ``limit``, waiting until ``window`` (a :func:`time.perf_counter` time) at most."""
         s = self.ports[b]
-        s.timeout = self.timeout
-        out = bytearray(s.read(1))
-        if not out:
-            return b""
-        s.timeout = max(self.timeout / 4, 0.002)
-        while len(out) < limit:
-            n = s.in_waiting
-            chunk = s.read(min(n, limit - len(out)) if n else 1)
-            if not chunk:
-                break
-            out.extend(chunk)
-        s.timeout = self.timeout
+        out = bytearray()
+        try:
+            while len(out) < limit:
+                left = window - time.perf_counter()
+                if left <= 0:
+                    break
+                s.timeout = left
+                n = s.in_waiting
+                chunk = s.read(min(n, limit - len(out)) if n else 1)
+                if not chunk:
+                    break
+                out.extend(chunk)
+                last = out[-1]
+                if P.reply_ok(last) and P.reply_kind(last) in (P.R_MASTER, P.R_SLAVE):
+                    break
+        finally:
+            s.timeout = self.timeout
         return bytes(out)
 
     def _at_boundary(self, b: int) -> None:
@@ -201,31 +206,49 @@ class GeneratorBus:
 
     def resynchronise(self, b: int, tries: int = 3, sent: bytes | None = None) -> bool:
         """Bring board ``b``'s parser back to a frame boundary without letting it apply a frame
-        that was not sent; True when an invalid-code reply confirmed the boundary.
+        that was not sent; True when the reply to an inquiry
+        after the burst confirmed the boundary.
 
         The input is drained, then one burst of
         :func:`~acouman.runtime.protocol.resync_burst` bytes is written (up to ``tries``
         bursts): invalid codes a bit flip cannot turn into a code, longer than any frame, each
         byte that completes a frame the board may hold (from the bytes sent since its last
         boundary, with one of them lost, a lost code byte included) chosen to fail that frame's
-        CRC. The replies are read until the line is quiet: an invalid-code reply means the
-        board is at a boundary. A good acknowledgement of a frame among them means the board
+        CRC, and then an inquiry. The replies are read up to the inquiry's: that reply, the
+        burst's last, means the board is at a boundary and nothing more is on its way. A good acknowledgement of a frame among them means the board
         accepted something it was not sent: it is counted in ``unexpected_accepts`` and
         ``self.accepted_wrong[b]`` is set, for the caller to send the right frame at once.
         ``sent`` is the frame just sent, when the bytes since the boundary are not tracked.
         """
-        s = self.ports[b]
-        s.reset_input_buffer()
-        held = bytes(self._since_boundary[b]) or (sent or b"")
-        try:
-            for _ in range(tries):
-                if self._late():
-                    return False
-                burst = P.resync_burst(held)
-                s.write(burst)
-                s.flush()
-                replies = self._read_until_quiet(b, len(burst) + 1)
-                held = held + burst
+        if sent and not self._since_boundary[b]:
+            self._since_boundary[b].extend(sent)
+        return b in self._resynchronise_all([b], tries)
+
+    def _resynchronise_all(self, boards: list[int], tries: int = 3) -> set[int]:
+        """:meth:`resynchronise` for several boards at once (every burst written, then every
+        board's replies read); the boards confirmed at a boundary."""
+        done: set[int] = set()
+        todo = list(boards)
+        for b in todo:
+            self._current = b
+            self.ports[b].reset_input_buffer()
+        for _ in range(tries):
+            if not todo or self._late():
+                break
+            bursts = {}
+            for b in todo:
+                self._current = b
+                # fillers, then an inquiry: its reply (master or slave) is the burst's last
+                bursts[b] = P.resync_burst(bytes(self._since_boundary[b])) + P.frame(P.INQUIRE)
+                self._write(b, bursts[b])
+            for b in todo:
+                self._current = b
+                self.ports[b].flush()
+            window = time.perf_counter() + self.timeout
+            left = []
+            for b in todo:
+                self._current = b
+                replies = self._read_until_inquiry(b, len(bursts[b]) + 1, window)
                 for r in replies:
                     if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
                         self.unexpected_accepts += 1
@@ -234,16 +257,15 @@ class GeneratorBus:
                                     "sent, or a late reply): the period's frame is sent again", b)
                 if self.accepted_wrong[b]:
                     self._duties_sent[b] = None  # it may have taken duties: they go again
-                if any(P.reply_kind(r) == P.R_INVALID for r in replies):
-                    if s.in_waiting:
-                        s.read(s.in_waiting)
+                if replies and P.reply_ok(replies[-1]) and P.reply_kind(replies[-1]) in (P.R_MASTER, P.R_SLAVE):
                     self._at_boundary(b)
-                    return True
-        finally:
-            s.timeout = self.timeout
-        self._since_boundary[b][:] = held[-200:]
-        self.dirty[b] = True
-        return False
+                    done.add(b)
+                else:
+                    left.append(b)
+            todo = left
+        for b in todo:
+            self.dirty[b] = True
+        return done
 
     def _send_frame(self, b: int, code: int, data: bytes, expect: int) -> int:
         """Send one frame with retries; return the attempts used, or 0 if the board failed."""
@@ -271,7 +293,7 @@ class GeneratorBus:
         for b in range(len(self.ports)):
             self.resynchronise(b)
             r = None
-            for _ in range(self.attempts):
+            for _ in range(max(self.attempts, 10)):  # start-up: no deadline, a line fault is retried
                 r = self._exchange(b, P.frame(P.INQUIRE))
                 if r is not None and P.reply_ok(r) and P.reply_kind(r) in (P.R_MASTER, P.R_SLAVE):
                     self._at_boundary(b)
@@ -288,7 +310,13 @@ class GeneratorBus:
         old = s.timeout
         s.timeout = max(old, 0.1)  # the master ignores bytes for about 10 ms while it syncs
         try:
-            r = self._exchange(self.master, P.frame(P.SYNC))
+            for _ in range(max(self.attempts, 10)):  # start-up has no deadline; synchronising again does no harm
+                r = self._exchange(self.master, P.frame(P.SYNC))
+                if r is not None and P.reply_ok(r) and P.reply_kind(r) == P.R_SYNC_DONE:
+                    self._at_boundary(self.master)
+                    break
+                time.sleep(0.012)  # the master may still be synchronising
+                self.resynchronise(self.master)
         finally:
             s.timeout = old
         if r is None or P.reply_kind(r) != P.R_SYNC_DONE:
@@ -298,47 +326,52 @@ class GeneratorBus:
     # ------------------------------------------------------------- per period
     def _send_all(self, boards: list[int], code: int, payloads: dict[int, bytes], expect: int) -> dict[int, int]:
         """One frame to each of ``boards`` in parallel (every port written first, then every
-        reply read), then retries board by board for those that failed; attempts used per board
-        (0 = failed)."""
+        reply read), with up to ``attempts`` tries, the boards that failed a try resynchronised
+        together before the next; attempts used per board (0 = failed).
+
+        No frame goes to a board whose parser may be inside a frame: it is resynchronised
+        first. A board that acknowledged a frame during a resynchronisation (it took something
+        not sent) gets the period's frame once more even after its last attempt."""
         frames = {b: P.frame(code, payloads[b]) for b in boards}
-        used: dict[int, int] = {}
-        ready = []
-        for b in boards:  # a board whose parser may be inside a frame is brought to a boundary first
-            self._current = b
-            if self.dirty[b] and not self.resynchronise(b):
-                used[b] = 0
-            else:
-                ready.append(b)
-        for b in ready:
-            self._current = b
-            self._write(b, frames[b])
-        for b in ready:
-            self._current = b
-            self.ports[b].flush()
-        window = time.perf_counter() + self.timeout  # the replies come together: one wait for all
-        for b in ready:
-            self._current = b
-            s = self.ports[b]
-            s.timeout = max(window - time.perf_counter(), 0.0005)
-            r = s.read(1)
-            s.timeout = self.timeout
-            if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
-                self._at_boundary(b)
-                used[b] = 1
-            else:
-                log.debug("board %d: bad reply %r to 0x%02x (attempt 1)", b, r, code)
+        used = {b: 0 for b in boards}
+        pending = list(boards)
+        for b in pending:
+            self.accepted_wrong[b] = False
+        attempt = 0
+        while pending and not self._late():
+            dirty = [b for b in pending if self.dirty[b]]
+            if dirty:
+                self._resynchronise_all(dirty)
+            repair = [b for b in pending if self.accepted_wrong[b]]
+            if attempt >= self.attempts and not repair:
+                break
+            ready = [b for b in pending if not self.dirty[b] and (attempt < self.attempts or b in repair)]
+            if not ready or self._late():
+                break
+            attempt += 1
+            for b in ready:
+                self._current = b
                 self.accepted_wrong[b] = False
-                if not self.resynchronise(b, sent=frames[b]):
-                    used[b] = 0
-                elif self.attempts > 1 or self.accepted_wrong[b]:  # a wrong frame on the board is repaired at once
-                    saved, self.attempts = self.attempts, max(self.attempts - 1, 1)
-                    try:
-                        a = self._send_frame(b, code, payloads[b], expect)
-                    finally:
-                        self.attempts = saved
-                    used[b] = a + 1 if a else 0
+                self._write(b, frames[b])
+            for b in ready:
+                self._current = b
+                self.ports[b].flush()
+            window = time.perf_counter() + self.timeout  # the replies come together: one wait for all
+            for b in ready:
+                self._current = b
+                s = self.ports[b]
+                s.timeout = max(window - time.perf_counter(), 0.0005)
+                r = s.read(1)
+                s.timeout = self.timeout
+                if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
+                    self._at_boundary(b)
+                    used[b] = attempt
+                    pending.remove(b)
                 else:
-                    used[b] = 0
+                    log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
+                    self.dirty[b] = True
+        for b in pending:  # left inside a frame, perhaps: resynchronised before its next one
+            self.dirty[b] = True
         return used
 
     def send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
