@@ -171,7 +171,8 @@ def cmd_bench_faults(args: argparse.Namespace) -> int:
             ("failed periods", f"{res['failed_periods']} (per board {res['failed_periods_per_board']})"),
             ("applications recorded", str(res["applications"])),
             ("wrong frames applied", f"{res['wrong']} (corrupted past the CRC {res['wrong_corrupted']}, "
-                                     f"misaligned {res['wrong_misaligned']})")]
+                                     f"misaligned {res['wrong_misaligned']}; hit by two or more line faults "
+                                     f"{res['wrong_two_faults']})")]
     if st["mode"] == "standalone":
         rows.append(("  of them replaced within their period", f"{res['wrong_replaced_within_period']} "
                      f"(longest driven {res['wrong_longest_s'] * 1e3:.1f} ms)"))

@@ -131,7 +131,9 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
         that board, nor the power-up or off state), split into ``wrong_corrupted`` (the
         emulator corrupted a byte of it and no byte was lost: two or more bit errors that
         CRC-8 cannot see) and ``wrong_misaligned`` (bytes were lost: a frame assembled from
-        misaligned bytes); ``wrong_replaced_within_period`` and ``wrong_longest_s``
+        misaligned bytes); ``wrong_two_faults`` (of them, those the line hit twice or more while
+        they were received: beyond what a host can guard against, see docs/runtime.md);
+        ``wrong_replaced_within_period`` and ``wrong_longest_s``
         (standalone); ``other_period`` (chained: a triggered period whose board applied the
         data of another period) and ``triggered_wrong`` (chained: triggered periods with some
         board's applied data not the period's own); ``periods_applied`` (periods whose frame
@@ -140,7 +142,7 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
     n = len(phases)
     out: dict[str, Any] = {"applications": 0, "wrong": 0, "wrong_corrupted": 0, "wrong_misaligned": 0,
                            "wrong_replaced_within_period": 0, "wrong_longest_s": 0.0, "other_period": 0,
-                           "triggered_wrong": 0, "wrong_examples": []}
+                           "triggered_wrong": 0, "wrong_two_faults": 0, "wrong_examples": []}
     applied_by_board = []
     bad_trigger_periods: set[int] = set()
     for b in range(boards):
@@ -176,6 +178,9 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
                 out["wrong_misaligned"] += 1
             else:
                 out["wrong_corrupted"] += 1
+            nl, nc = (h >> 2) & 3, (h >> 4) & 3
+            if nl + nc >= 2:
+                out["wrong_two_faults"] += 1
             if starts is not None and triggered is None:
                 p = int(np.searchsorted(starts, t[j], side="right")) - 1
                 end = starts[p + 1] if p + 1 < len(starts) else np.inf
@@ -184,7 +189,8 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
                 if nxt < end:
                     out["wrong_replaced_within_period"] += 1
             if len(out["wrong_examples"]) < 10:
-                out["wrong_examples"].append({"board": b, "application": j, "faults": h,
+                out["wrong_examples"].append({"board": b, "application": j, "faults": h, "bytes_lost": nl,
+                                              "bytes_corrupted": nc,
                                               "trigger": int(trig[j]) if triggered is not None else None})
         applied_by_board.append(seen)
     out["triggered_wrong"] = len(bad_trigger_periods)

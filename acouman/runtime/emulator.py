@@ -30,12 +30,27 @@ from dataclasses import dataclass, field
 from . import protocol as P
 
 __all__ = ["BoardState", "EmulatorProcess", "GeneratorEmulator", "Faults", "parse_faults", "HIT_CORRUPT", "HIT_LOST",
-           "record_applications"]
+           "record_applications", "hit_counts"]
 
 #: flags of an application: a byte of the frame(s) it applies was corrupted on the line ...
 HIT_CORRUPT = 1
-#: ... or a byte was lost on the line while the frame was being received
+#: ... or a byte was lost on the line while the frame was being received; bits 2-3 of the
+#: flags count the bytes lost, bits 4-5 those corrupted (each up to 3)
 HIT_LOST = 2
+
+
+def _add_hit(hits: int, flag: int) -> int:
+    """``hits`` with the line fault(s) of one byte's ``flag`` added (flags and counts)."""
+    if flag & HIT_LOST:
+        hits = (hits & ~0b1100) | min(((hits >> 2) & 3) + 1, 3) << 2 | HIT_LOST
+    if flag & HIT_CORRUPT:
+        hits = (hits & ~0b110000) | min(((hits >> 4) & 3) + 1, 3) << 4 | HIT_CORRUPT
+    return hits
+
+
+def hit_counts(hits: int) -> tuple[int, int]:
+    """(bytes lost, bytes corrupted) in an application's fault flags (each counted up to 3)."""
+    return (hits >> 2) & 3, (hits >> 4) & 3
 
 
 @dataclass
@@ -152,6 +167,11 @@ class GeneratorEmulator:
         self._buffers = [bytearray() for _ in range(boards)]
         self._flags = [bytearray() for _ in range(boards)]  # per buffered byte: HIT_* of that byte
         self._hits = [0] * boards  # HIT_* of the bytes taken since the current frame began
+        #: bytes each board received from its line so far
+        self.received = [0] * boards
+        #: deterministic line faults, host to board: {board: {byte number: -1 (lost) or the bit
+        #: flipped, 0..7}}, byte numbers counted from 0 over everything the board received
+        self.schedule: dict[int, dict[int, int]] = {}
         self._threads = [threading.Thread(target=self._serve, args=(i,), daemon=True) for i in range(boards)]
         for t in self._threads:
             t.start()
@@ -161,6 +181,11 @@ class GeneratorEmulator:
         """Bytes from the host through the line's per-byte faults into board ``i``'s FIFO."""
         f = self.faults
         buf, flags = self._buffers[i], self._flags[i]
+        start = self.received[i]
+        self.received[i] += len(chunk)
+        plan = self.schedule.get(i)
+        if plan:
+            chunk = self._scheduled(i, chunk, start, plan)
         if not (f.byte_lost or f.byte_corrupt):
             buf.extend(chunk)
             flags.extend(bytes(len(chunk)))
@@ -182,7 +207,24 @@ class GeneratorEmulator:
                 flags.append(lost_before)
             lost_before = 0
         if lost_before:  # a gap at the end of a chunk marks the frame being received
-            self._hits[i] |= HIT_LOST
+            self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
+
+    def _scheduled(self, i: int, chunk: bytes, start: int, plan: dict[int, int]) -> bytes:
+        """The :attr:`schedule`'s faults on the bytes ``start..`` of board ``i``'s line."""
+        out = bytearray()
+        st = self.states[i]
+        for k, b in enumerate(chunk):
+            fault = plan.get(start + k)
+            if fault is None:
+                out.append(b)
+            elif fault < 0:  # lost
+                st.bytes_lost += 1
+                self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
+            else:  # bit ``fault`` flipped
+                st.bytes_corrupted += 1
+                self._hits[i] = _add_hit(self._hits[i], HIT_CORRUPT)
+                out.append(b ^ (1 << (fault % 8)))
+        return bytes(out)
 
     def _reply(self, i: int, fd: int, byte: int) -> None:
         """One reply byte through the line's per-byte faults to the host."""
@@ -217,7 +259,7 @@ class GeneratorEmulator:
                 except OSError:
                     return None
                 self._line(i, chunk)
-        self._hits[i] |= self._flags[i].pop(0)
+        self._hits[i] = _add_hit(self._hits[i], self._flags[i].pop(0))
         return buf.pop(0)
 
     def _take(self, i: int, count: int) -> list[int] | None:
@@ -234,7 +276,7 @@ class GeneratorEmulator:
             k = min(count - len(out), len(buf))
             out.extend(buf[:k])
             for x in flags[:k]:
-                self._hits[i] |= x
+                self._hits[i] = _add_hit(self._hits[i], x)
             del buf[:k]
             del flags[:k]
         return out
@@ -260,11 +302,11 @@ class GeneratorEmulator:
                 return
             if skip_at >= 0:  # one byte of the frame was lost on the line: the board waits for
                 del body[skip_at]  # one more, which is the next frame's first byte
-                self._hits[i] |= HIT_LOST
+                self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
             if fault == "corrupt":
                 j = self._rng.randrange(n)
                 body[j] ^= 1 << self._rng.randrange(8)
-                self._hits[i] |= HIT_CORRUPT
+                self._hits[i] = _add_hit(self._hits[i], HIT_CORRUPT)
             data, crc = bytes(body[:-1]), body[-1]
             good = P.crc8(bytes([code]) + data) == crc
             reply = self._execute(st, code, data, self._hits[i]) if good else {
@@ -519,6 +561,7 @@ def _serve(boards: int, faults: dict, record: str | None = None) -> None:
         except (OSError, ValueError):
             pass
     finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the parent's death signal and end of file come together
         outs = emu.outputs()
         emu.close()
         if record:

@@ -78,15 +78,40 @@ class ShmPositionReader:
         """Poses (objects, 3) in pixels and radians; NaN where not found."""
         import sysv_ipc
 
-        try:
-            self.semaphore.acquire(self.timeout)
-        except sysv_ipc.BusyError:
-            raise PositionSourceError("the position service holds its semaphore for too long") from None
+        self._acquire(sysv_ipc)
         try:
             raw = self.memory.read(12 * self.objects)
         finally:
             self.semaphore.release()
         return np.frombuffer(raw, dtype=np.float32).reshape(self.objects, 3).astype(float)
+
+    def _acquire(self, sysv_ipc) -> None:
+        """Take the semaphore within ``timeout`` or raise :class:`PositionSourceError`. Where
+        the platform has no timed semaphore wait (sysv_ipc built without ``semtimedop``, where
+        ``acquire(timeout)`` would block for good), it is polled without blocking (IPC_NOWAIT) every 0.5 ms."""
+        if sysv_ipc.SEMAPHORE_TIMEOUT_SUPPORTED:
+            try:
+                self.semaphore.acquire(self.timeout)
+                return
+            except sysv_ipc.BusyError:
+                pass
+        else:
+            import time
+
+            t_end = time.perf_counter() + self.timeout
+            self.semaphore.block = False  # IPC_NOWAIT: a busy semaphore raises BusyError at once
+            try:
+                while True:
+                    try:
+                        self.semaphore.acquire()
+                        return
+                    except sysv_ipc.BusyError:
+                        if time.perf_counter() >= t_end:
+                            break
+                        time.sleep(0.0005)
+            finally:
+                self.semaphore.block = True
+        raise PositionSourceError("the position service holds its semaphore for too long")
 
     def close(self) -> None:
         try:

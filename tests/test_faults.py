@@ -1,0 +1,321 @@
+"""Serial faults: the emulator's per-byte line faults, random byte streams into the protocol's
+parser model and into an emulated board, random fault schedules for the driver on real
+pseudo-terminals, and the fault benchmark (a short version of the 20,000-period one)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from acouman.errors import InputError
+from acouman.runtime import protocol as P
+from acouman.runtime.emulator import HIT_CORRUPT, Faults, GeneratorEmulator, parse_faults
+from acouman.runtime.generators import GeneratorBus
+
+
+# ------------------------------------------------------------------ a reference parser
+def reference_parse(stream: bytes) -> tuple[list[tuple[int, bytes]], int | None]:
+    """The firmware's parser written out plainly: the frames with a good CRC it accepts
+    (code, data), and where it ends (None at a frame boundary, else bytes still needed)."""
+    accepted: list[tuple[int, bytes]] = []
+    i, n = 0, len(stream)
+    while i < n:
+        code = stream[i]
+        i += 1
+        if code not in P.DATA_LENGTH:
+            continue
+        need = P.DATA_LENGTH[code] + 1
+        if n - i < need:
+            return accepted, need - (n - i)
+        body = stream[i:i + need]
+        i += need
+        if P.crc8(bytes([code]) + body[:-1]) == body[-1]:
+            accepted.append((code, bytes(body[:-1])))
+    return accepted, None
+
+
+def test_reference_parser_agrees_with_the_protocol():
+    fr = P.frame(P.SET_PHASES, P.pack9(list(range(64))))
+    assert reference_parse(fr) == ([(P.SET_PHASES, fr[1:-1])], None)
+    assert reference_parse(fr[:-3]) == ([], 3)
+    assert reference_parse(b"\x55" + P.frame(P.INQUIRE)) == ([(P.INQUIRE, b"")], None)
+
+
+# ------------------------------------------------------------------ fault syntax
+def test_fault_syntax():
+    f = parse_faults("byte_lost=0.001, byte_corrupt=0.002,lost=0.1", seed=4)
+    assert (f.byte_lost, f.byte_corrupt, f.lost, f.corrupt, f.seed) == (0.001, 0.002, 0.1, 0.0, 4)
+    for bad, msg in [("byte_lost=2", "between 0 and 1"), ("nope=0.1", "unknown fault"), ("lost", "KEY=P"),
+                     ("lost=x", "not a number"), ("lost=nan", "between 0 and 1"),
+                     ("lost=0.6,corrupt=0.6", "more than 1")]:
+        with pytest.raises(InputError, match=msg):
+            parse_faults(bad)
+
+
+@pytest.mark.parametrize("faults", ["byte_lost=2", "bogus=0.1"])
+def test_emulate_generators_refuses_bad_faults_in_one_line(faults):
+    r = subprocess.run([sys.executable, "-m", "acouman.cli", "emulate-generators", "--faults", faults,
+                        "--duration", "0.1"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def _feed(emu: GeneratorEmulator, board: int, data: bytes, settle: float = 2.0) -> None:
+    """Write ``data`` to a board's port and wait until it has taken every byte."""
+    fd = os.open(emu.paths[board], os.O_RDWR | os.O_NOCTTY)
+    try:
+        import tty
+
+        tty.setraw(fd)
+        before = emu.received[board]
+        os.write(fd, data)
+        t_end = time.monotonic() + settle
+        while emu.received[board] < before + len(data) and time.monotonic() < t_end:
+            time.sleep(0.002)
+        time.sleep(0.02)
+    finally:
+        os.close(fd)
+
+
+def test_per_byte_faults_are_seeded_per_board_and_counted():
+    """The same bytes with the same seed meet the same faults on a board's line; each fault
+    kind happens at about its probability."""
+    data = bytes(range(256)) * 40  # 10240 bytes of which most are invalid codes
+    counts = []
+    for seed in (3, 3, 4):
+        with GeneratorEmulator(2, chained=False, faults=Faults(byte_lost=0.02, byte_corrupt=0.03, seed=seed)) as emu:
+            _feed(emu, 1, data)
+            st_ = emu.states[1]
+            counts.append((st_.bytes_lost, st_.bytes_corrupted))
+            assert emu.states[0].bytes_lost == 0  # board 0 received nothing
+    assert counts[0] == counts[1] and counts[0] != counts[2]
+    lost, corrupted = counts[0]
+    assert 0.015 * len(data) < lost < 0.025 * len(data) and 0.024 * len(data) < corrupted < 0.036 * len(data)
+
+
+# ------------------------------------------------------------------ random byte streams
+STREAMS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@st.composite
+def byte_streams(draw) -> bytes:
+    """Random bytes with valid frames, frames with a byte lost or flipped, and stray codes."""
+    parts = []
+    for _ in range(draw(st.integers(1, 6))):
+        kind = draw(st.sampled_from(["random", "frame", "lost", "flipped", "code"]))
+        if kind == "random":
+            parts.append(draw(st.binary(max_size=120)))
+        elif kind == "code":
+            parts.append(bytes([draw(st.sampled_from(sorted(P.DATA_LENGTH)))]))
+        else:
+            code = draw(st.sampled_from([P.SET_PHASES, P.SET_DUTIES, P.INQUIRE]))
+            fr = bytearray(P.frame(code, draw(st.binary(min_size=P.DATA_LENGTH[code], max_size=P.DATA_LENGTH[code]))))
+            if kind == "lost":
+                del fr[draw(st.integers(0, len(fr) - 1))]
+            elif kind == "flipped":
+                fr[draw(st.integers(0, len(fr) - 1))] ^= 1 << draw(st.integers(0, 7))
+            parts.append(bytes(fr))
+    return b"".join(parts)
+
+
+@STREAMS
+@given(byte_streams())
+def test_resync_burst_completes_no_frame_a_board_may_hold(sent):
+    """For any bytes sent from a frame boundary, with none or any one of them lost, a board
+    that then receives the resynchronisation burst accepts no frame inside the burst and ends
+    at a frame boundary."""
+    burst = P.resync_burst(sent)
+    assert all(b in P.FILLERS for b in burst)
+    for variant in [sent] + [sent[:i] + sent[i + 1:] for i in range(len(sent))]:
+        before, _ = reference_parse(variant)
+        after, end = reference_parse(variant + burst)
+        assert after == before, "a frame completed by the burst passed its CRC"
+        assert end is None
+
+
+@STREAMS
+@given(st.binary(max_size=300))
+def test_parser_states_are_those_of_the_reference_parser(sent):
+    """parser_states is exactly the set of mid-frame states of the reference parser over the
+    stream and over the stream with any one byte lost."""
+    want = set()
+    for variant in [sent] + [sent[:i] + sent[i + 1:] for i in range(len(sent))]:
+        _, end = reference_parse(variant)
+        if end is not None:
+            want.add(end)
+    assert {need for _, need in P.parser_states(sent)} == want
+
+
+def test_fillers_survive_one_bit_flip_as_invalid_codes():
+    for b in P.FILLERS:
+        assert b not in P.DATA_LENGTH and all(b ^ (1 << k) not in P.DATA_LENGTH for k in range(8))
+
+
+@pytest.fixture(scope="module")
+def board():
+    """One standalone emulated board (with a second, untouched) for the stream tests."""
+    with GeneratorEmulator(2, chained=False) as emu:
+        yield emu
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                   HealthCheck.function_scoped_fixture])
+@given(byte_streams())
+def test_an_emulated_board_applies_exactly_the_good_frames_of_any_stream(board, sent):
+    """Any byte stream into an emulated board over its pseudo-terminal: it never crashes, it
+    applies exactly the phase and duty frames with a good CRC that the firmware's parser finds
+    (never a frame whose CRC fails), and a resynchronisation burst then an inquiry bring it
+    back: the inquiry is answered."""
+    st_ = board.states[0]
+    n0 = len(st_.applied)
+    _feed(board, 0, sent)
+    accepted, end = reference_parse(sent)
+    applied = st_.applied[n0:]
+    want = [c for c, _ in accepted if c in (P.SET_PHASES, P.SET_DUTIES)]
+    assert len(applied) == len(want)
+    for (code, data), (_, ph, du) in zip([a for a in accepted if a[0] in (P.SET_PHASES, P.SET_DUTIES)], applied):
+        assert (ph if code == P.SET_PHASES else du) == tuple(P.unpack9(data))
+    fd = os.open(board.paths[0], os.O_RDWR | os.O_NOCTTY)
+    try:
+        import select
+        import tty
+
+        tty.setraw(fd)
+        while select.select([fd], [], [], 0.02)[0]:
+            os.read(fd, 4096)  # the replies to the stream
+        os.write(fd, P.resync_burst(sent) + P.frame(P.INQUIRE))
+        replies = b""
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end and not (replies and replies[-1] == 0xF4):
+            if select.select([fd], [], [], 0.05)[0]:
+                replies += os.read(fd, 4096)
+        assert replies[-1:] == b"\xf4", "the board did not come back to a frame boundary"
+    finally:
+        os.close(fd)
+    assert board._threads[0].is_alive()
+
+
+# ------------------------------------------------------------------ the driver, random schedules
+@st.composite
+def schedules(draw) -> dict[int, dict[int, int]]:
+    """Per board, single line faults (a byte lost or one bit flipped) at random places, at
+    most one in any 400 bytes (a frame, its resynchronisation and its second try)."""
+    plan: dict[int, dict[int, int]] = {}
+    for b in range(4):
+        at = draw(st.integers(0, 200))
+        faults: dict[int, int] = {}
+        for _ in range(draw(st.integers(0, 6))):
+            faults[at] = draw(st.sampled_from([-1, 0, 1, 2, 3, 4, 5, 6, 7]))
+            at += draw(st.integers(400, 900))
+        plan[b] = faults
+    return plan
+
+
+@pytest.mark.slow
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(schedules(), st.booleans(), st.integers(0, 2**32 - 1))
+def test_random_fault_schedules_never_apply_a_wrong_frame(plan, chained, seed):
+    """The driver against four emulated boards on pseudo-terminals, with single line faults
+    anywhere (in frames, code bytes, resynchronisation bursts, inquiries): no board ever
+    applies a frame that was not sent, with a trigger no triggered period carries data of
+    another period, and once the faults are over every period is acknowledged again."""
+    rng = np.random.default_rng(seed)
+    with GeneratorEmulator(4, chained=chained) as emu:
+        bus = GeneratorBus(emu.paths, trigger=emu.trigger if chained else None, attempts=3)
+        try:
+            bus.off()
+            bus.discover()
+            plan_start = list(emu.received)
+            emu.schedule = {b: {k + plan_start[b]: f for k, f in p.items()} for b, p in plan.items()}
+            sent, triggered = [], []
+            for k in range(45):
+                ph = rng.integers(0, 360, 256)
+                t0 = emu.triggers
+                rep = bus.send(ph, np.full(256, 180))
+                sent.append(ph)
+                if chained and rep.ok:
+                    assert emu.triggers == t0 + 1
+                    drive = np.concatenate([o[0] for o in emu.outputs()])
+                    assert np.array_equal(drive, ph), f"period {k}: a triggered period with other data"
+                    triggered.append(k)
+            emu.schedule = {}
+            last = rng.integers(0, 360, 256)
+            assert bus.send(last, np.full(256, 180)).ok  # back in step once the faults are over
+            sent.append(last)
+        finally:
+            bus.close()
+        for b, st_ in enumerate(emu.states):
+            known = {tuple(s[64 * b:64 * (b + 1)].tolist()) for s in sent} | {(0,) * 64}
+            for (_, ph, _), (_, hits) in zip(st_.applied, st_.applied_info):
+                assert ph in known, f"board {b} applied a frame never sent (faults {hits})"
+        reached = sum(sum(1 for k in p if k + plan_start[b] < emu.received[b]) for b, p in plan.items())
+        assert sum(s.bytes_lost + s.bytes_corrupted for s in emu.states) == reached  # the faults happened
+
+
+def test_a_flipped_bit_is_seen_by_the_crc_and_marked():
+    """A scheduled bit flip in a phase frame: the board refuses the frame (bad CRC reply), the
+    driver resends it, and the board applies only the frame as sent."""
+    with GeneratorEmulator(4, chained=False) as emu:
+        bus = GeneratorBus(emu.paths)
+        try:
+            bus.off()
+            bus.discover()
+            assert bus.send(np.zeros(256), np.full(256, 180)).ok  # duties on: the next period sends phases only
+            emu.schedule = {2: {emu.received[2] + 30: 5}}
+            ph = np.arange(256) % 360
+            assert bus.send(ph, np.full(256, 180)).attempts[2] == 2
+            assert emu.states[2].frames_bad >= 1 and emu.states[2].bytes_corrupted == 1
+            assert emu.outputs()[2][0] == list(ph[128:192])
+            assert all(h & HIT_CORRUPT == 0 for _, h in emu.states[2].applied_info)
+        finally:
+            bus.close()
+
+
+# ------------------------------------------------------------------ the fault benchmark
+@pytest.mark.slow
+@pytest.mark.parametrize("chained", [False, True])
+def test_fault_benchmark_short(tmp_path, chained):
+    """A few hundred periods of `acouman bench faults` (the real driver against the emulator
+    in another process): at 0.05 % lost and 0.05 % corrupted bytes no wrong frame is applied,
+    nine periods in ten are acknowledged and applied, and every board is switched off."""
+    from acouman.experiments.reliability import bench_faults
+
+    res = bench_faults(400, 0.0005, 0.0005, chained=chained, seed=1, folder=tmp_path)
+    assert sum(res["bytes_lost"]) > 20 and sum(res["bytes_corrupted"]) > 20  # the faults happened
+    assert res["wrong"] == 0 and res["triggered_wrong"] == 0 and res["other_period"] == 0
+    assert res["acknowledged_share"] >= 0.9 and res["applied_share"] >= 0.9
+    assert res["periods_applied"] >= res["acknowledged"] - (0 if chained else 5)
+    assert res["outputs_off_per_board"] == [True] * 4
+    if chained:
+        assert res["triggered"] == res["acknowledged"]
+
+
+def test_check_applications_finds_wrong_and_stale_frames():
+    """The benchmark's check can fail: a frame never sent, and in chained mode a triggered
+    period that carries another period's data, are both counted."""
+    from acouman.experiments.reliability import check_applications
+
+    rng = np.random.default_rng(0)
+    ph = rng.integers(0, 360, (3, 256)).astype(np.int16)
+    du = np.full((3, 256), 180, np.int16)
+    rec = {}
+    for b in range(4):
+        sl = slice(64 * b, 64 * (b + 1))
+        rec[f"board{b}_phases"] = ph[:, sl].copy()
+        rec[f"board{b}_duties"] = du[:, sl].copy()
+        rec[f"board{b}_t"] = np.arange(3.0)
+        rec[f"board{b}_trigger"] = np.arange(3)
+        rec[f"board{b}_faults"] = np.zeros(3, np.int8)
+    ok = check_applications(rec, ph, du, triggered=[0, 1, 2])
+    assert ok["wrong"] == 0 and ok["triggered_wrong"] == 0 and ok["periods_applied"] == 3
+    rec["board1_phases"][1, 5] += 1  # a frame never sent
+    rec["board2_phases"][2] = ph[1, 128:192]  # period 2 triggered with period 1's data on board 2
+    bad = check_applications(rec, ph, du, triggered=[0, 1, 2])
+    assert bad["wrong"] == 1 and bad["wrong_corrupted"] == 1 and bad["other_period"] == 1
+    assert bad["triggered_wrong"] == 2
