@@ -311,6 +311,7 @@ class GeneratorBus:
         s.timeout = max(old, 0.1)  # the master ignores bytes for about 10 ms while it syncs
         try:
             for _ in range(max(self.attempts, 10)):  # start-up has no deadline; synchronising again does no harm
+                s.timeout = max(old, 0.1)  # (a resynchronisation sets the reply timeout back)
                 r = self._exchange(self.master, P.frame(P.SYNC))
                 if r is not None and P.reply_ok(r) and P.reply_kind(r) == P.R_SYNC_DONE:
                     self._at_boundary(self.master)
