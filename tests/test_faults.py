@@ -319,3 +319,27 @@ def test_check_applications_finds_wrong_and_stale_frames():
     bad = check_applications(rec, ph, du, triggered=[0, 1, 2])
     assert bad["wrong"] == 1 and bad["wrong_corrupted"] == 1 and bad["other_period"] == 1
     assert bad["triggered_wrong"] == 2
+
+
+# ------------------------------------------------------------------ the soak
+@pytest.mark.slow
+@pytest.mark.parametrize("extra", [["--faults", "byte_lost=0.0005,byte_corrupt=0.0005"], ["--chained"]])
+def test_a_short_soak(tmp_path, extra):
+    """`acouman bench soak` for 6 s: a paced rig run against emulated boards in another process
+    and poses from shared memory written by another process; its report adds up: every
+    period ran, every frame the boards applied was a logged period's, the outputs were
+    measured off at the end, the log is on disk and the memory was sampled."""
+    import json
+
+    r = subprocess.run([sys.executable, "-m", "acouman.cli", "bench", "soak", "--minutes", "0.1", "--out",
+                        str(tmp_path), "--json", *extra], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["periods"] == res["planned"] == 150 and res["complete"] is True and res["error"] is None
+    assert res["wrong_frames"] == 0 and res["applications"] >= 4 * 100
+    assert res["outputs_off_at_exit"] is True and res["generators"]["outputs_off_per_board"] == [True] * 4
+    assert res["wall_s"] >= 6.0  # paced
+    assert res["log_bytes"] == (tmp_path / "run" / "log.npz").stat().st_size > 0
+    assert res["rss_start_bytes"] > 0 and len(res["rss_samples"]) >= 2
+    assert res["generators"]["mode"] == ("triggered" if "--chained" in extra else "standalone")
+    assert isinstance(res["overruns"], int) and res["failed_periods"] <= 30

@@ -291,6 +291,8 @@ def bench_faults(periods: int = 20000, lost: float = 0.001, corrupt: float = 0.0
             bus.close()
         record = boards.stop()
     wall = time.perf_counter() - t0
+    np.savez_compressed(root / "sent.npz", phases=sent_ph, duties=sent_du, starts=starts, ok=ok,
+                        triggered=np.array(triggered, np.int64))  # for a closer look at what went wrong
     check = check_applications(record, sent_ph, sent_du, triggered=triggered if chained else None, starts=starts)
     ms = seconds * 1e3
     return {"benchmark": "faults", "machine": machine_info(),
@@ -306,7 +308,7 @@ def bench_faults(periods: int = 20000, lost: float = 0.001, corrupt: float = 0.0
             "bytes_corrupted": [int(record[f"board{b}_bytes_corrupted"]) for b in range(4)],
             "send_ms": {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
                         "max": float(ms.max())},
-            "wall_s": wall, "record": str(boards.record)}
+            "wall_s": wall, "record": str(boards.record), "sent": str(root / "sent.npz")}
 
 
 def bench_soak(minutes: float, *, faults: str = "", task: str = "spheres", chained: bool = False, seed: int = 0,
