@@ -143,6 +143,9 @@ class GeneratorBus:
         #: whether it may be inside a frame now (resynchronised before its next frame)
         self._since_boundary = [bytearray() for _ in self.ports]
         self.dirty = [True] * len(self.ports)
+        #: per board, whether its phase and duty registers hold what was last sent to them: false
+        #: from an acknowledgement seen during a resynchronisation until the register is sent again
+        self._clean = [{P.SET_PHASES: True, P.SET_DUTIES: True} for _ in self.ports]
         #: frames a board acknowledged during a resynchronisation (it took something not sent)
         self.unexpected_accepts = 0
         self.accepted_wrong = [False] * len(self.ports)
@@ -253,6 +256,7 @@ class GeneratorBus:
                     if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
                         self.unexpected_accepts += 1
                         self.accepted_wrong[b] = True
+                        self._clean[b] = {P.SET_PHASES: False, P.SET_DUTIES: False}
                         log.warning("board %d acknowledged a frame during resynchronisation (a frame it was not "
                                     "sent, or a late reply): the period's frame is sent again", b)
                 if self.accepted_wrong[b]:
@@ -271,6 +275,8 @@ class GeneratorBus:
         """Send one frame with retries; return the attempts used, or 0 if the board failed."""
         fr = P.frame(code, data)
         self.accepted_wrong[b] = False
+        if self.dirty[b] and not self.resynchronise(b):
+            return 0  # no frame goes to a board whose parser may be inside one
         attempts = self.attempts
         attempt = 0
         while attempt < attempts and not self._late():
@@ -278,6 +284,8 @@ class GeneratorBus:
             r = self._exchange(b, fr)
             if r is not None and P.reply_ok(r) and P.reply_kind(r) == expect:
                 self._at_boundary(b)
+                if code in self._clean[b]:
+                    self._clean[b][code] = True
                 return attempt
             log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
             if not self.resynchronise(b, sent=fr):
@@ -366,6 +374,7 @@ class GeneratorBus:
                 s.timeout = self.timeout
                 if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
                     self._at_boundary(b)
+                    self._clean[b][code] = True
                     used[b] = attempt
                     pending.remove(b)
                 else:
@@ -408,6 +417,21 @@ class GeneratorBus:
         a_ph = self._send_all(list(range(nb)), P.SET_PHASES, {b: P.pack9(ph[b]) for b in range(nb)}, P.R_PHASES)
         need = [b for b in range(nb) if a_ph[b] and du[b] != self._duties_sent[b]]
         a_du = self._send_all(need, P.SET_DUTIES, {b: P.pack9(du[b]) for b in need}, P.R_DUTIES) if need else {}
+        # a board that took a frame it was not sent after its phases went (while its duties
+        # did) gets its phases again, then its duties if that made them doubtful in turn
+        again = [b for b in range(nb) if a_ph[b] and not self._clean[b][P.SET_PHASES]]
+        if again:
+            redo = self._send_all(again, P.SET_PHASES, {b: P.pack9(ph[b]) for b in again}, P.R_PHASES)
+            for b in again:
+                a_ph[b] = a_ph[b] and redo[b]
+        again = [b for b in range(nb) if a_ph[b] and not self._clean[b][P.SET_DUTIES]]
+        if again:
+            redo = self._send_all(again, P.SET_DUTIES, {b: P.pack9(du[b]) for b in again}, P.R_DUTIES)
+            for b in again:
+                a_du[b] = a_du.get(b, 1) and redo[b]
+        for b in range(nb):
+            if not all(self._clean[b].values()):  # doubtful registers: the period is not applied
+                a_ph[b] = 0
         for b in range(nb):
             a = a_ph[b]
             if b in a_du:
