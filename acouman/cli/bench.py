@@ -210,8 +210,9 @@ def cmd_bench_soak(args: argparse.Namespace) -> int:
                  if res["compute_ms_p50"] is not None else "-"),
                 ("log stage p99 (ms)", f"{res['log_ms_p99']:.3f}" if res["log_ms_p99"] is not None else "-"),
                 ("log size", f"{res['log_bytes'] / mib:.2f} MiB"),
-                ("RSS start / end", f"{res['rss_start_bytes'] / mib:.1f} / {res['rss_end_bytes'] / mib:.1f} MiB "
-                                    f"(growth {res['rss_growth_bytes'] / mib:+.2f} MiB)"),
+                ("RSS first / last period", f"{res['rss_start_bytes'] / mib:.1f} / {res['rss_end_bytes'] / mib:.1f} MiB "
+                                            f"(growth {res['rss_growth_bytes'] / mib:+.2f} MiB; "
+                                            f"{res['rss_after_run_bytes'] / mib:.1f} MiB with the log joined)"),
                 ("outputs off at exit", str(res["outputs_off_at_exit"])), ("run folder", res["folder"])]
         if res["error"]:
             rows.append(("stopped by", res["error"]))

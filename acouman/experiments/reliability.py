@@ -319,7 +319,8 @@ def bench_soak(minutes: float, *, faults: str = "", task: str = "spheres", chain
     written into System V shared memory by another process (the objects circling 4 pixels
     about their places). Reports periods, overruns, missed and failed periods, wrong frames
     (applications matching no logged period), the log's size, and the loop process's memory
-    (RSS at the first period, every ``sample_every`` seconds, at the end).
+    (RSS at the first period, every ``sample_every`` seconds and at the last period; and after
+    the run, with the log joined into one file and the summary made).
     """
     from ..experiments.runs import run_on_rig
     from .bench import machine_info
@@ -355,8 +356,11 @@ def bench_soak(minutes: float, *, faults: str = "", task: str = "spheres", chain
         t_start = [0.0]
         every = max(1, int(round(sample_every / 0.04)))
 
+        last = [0]
+
         def tick(k: int) -> None:
             count[0] += k
+            last[0] = rss_bytes()  # about 20 us a period
             if count[0] == 1:
                 t_start[0] = time.monotonic()
             if count[0] == 1 or count[0] % every == 0:
@@ -374,7 +378,8 @@ def bench_soak(minutes: float, *, faults: str = "", task: str = "spheres", chain
             p = root / "run" / "summary.json"
             summary = json.loads(p.read_text()) if p.exists() else {}
         wall = time.monotonic() - t0
-        samples.append((time.monotonic() - (t_start[0] or t0), rss_bytes()))
+        samples.append((time.monotonic() - (t_start[0] or t0), last[0]))
+        after = rss_bytes()  # with the log joined and the summary made
     finally:
         writer.terminate()
         writer.communicate(timeout=30)
@@ -384,7 +389,7 @@ def bench_soak(minutes: float, *, faults: str = "", task: str = "spheres", chain
     log_path = root / "run" / "log.npz"
     a, _ = load_log(log_path)
     check = check_applications(record, a["phases_deg"], a["duties"])
-    rss0, rss1 = samples[0][1], samples[-1][1]
+    rss0, rss1 = samples[0][1], samples[-1][1]  # the loop's first and last period
     return {"benchmark": "soak", "machine": machine_info(),
             "settings": {"minutes": minutes, "faults": faults, "task": task,
                          "mode": "chained" if chained else "standalone", "seed": seed},
@@ -397,7 +402,7 @@ def bench_soak(minutes: float, *, faults: str = "", task: str = "spheres", chain
             "log_ms_p99": float(np.percentile(a["stage_s"][:, 6], 99) * 1e3) if len(a["stage_s"]) else None,
             "wrong_frames": check["wrong"], "applications": check["applications"],
             "log_bytes": log_path.stat().st_size, "rss_start_bytes": rss0, "rss_end_bytes": rss1,
-            "rss_growth_bytes": rss1 - rss0, "rss_samples": [{"t_s": t, "rss_bytes": r} for t, r in samples],
+            "rss_growth_bytes": rss1 - rss0, "rss_after_run_bytes": after, "rss_samples": [{"t_s": t, "rss_bytes": r} for t, r in samples],
             "generators": summary.get("generators"), "wall_s": wall, "folder": str(root)}
 
 
