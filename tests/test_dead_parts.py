@@ -86,7 +86,7 @@ def test_a_held_semaphore_counts_as_missed_and_stops_the_run_with_outputs_off(tm
         time.sleep(2.5)  # a good stretch of periods with fresh poses first
         hold.touch()
         assert service.stdout.readline().strip() == "holding"  # it does hold the semaphore
-        out, err = run.communicate(timeout=60)
+        _, err = run.communicate(timeout=60)
     finally:
         service.kill()
         service.communicate(timeout=20)

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from ..config import TASKS
 from ..errors import BoardLostError, InputError
 from ..runtime.log import json_text
-from .common import _float, _Parser
+from .common import _Parser
 
 #: exit code of a run whose outputs were not measured off at its end
 EXIT_OUTPUTS_ON = 3

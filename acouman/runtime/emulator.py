@@ -549,7 +549,7 @@ def _serve(boards: int, faults: dict, record: str | None = None) -> None:
 
     exit_with_parent()  # also a parent whose pipe is held open by another process
 
-    def on_term(signum, frame):  # noqa: ARG001 - the signal module's signature
+    def on_term(signum, frame):
         raise SystemExit(0)  # through the finally below: the record is written
 
     signal.signal(signal.SIGTERM, on_term)
