@@ -314,7 +314,8 @@ def test_check_applications_finds_wrong_and_stale_frames():
         rec[f"board{b}_faults"] = np.zeros(3, np.int8)
     ok = check_applications(rec, ph, du, triggered=[0, 1, 2])
     assert ok["wrong"] == 0 and ok["triggered_wrong"] == 0 and ok["periods_applied"] == 3
-    rec["board1_phases"][1, 5] += 1  # a frame never sent
+    rec["board1_phases"][1, 5] += 1  # a frame never sent, two bytes of it corrupted on the line
+    rec["board1_faults"][1] = 1 | 2 << 4
     rec["board2_phases"][2] = ph[1, 128:192]  # period 2 triggered with period 1's data on board 2
     bad = check_applications(rec, ph, du, triggered=[0, 1, 2])
     assert bad["wrong"] == 1 and bad["wrong_corrupted"] == 1 and bad["other_period"] == 1

@@ -170,9 +170,10 @@ def cmd_bench_faults(args: argparse.Namespace) -> int:
             ("applied on every board", f"{res['periods_applied']} ({res['applied_share']:.2%})"),
             ("failed periods", f"{res['failed_periods']} (per board {res['failed_periods_per_board']})"),
             ("applications recorded", str(res["applications"])),
-            ("wrong frames applied", f"{res['wrong']} (corrupted past the CRC {res['wrong_corrupted']}, "
-                                     f"misaligned {res['wrong_misaligned']}; hit by two or more line faults "
-                                     f"{res['wrong_two_faults']})")]
+            ("wrong frames applied", f"{res['wrong']} (two or more bytes corrupted, CRC missed: "
+                                     f"{res['wrong_corrupted']}; a byte lost and another fault: "
+                                     f"{res['wrong_misaligned']}; begun misaligned after earlier faults: "
+                                     f"{res['wrong_inherited']})")]
     if st["mode"] == "standalone":
         rows.append(("  of them replaced within their period", f"{res['wrong_replaced_within_period']} "
                      f"(longest driven {res['wrong_longest_s'] * 1e3:.1f} ms)"))

@@ -128,12 +128,13 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
     -------
     dict
         ``applications``; ``wrong`` (an applied frame that matches no sent period's frame of
-        that board, nor the power-up or off state), split into ``wrong_corrupted`` (the
-        emulator corrupted a byte of it and no byte was lost: two or more bit errors that
-        CRC-8 cannot see) and ``wrong_misaligned`` (bytes were lost: a frame assembled from
-        misaligned bytes); ``wrong_two_faults`` (of them, those the line hit twice or more while
-        they were received: beyond what a host can guard against, see docs/runtime.md);
-        ``wrong_replaced_within_period`` and ``wrong_longest_s``
+        that board, nor the power-up or off state), split by the line faults the emulator put
+        on the bytes the board took for it: ``wrong_corrupted`` (two or more bytes corrupted,
+        none lost: bit errors CRC-8 cannot see), ``wrong_misaligned`` (a byte lost and another
+        fault: a frame completed by chance in a state no host can foresee) and
+        ``wrong_inherited`` (fewer than two faults on its own bytes: the board began it inside
+        a stretch that earlier faults had left misaligned); ``wrong_two_faults`` (those hit by
+        two or more faults);         ``wrong_replaced_within_period`` and ``wrong_longest_s``
         (standalone); ``other_period`` (chained: a triggered period whose board applied the
         data of another period) and ``triggered_wrong`` (chained: triggered periods with some
         board's applied data not the period's own); ``periods_applied`` (periods whose frame
@@ -142,7 +143,7 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
     n = len(phases)
     out: dict[str, Any] = {"applications": 0, "wrong": 0, "wrong_corrupted": 0, "wrong_misaligned": 0,
                            "wrong_replaced_within_period": 0, "wrong_longest_s": 0.0, "other_period": 0,
-                           "triggered_wrong": 0, "wrong_two_faults": 0, "wrong_examples": []}
+                           "triggered_wrong": 0, "wrong_two_faults": 0, "wrong_inherited": 0, "wrong_examples": []}
     applied_by_board = []
     bad_trigger_periods: set[int] = set()
     for b in range(boards):
@@ -174,11 +175,13 @@ def check_applications(record: dict[str, np.ndarray], phases: np.ndarray, duties
                 continue
             out["wrong"] += 1
             h = int(hits[j])
-            if h & 2:
+            nl, nc = (h >> 2) & 3, (h >> 4) & 3
+            if nl == 0 and nc >= 2:
+                out["wrong_corrupted"] += 1
+            elif nl >= 1 and nl + nc >= 2:
                 out["wrong_misaligned"] += 1
             else:
-                out["wrong_corrupted"] += 1
-            nl, nc = (h >> 2) & 3, (h >> 4) & 3
+                out["wrong_inherited"] += 1
             if nl + nc >= 2:
                 out["wrong_two_faults"] += 1
             if starts is not None and triggered is None:
