@@ -480,7 +480,8 @@ def record_applications(states: list[BoardState], path: str, triggers: int = 0) 
 def exit_with_parent(sig: int | None = None) -> None:
     """Have the kernel send this process ``sig`` (SIGTERM by default) when its parent dies,
     however it dies (Linux ``PR_SET_PDEATHSIG``; nothing elsewhere), and send it at once if the
-    parent is already gone."""
+    parent is already gone. Linux sends it when the parent's *thread* that started this process
+    ends: start the boards from a thread that lives as long as they should (the main thread)."""
     import ctypes
     import signal
 
