@@ -247,7 +247,8 @@ def test_a_board_whose_port_vanishes_stops_the_run_in_one_line(tmp_path, capsys)
 
     with _boards_in_this_process(tmp_path, 0x5E000 + os.getpid() % 4096, "") as (emu, cfg):
         def pull() -> None:
-            while sum(s.frames_good for s in emu.states) < 4 * 20 + 8:
+            # start-up: each board resynchronised (an inquiry), switched off, inquired, and the sync
+            while sum(s.frames_good for s in emu.states) < 4 * 20 + 13:
                 time.sleep(0.005)
             os.close(emu._fds[2][0])  # the board's end of its line: the host's port fails
 

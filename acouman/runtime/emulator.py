@@ -181,14 +181,14 @@ class GeneratorEmulator:
         """Bytes from the host through the line's per-byte faults into board ``i``'s FIFO."""
         f = self.faults
         buf, flags = self._buffers[i], self._flags[i]
-        start = self.received[i]
-        self.received[i] += len(chunk)
+        start, n = self.received[i], len(chunk)
         plan = self.schedule.get(i)
         if plan:
             chunk = self._scheduled(i, chunk, start, plan)
         if not (f.byte_lost or f.byte_corrupt):
             buf.extend(chunk)
             flags.extend(bytes(len(chunk)))
+            self.received[i] += n  # (counted once handled: a reader of it sees the faults done)
             return
         rng, st = self._byte_rngs[i], self.states[i]
         lost_before = 0
@@ -208,6 +208,7 @@ class GeneratorEmulator:
             lost_before = 0
         if lost_before:  # a gap at the end of a chunk marks the frame being received
             self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
+        self.received[i] += n
 
     def _scheduled(self, i: int, chunk: bytes, start: int, plan: dict[int, int]) -> bytes:
         """The :attr:`schedule`'s faults on the bytes ``start..`` of board ``i``'s line."""
