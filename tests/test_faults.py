@@ -344,3 +344,19 @@ def test_a_short_soak(tmp_path, extra):
     assert res["rss_start_bytes"] > 0 and len(res["rss_samples"]) >= 2
     assert res["generators"]["mode"] == ("triggered" if "--chained" in extra else "standalone")
     assert isinstance(res["overruns"], int) and res["failed_periods"] <= 30
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["faults", "--lost", "2"], "--lost must be a per-byte probability"),
+    (["faults", "--corrupt", "x"], "not a number"),
+    (["faults", "--periods", "0"], "--periods must be at least 1"),
+    (["faults", "--budget", "0.5"], "--budget"),
+    (["soak", "--minutes", "0"], "--minutes"),
+    (["soak", "--minutes", "1", "--faults", "bogus=1"], "unknown fault"),
+])
+def test_bench_faults_and_soak_refuse_bad_input_in_one_line(argv, message, capsys):
+    from acouman.cli import main
+
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
