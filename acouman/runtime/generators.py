@@ -352,8 +352,8 @@ class GeneratorBus:
             if dirty:
                 self._resynchronise_all(dirty)
             repair = [b for b in pending if self.accepted_wrong[b]]
-            if attempt >= self.attempts and not repair:
-                break
+            if (attempt >= self.attempts and not repair) or attempt >= self.attempts + 2:
+                break  # (at most two repairs beyond the attempts, also without a deadline)
             ready = [b for b in pending if not self.dirty[b] and (attempt < self.attempts or b in repair)]
             if not ready or self._late():
                 break
