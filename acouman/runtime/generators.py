@@ -139,6 +139,13 @@ class GeneratorBus:
             self.close()
             raise
         self._duties_sent: list[list[int] | None] = [None] * len(self.ports)
+        #: per board, the bytes sent since its parser was last known at a frame boundary, and
+        #: whether it may be inside a frame now (resynchronised before its next frame)
+        self._since_boundary = [bytearray() for _ in self.ports]
+        self.dirty = [True] * len(self.ports)
+        #: per board, whether its phase and duty registers hold what was last sent to them: false
+        #: from an acknowledgement seen during a resynchronisation until the register is sent again
+        self._clean = [{P.SET_PHASES: True, P.SET_DUTIES: True} for _ in self.ports]
         #: frames a board acknowledged during a resynchronisation (it took something not sent)
         self.unexpected_accepts = 0
         self.accepted_wrong = [False] * len(self.ports)
@@ -159,55 +166,130 @@ class GeneratorBus:
         if self._late():
             return None
         s = self.ports[b]
-        s.write(data)
+        self._write(b, data)
         s.flush()
         r = s.read(1)
         return r[0] if r else None
 
-    def resynchronise(self, b: int, tries: int = 200, sent: bytes | None = None) -> bool:
-        """Bring board ``b``'s parser back to a frame boundary (single invalid-code bytes until
-        an invalid-code reply comes back), draining its input before and after.
+    def _write(self, b: int, data: bytes) -> None:
+        """Write to board ``b``, keeping the bytes sent since its parser was last known to be at
+        a frame boundary (what a resynchronisation must reckon with)."""
+        self.ports[b].write(data)
+        held = self._since_boundary[b]
+        held.extend(data)
+        if len(held) > 400:
+            del held[:-200]
 
-        ``sent`` is the frame the board may hold with a byte lost: the first byte sent is then
-        :func:`~acouman.runtime.protocol.resync_byte`, which completes none of its misaligned
-        forms with a good CRC. A good acknowledgement of a frame during the resynchronisation
-        means the board accepted something it was not sent: it is counted in
-        ``unexpected_accepts`` and ``self.accepted_wrong[b]`` is set, for the caller to send
-        the right frame at once.
-        """
+    def _read_until_inquiry(self, b: int, limit: int, window: float) -> bytes:
+        """Board ``b``'s replies until the reply to an inquiry (master or slave, good CRC), at
+        most ``limit``, waiting until ``window`` (a :func:`time.perf_counter` time) at most."""
         s = self.ports[b]
-        s.reset_input_buffer()
-        first = bytes([P.resync_byte(sent)])
-        for k in range(tries):
-            if self._late():
-                return False
-            r = self._exchange(b, first if k == 0 else b"\x00")
-            if r is None:
-                continue
-            if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
-                self.unexpected_accepts += 1
-                self.accepted_wrong[b] = True
-                log.warning("board %d acknowledged a frame during resynchronisation (a late reply, or a frame "
-                            "it was not sent): the period's frame is sent again", b)
-            if P.reply_kind(r) == P.R_INVALID:
-                time.sleep(0.001)
-                s.reset_input_buffer()
-                return True
-        return False
+        out = bytearray()
+        try:
+            while len(out) < limit:
+                left = window - time.perf_counter()
+                if left <= 0:
+                    break
+                s.timeout = left
+                n = s.in_waiting
+                chunk = s.read(min(n, limit - len(out)) if n else 1)
+                if not chunk:
+                    break
+                out.extend(chunk)
+                last = out[-1]
+                if P.reply_ok(last) and P.reply_kind(last) in (P.R_MASTER, P.R_SLAVE):
+                    break
+        finally:
+            s.timeout = self.timeout
+        return bytes(out)
+
+    def _at_boundary(self, b: int) -> None:
+        self._since_boundary[b].clear()
+        self.dirty[b] = False
+
+    def resynchronise(self, b: int, tries: int = 3, sent: bytes | None = None) -> bool:
+        """Bring board ``b``'s parser back to a frame boundary without letting it apply a frame
+        that was not sent; True when the reply to an inquiry
+        after the burst confirmed the boundary.
+
+        The input is drained, then one burst of
+        :func:`~acouman.runtime.protocol.resync_burst` bytes is written (up to ``tries``
+        bursts): invalid codes a bit flip cannot turn into a code, longer than any frame, each
+        byte that completes a frame the board may hold (from the bytes sent since its last
+        boundary, with one of them lost, a lost code byte included) chosen to fail that frame's
+        CRC, and then an inquiry. The replies are read up to the inquiry's: that reply, the
+        burst's last, means the board is at a boundary and nothing more is on its way. A good acknowledgement of a frame among them means the board
+        accepted something it was not sent: it is counted in ``unexpected_accepts`` and
+        ``self.accepted_wrong[b]`` is set, for the caller to send the right frame at once.
+        ``sent`` is the frame just sent, when the bytes since the boundary are not tracked.
+        """
+        if sent and not self._since_boundary[b]:
+            self._since_boundary[b].extend(sent)
+        return b in self._resynchronise_all([b], tries)
+
+    def _resynchronise_all(self, boards: list[int], tries: int = 3) -> set[int]:
+        """:meth:`resynchronise` for several boards at once (every burst written, then every
+        board's replies read); the boards confirmed at a boundary."""
+        done: set[int] = set()
+        todo = list(boards)
+        for b in todo:
+            self._current = b
+            self.ports[b].reset_input_buffer()
+        for _ in range(tries):
+            if not todo or self._late():
+                break
+            bursts = {}
+            for b in todo:
+                self._current = b
+                # fillers, then an inquiry: its reply (master or slave) is the burst's last
+                bursts[b] = P.resync_burst(bytes(self._since_boundary[b])) + P.frame(P.INQUIRE)
+                self._write(b, bursts[b])
+            for b in todo:
+                self._current = b
+                self.ports[b].flush()
+            window = time.perf_counter() + self.timeout
+            left = []
+            for b in todo:
+                self._current = b
+                replies = self._read_until_inquiry(b, len(bursts[b]) + 1, window)
+                for r in replies:
+                    if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
+                        self.unexpected_accepts += 1
+                        self.accepted_wrong[b] = True
+                        self._clean[b] = {P.SET_PHASES: False, P.SET_DUTIES: False}
+                        log.warning("board %d acknowledged a frame during resynchronisation (a frame it was not "
+                                    "sent, or a late reply): the period's frame is sent again", b)
+                if self.accepted_wrong[b]:
+                    self._duties_sent[b] = None  # it may have taken duties: they go again
+                if replies and P.reply_ok(replies[-1]) and P.reply_kind(replies[-1]) in (P.R_MASTER, P.R_SLAVE):
+                    self._at_boundary(b)
+                    done.add(b)
+                else:
+                    left.append(b)
+            todo = left
+        for b in todo:
+            self.dirty[b] = True
+        return done
 
     def _send_frame(self, b: int, code: int, data: bytes, expect: int) -> int:
         """Send one frame with retries; return the attempts used, or 0 if the board failed."""
         fr = P.frame(code, data)
         self.accepted_wrong[b] = False
+        if self.dirty[b] and not self.resynchronise(b):
+            return 0  # no frame goes to a board whose parser may be inside one
         attempts = self.attempts
         attempt = 0
         while attempt < attempts and not self._late():
             attempt += 1
             r = self._exchange(b, fr)
             if r is not None and P.reply_ok(r) and P.reply_kind(r) == expect:
+                self._at_boundary(b)
+                if code in self._clean[b]:
+                    self._clean[b][code] = True
                 return attempt
             log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
-            self.resynchronise(b, sent=fr)
+            if not self.resynchronise(b, sent=fr):
+                return 0  # no frame goes to a board whose parser may be inside one
             if self.accepted_wrong[b] and attempt == attempts:
                 attempts += 1  # a wrong frame is on the board: the right one goes now, once more
         return 0
@@ -219,9 +301,10 @@ class GeneratorBus:
         for b in range(len(self.ports)):
             self.resynchronise(b)
             r = None
-            for _ in range(self.attempts):
+            for _ in range(max(self.attempts, 10)):  # start-up: no deadline, a line fault is retried
                 r = self._exchange(b, P.frame(P.INQUIRE))
                 if r is not None and P.reply_ok(r) and P.reply_kind(r) in (P.R_MASTER, P.R_SLAVE):
+                    self._at_boundary(b)
                     break
                 self.resynchronise(b)
             if r is None or not P.reply_ok(r):
@@ -235,7 +318,14 @@ class GeneratorBus:
         old = s.timeout
         s.timeout = max(old, 0.1)  # the master ignores bytes for about 10 ms while it syncs
         try:
-            r = self._exchange(self.master, P.frame(P.SYNC))
+            for _ in range(max(self.attempts, 10)):  # start-up has no deadline; synchronising again does no harm
+                s.timeout = max(old, 0.1)  # (a resynchronisation sets the reply timeout back)
+                r = self._exchange(self.master, P.frame(P.SYNC))
+                if r is not None and P.reply_ok(r) and P.reply_kind(r) == P.R_SYNC_DONE:
+                    self._at_boundary(self.master)
+                    break
+                time.sleep(0.012)  # the master may still be synchronising
+                self.resynchronise(self.master)
         finally:
             s.timeout = old
         if r is None or P.reply_kind(r) != P.R_SYNC_DONE:
@@ -245,34 +335,53 @@ class GeneratorBus:
     # ------------------------------------------------------------- per period
     def _send_all(self, boards: list[int], code: int, payloads: dict[int, bytes], expect: int) -> dict[int, int]:
         """One frame to each of ``boards`` in parallel (every port written first, then every
-        reply read), then retries board by board for those that failed; attempts used per board
-        (0 = failed)."""
+        reply read), with up to ``attempts`` tries, the boards that failed a try resynchronised
+        together before the next; attempts used per board (0 = failed).
+
+        No frame goes to a board whose parser may be inside a frame: it is resynchronised
+        first. A board that acknowledged a frame during a resynchronisation (it took something
+        not sent) gets the period's frame once more even after its last attempt."""
         frames = {b: P.frame(code, payloads[b]) for b in boards}
-        for b in boards:
-            self._current = b
-            self.ports[b].write(frames[b])
-        for b in boards:
-            self._current = b
-            self.ports[b].flush()
-        used: dict[int, int] = {}
-        for b in boards:
-            self._current = b
-            r = self.ports[b].read(1)
-            if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
-                used[b] = 1
-            else:
-                log.debug("board %d: bad reply %r to 0x%02x (attempt 1)", b, r, code)
+        used = {b: 0 for b in boards}
+        pending = list(boards)
+        for b in pending:
+            self.accepted_wrong[b] = False
+        attempt = 0
+        while pending and not self._late():
+            dirty = [b for b in pending if self.dirty[b]]
+            if dirty:
+                self._resynchronise_all(dirty)
+            repair = [b for b in pending if self.accepted_wrong[b]]
+            if (attempt >= self.attempts and not repair) or attempt >= self.attempts + 2:
+                break  # (at most two repairs beyond the attempts, also without a deadline)
+            ready = [b for b in pending if not self.dirty[b] and (attempt < self.attempts or b in repair)]
+            if not ready or self._late():
+                break
+            attempt += 1
+            for b in ready:
+                self._current = b
                 self.accepted_wrong[b] = False
-                self.resynchronise(b, sent=frames[b])
-                if self.attempts > 1 or self.accepted_wrong[b]:  # a wrong frame on the board is repaired at once
-                    saved, self.attempts = self.attempts, max(self.attempts - 1, 1)
-                    try:
-                        a = self._send_frame(b, code, payloads[b], expect)
-                    finally:
-                        self.attempts = saved
-                    used[b] = a + 1 if a else 0
+                self._write(b, frames[b])
+            for b in ready:
+                self._current = b
+                self.ports[b].flush()
+            window = time.perf_counter() + self.timeout  # the replies come together: one wait for all
+            for b in ready:
+                self._current = b
+                s = self.ports[b]
+                s.timeout = max(window - time.perf_counter(), 0.0005)
+                r = s.read(1)
+                s.timeout = self.timeout
+                if r and P.reply_ok(r[0]) and P.reply_kind(r[0]) == expect:
+                    self._at_boundary(b)
+                    self._clean[b][code] = True
+                    used[b] = attempt
+                    pending.remove(b)
                 else:
-                    used[b] = 0
+                    log.debug("board %d: bad reply %r to 0x%02x (attempt %d)", b, r, code, attempt)
+                    self.dirty[b] = True
+        for b in pending:  # left inside a frame, perhaps: resynchronised before its next one
+            self.dirty[b] = True
         return used
 
     def send(self, phases_deg: np.ndarray, duties: np.ndarray) -> PeriodReport:
@@ -308,6 +417,21 @@ class GeneratorBus:
         a_ph = self._send_all(list(range(nb)), P.SET_PHASES, {b: P.pack9(ph[b]) for b in range(nb)}, P.R_PHASES)
         need = [b for b in range(nb) if a_ph[b] and du[b] != self._duties_sent[b]]
         a_du = self._send_all(need, P.SET_DUTIES, {b: P.pack9(du[b]) for b in need}, P.R_DUTIES) if need else {}
+        # a board that took a frame it was not sent after its phases went (while its duties
+        # did) gets its phases again, then its duties if that made them doubtful in turn
+        again = [b for b in range(nb) if a_ph[b] and not self._clean[b][P.SET_PHASES]]
+        if again:
+            redo = self._send_all(again, P.SET_PHASES, {b: P.pack9(ph[b]) for b in again}, P.R_PHASES)
+            for b in again:
+                a_ph[b] = a_ph[b] and redo[b]
+        again = [b for b in range(nb) if a_ph[b] and not self._clean[b][P.SET_DUTIES]]
+        if again:
+            redo = self._send_all(again, P.SET_DUTIES, {b: P.pack9(du[b]) for b in again}, P.R_DUTIES)
+            for b in again:
+                a_du[b] = a_du.get(b, 1) and redo[b]
+        for b in range(nb):
+            if not all(self._clean[b].values()):  # doubtful registers: the period is not applied
+                a_ph[b] = 0
         for b in range(nb):
             a = a_ph[b]
             if b in a_du:
