@@ -12,17 +12,31 @@ __all__ = ["outward_normals", "signed_distance", "separation", "separation_axis"
            "point_segment_distance"]
 
 
+_NEXT: dict[int, np.ndarray] = {}
+
+
+def _next(k: int) -> np.ndarray:
+    """Indices of each vertex's successor, 1..k-1, 0 (``np.roll(V, -1, axis=0)`` as a gather)."""
+    nxt = _NEXT.get(k)
+    if nxt is None:
+        nxt = _NEXT[k] = np.r_[1:k, 0]
+    return nxt
+
+
 def _ccw(V: np.ndarray) -> bool:
     x, y = V[:, 0], V[:, 1]
-    return bool(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0)
+    nxt = _next(V.shape[0])
+    return bool(np.sum(x * y[nxt] - x[nxt] * y) > 0)
 
 
 def outward_normals(V: np.ndarray) -> np.ndarray:
     """Unit outward normals (k, 2) of the edges V[i] -> V[i + 1]."""
     V = np.asarray(V, float)
-    d = np.roll(V, -1, axis=0) - V
-    d /= np.linalg.norm(d, axis=1)[:, None]
-    n = np.column_stack([d[:, 1], -d[:, 0]])
+    d = V[_next(V.shape[0])] - V
+    d /= np.sqrt(np.add.reduce(d * d, axis=1))[:, None]  # np.linalg.norm(d, axis=1), without its overhead
+    n = np.empty_like(d)
+    n[:, 0] = d[:, 1]
+    n[:, 1] = -d[:, 0]
     return n if _ccw(V) else -n
 
 
