@@ -103,7 +103,22 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
 
     if not (args.duration >= 2.0 and args.duration <= 3600) or not 1 <= args.pairs <= 20:
         raise InputError("--duration must be 2 to 3600 s and --pairs 1 to 20")
-    r = bench_console(args.duration, args.pairs, args.seed, browsers=not args.no_browsers, out=args.out)
+    def cpus(text: str | None, what: str) -> set[int] | None:
+        if text is None:
+            return None
+        import os
+
+        try:
+            got = {int(v) for v in text.split(",")}
+        except ValueError:
+            raise InputError(f"{what} {text!r}: give CPU numbers, e.g. 0 or 0,1") from None
+        if not got or not got <= os.sched_getaffinity(0):
+            raise InputError(f"{what} {text!r}: this process may use CPUs {sorted(os.sched_getaffinity(0))}")
+        return got
+
+    r = bench_console(args.duration, args.pairs, args.seed, browsers=not args.no_browsers, out=args.out,
+                      loop_cpus=cpus(args.loop_cpus, "--loop-cpus"), browser_cpus=cpus(args.browser_cpus,
+                                                                                     "--browser-cpus"))
     if args.json:
         from pathlib import Path
 
@@ -118,7 +133,8 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
             print(f"{name:>7} console: p50 {row['compute_ms_p50']:.2f} ms, p99 {row['compute_ms_p99']:.2f} ms, "
                   f"{row['overruns']} overrun(s), {row['periods']} periods{extra}")
     print(f"p99 with/without: {r['p99_ratio']:.3f} (medians of {r['pairs']} run(s) each); overruns (median) "
-          f"{r['overruns_median']['without']:g} without, {r['overruns_median']['with']:g} with; watchers: {r['clients']}")
+          f"{r['overruns_median']['without']:g} without, {r['overruns_median']['with']:g} with; watchers: {r['clients']}; "
+          f"CPUs: run {r['cpus']['loop']}, browsers {r['cpus']['browsers']}")
     return 0
 
 
@@ -130,6 +146,9 @@ def add_bench_console(bsub: Any) -> None:
     p.add_argument("--pairs", type=int, default=2, help="runs without and with, alternately (default 2 each)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-browsers", action="store_true", help="two websocket clients instead of chromium pages")
+    p.add_argument("--loop-cpus", default=None, metavar="0", help="CPUs of the run (loop, server, emulated boards)")
+    p.add_argument("--browser-cpus", default=None, metavar="1",
+                   help="CPUs of the browsers: other cores stand for the lab's other machines")
     p.add_argument("--out", default=None, help="folder for the runs (default a temporary one)")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_console)

@@ -10,6 +10,7 @@ threads (the event loop and its workers) over the wall time of the run.
 from __future__ import annotations
 
 import asyncio
+import os
 import shutil
 import tempfile
 import threading
@@ -64,8 +65,9 @@ def _browser_cpu(marker: str) -> float:
 class _Watchers:
     """Two clients on the page for the length of a run: browsers if possible."""
 
-    def __init__(self, url: str, browsers: bool) -> None:
+    def __init__(self, url: str, browsers: bool, cpus: set[int] | None = None) -> None:
         self.url, self.kind = url, "none"
+        self.cpus = cpus
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(browsers,), daemon=True, name="bench-watchers")
         self._ready = threading.Event()
@@ -86,6 +88,8 @@ class _Watchers:
         self._thread.join(30)
 
     def _run(self, browsers: bool) -> None:
+        if self.cpus:  # this thread's children (Playwright's driver, the browsers) inherit it
+            os.sched_setaffinity(0, self.cpus)
         if browsers and Path(CHROMIUM).exists():
             try:
                 from playwright.sync_api import sync_playwright
@@ -140,7 +144,8 @@ class _Watchers:
         asyncio.run(main())
 
 
-def _run(duration: float, seed: int, out: Path, console: bool, browsers: bool) -> dict[str, Any]:
+def _run(duration: float, seed: int, out: Path, console: bool, browsers: bool,
+         browser_cpus: set[int] | None = None) -> dict[str, Any]:
     cfg = run_config("spheres", {}, None, "bench", duration=duration, seed=seed, objects=1, trajectory="infinity")
     if not console:
         t0 = time.perf_counter()
@@ -150,7 +155,7 @@ def _run(duration: float, seed: int, out: Path, console: bool, browsers: bool) -
     server = ConsoleServer(session, "127.0.0.1", 0).start()
     port = OperatorPort()
     try:
-        with _Watchers(server.url, browsers) as w:
+        with _Watchers(server.url, browsers, browser_cpus) as w:
             time.sleep(1.0)
             cpu0, b0, t0 = _thread_cpu("acouman-console"), w.cpu(), time.perf_counter()
             s = simulate(cfg, out, paced=True, operator=port, on_start=session.on_start(port, out, "simulated"))
@@ -170,18 +175,33 @@ def _figures(s: dict[str, Any], wall: float) -> dict[str, Any]:
 
 
 def bench_console(duration: float = 20.0, pairs: int = 2, seed: int = 0, browsers: bool = True,
-                  out: str | Path | None = None) -> dict[str, Any]:
+                  out: str | Path | None = None, loop_cpus: set[int] | None = None,
+                  browser_cpus: set[int] | None = None) -> dict[str, Any]:
     """Alternate runs without and with the console (and two watchers), ``pairs`` of each;
-    the p99 and overruns of each, and the ratios of their medians."""
+    the p99 and overruns of each, and the ratios of their medians.
+
+    ``loop_cpus`` and ``browser_cpus`` place the run (the loop, the console's server and the
+    emulated boards) and the browsers on separate cores, as on a rig, where the loop has the
+    Pi and the browsers are on other machines; by default all share every core.
+    """
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="acouman-bench-console-"))
     root.mkdir(parents=True, exist_ok=True)
+    before = os.sched_getaffinity(0)
     rows: dict[str, list[dict[str, Any]]] = {"without": [], "with": []}
-    for i in range(pairs):
-        for name in ("without", "with"):
-            rows[name].append(_run(duration, seed, root / f"{name}-{i}", name == "with", browsers))
+    try:
+        if loop_cpus:
+            os.sched_setaffinity(0, loop_cpus)  # this thread, and the boards' process it starts
+        for i in range(pairs):
+            for name in ("without", "with"):
+                rows[name].append(_run(duration, seed, root / f"{name}-{i}", name == "with", browsers,
+                                       browser_cpus))
+    finally:
+        os.sched_setaffinity(0, before)
     med = {k: float(np.median([r["compute_ms_p99"] for r in v])) for k, v in rows.items()}
     over = {k: float(np.median([r["overruns"] for r in v])) for k, v in rows.items()}
     return {"duration_s": duration, "pairs": pairs, "runs": rows, "p99_ms_median": med,
             "p99_ratio": med["with"] / med["without"], "overruns_median": over,
             "server_cpu_share_median": float(np.median([r["server_cpu_share"] for r in rows["with"]])),
-            "clients": rows["with"][0]["clients"]}
+            "clients": rows["with"][0]["clients"],
+            "cpus": {"loop": sorted(loop_cpus) if loop_cpus else "all",
+                     "browsers": sorted(browser_cpus) if browser_cpus else "all"}}

@@ -12,6 +12,7 @@ import asyncio
 import json
 import logging
 import secrets
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -73,6 +74,10 @@ class ConsoleServer:
 
     # ------------------------------------------------------------ life
     def start(self) -> "ConsoleServer":
+        # The server's threads share the interpreter with the loop: a thread holding the GIL
+        # keeps it for up to the switch interval (5 ms by default) while the loop waits.
+        # 0.5 ms bounds that wait to a small share of a period.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._thread = threading.Thread(target=self._serve, name="acouman-console", daemon=True)
         self._thread.start()
         self._ready.wait(30)
