@@ -187,6 +187,13 @@ def test_the_log_keeps_only_the_last_second_in_memory_and_writes_off_the_loop(tm
     log.flush(complete=True)
     a, config = runlog.load_log(tmp_path / "log.npz")
     assert np.array_equal(a["x"][:, 0], np.arange(400)) and bool(a["complete"]) and not log.chunks.exists()
+    for k in range(400, 460):  # periods after a flush join the ones before at the next
+        log.record(t=k * 0.04, x=np.full(3, k))
+        if k == 430:
+            threading.Event().wait(0.06)
+    log.flush(complete=True)
+    a, _ = runlog.load_log(tmp_path / "log.npz")
+    assert np.array_equal(a["x"][:, 0], np.arange(460)) and int(a["periods"]) == 460
 
 
 def test_a_killed_run_leaves_its_log_up_to_the_last_second_and_no_orphan(tmp_path):

@@ -83,6 +83,7 @@ class RunLog:
         self.complete = False
         self._keys: tuple[str, ...] | None = None
         self._rows: dict[str, list[np.ndarray]] = {}
+        self._base: dict[str, np.ndarray] = {}
         self._n = 0
         self._chunk = 0
         self._last = time.monotonic()
@@ -167,7 +168,9 @@ class RunLog:
         if self._error is not None:
             raise LogWriteError(f"cannot write the run log: {self._error}; the periods written so far are in "
                                 f"{self.chunks}")
-        arrays = _read_chunks(self.chunks) if self.chunks.is_dir() else {}
+        arrays = dict(self._base)  # the periods of an earlier flush
+        for k, v in (_read_chunks(self.chunks) if self.chunks.is_dir() else {}).items():
+            arrays[k] = np.concatenate([arrays[k], v]) if k in arrays else v
         for k, v in self._rows.items():
             tail = np.stack(v)
             arrays[k] = np.concatenate([arrays[k], tail]) if k in arrays else tail
@@ -181,9 +184,10 @@ class RunLog:
                                 + (f"; {kept} in {self.chunks}" if kept else "")) from None
         if self.chunks.is_dir():
             shutil.rmtree(self.chunks, ignore_errors=True)
-        # the log now holds every row: later rows start a new chunk series
+        # the log now holds every row: later rows start a new chunk series after these arrays
+        # (kept whole: a list of one array per period cost 1.8 million objects after an hour)
+        self._base = {k: arrays[k] for k in (self._keys or ()) if k in arrays}
         self._rows, self._chunk = {}, 0
-        self._rows = {k: [np.asarray(x) for x in arrays[k]] for k in (self._keys or ())}
         return self.path
 
 
