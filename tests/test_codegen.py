@@ -660,6 +660,36 @@ def test_first_use_builds_the_committed_sources_for_this_machine(tmp_path, monke
     assert any("MPC for this machine (first use)" in r.getMessage() for r in caplog.records)
 
 
+def test_a_build_from_older_sources_is_rebuilt_on_first_use(tmp_path, monkeypatch, caplog, array16):
+    """An updated checkout (its committed sources differ from what this machine built) is
+    rebuilt by the first call that loads the library, instead of leaving the criteria stale."""
+    import json
+    import logging
+
+    from acouman.codegen import library as lib_mod
+    from acouman.shaping import FieldShaper
+
+    shutil.copytree(ROOT / "generated" / "double", tmp_path / "double")
+    monkeypatch.setenv("ACOUMAN_GENERATED", str(tmp_path))
+    assert cg.ensure_built(tmp_path, "double", "native")
+    rec = cg.build_dir(tmp_path, "double", "native") / "build.json"
+    record = json.loads(rec.read_text())
+    record["sources_hash"] = "0" * 64  # as built from an earlier checkout
+    record["problems"] = {n: "0" * 64 for n in record["problems"]}
+    rec.write_text(json.dumps(record))
+    monkeypatch.setattr(lib_mod, "_TRIED", set())
+    monkeypatch.setattr(lib_mod, "_CACHE", {})
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="acouman.codegen"):
+        sh = FieldShaper(array16)
+        for k in range(2):
+            assert sh.solve("amplitude", _moving(k), np.full(3, 1500.0)).ok
+    notes = [r.getMessage() for r in caplog.records if "compiling the generated kernels" in r.getMessage()]
+    assert len(notes) == 1 and "changed since its last build" in notes[0]
+    assert sh.report()["backends"] == {"c": 2} and not sh.report()["notes"]
+    assert json.loads(rec.read_text())["sources_hash"] != "0" * 64
+
+
 def test_no_autobuild_refuses_and_the_shaper_says_it_fell_back(tmp_path, monkeypatch, array16):
     from acouman.codegen import library as lib_mod
     from acouman.shaping import FieldShaper

@@ -270,6 +270,10 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
     out_s = str(out if out is not None else default_out_dir())
     rec_s = str(build_dir(Path(out_s), precision, target) / "build.json")
     key = (rec_s, precision, target)
+    if (out_s, precision, target) not in _TRIED:
+        # once per process: a build made from older sources (the checkout was updated since)
+        # is rebuilt like a missing one, instead of leaving every criterion stale
+        _autobuilt(out_s, precision, target)
     try:
         mtime = os.stat(rec_s).st_mtime_ns
     except OSError:

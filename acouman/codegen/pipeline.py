@@ -110,7 +110,8 @@ def build_dir(out: Path, precision: Precision, target: Target) -> Path:
 
 def ensure_built(out: Path | None = None, precision: Precision = "double", target: Target = "native") -> bool:
     """Build the generated sources for this machine if they are not built yet (the first
-    command that needs them on a fresh machine), with a one-line note; True if it built.
+    command that needs them on a fresh machine) or were built from other sources (the
+    checkout was updated since), with a one-line note; True if it built.
 
     Set ``ACOUMAN_NO_AUTOBUILD=1`` to refuse instead (then :func:`acouman.codegen.load`
     raises and says to run ``acouman codegen``).
@@ -121,12 +122,14 @@ def ensure_built(out: Path | None = None, precision: Precision = "double", targe
         return False
     bdir = build_dir(out, precision, target)
     rec = bdir / "build.json"
+    why = "first use"
     if rec.is_file():
+        why = "the generated sources changed since its last build"
         try:
             if json.loads(rec.read_text()).get("sources_hash") == _sources_hash(manifest, manifest["problems"]):
                 return False
         except json.JSONDecodeError:
-            pass
+            why = "its build record is unreadable"
     import fcntl
     import time
 
@@ -134,7 +137,7 @@ def ensure_built(out: Path | None = None, precision: Precision = "double", targe
     with open(bdir / ".lock", "w") as lock:  # two processes starting at once build once
         fcntl.flock(lock, fcntl.LOCK_EX)
         t0 = time.perf_counter()
-        log.warning("acouman: compiling the generated kernels for this machine (first use) into %s", bdir)
+        log.warning("acouman: compiling the generated kernels for this machine (%s) into %s", why, bdir)
         before = rec.read_text() if rec.is_file() else None
         record = build(out, precision, target)
         if before is None or json.loads(before).get("sources_hash") != record["sources_hash"]:
