@@ -136,14 +136,21 @@ class CompiledCriterion:
             self._geometry[id(array)] = g
         return g[1]
 
-    def _bufs(self, K: int, N: int) -> dict[str, np.ndarray]:
+    def _bufs(self, K: int, N: int) -> dict[str, Any]:
+        """The shaping call's buffers for K points and N phases: inputs, outputs and work, kept
+        for reuse with their addresses, so that a period copies its inputs in and calls."""
         b = self._buffers.get((K, N))
         if b is None:
             dt = self.dtype
-            b = {"phi": np.empty(N, dt), "deg": np.empty(N, np.int32), "ach": np.empty((K, 3), dt),
+            b = {"pts": np.empty((K, 3), np.float64), "t": np.empty(max(K * self.n_targets, 1), dt),
+                 "o": np.empty(max(self.n_options, 1), dt), "p0": np.empty(N, dt),
+                 "phi": np.empty(N, dt), "deg": np.empty(N, np.int32), "ach": np.empty((K, 3), dt),
                  "reach": np.empty((K, 2), dt), "r": np.empty(K * self.n_residuals, dt),
                  "work": np.empty(int(self._shape_work_size(K, N)), dt),
-                 "it": ctypes.c_int(0), "ev": ctypes.c_int(0), "bad": ctypes.c_int(-1)}
+                 "it": ctypes.c_int(0), "ev": ctypes.c_int(0), "bad": ctypes.c_int(-1), "args": {}}
+            b["t_in"] = b["t"][:K * self.n_targets]
+            b["o_in"] = b["o"][:self.n_options]
+            b["ptr"] = tuple(b[n].ctypes.data for n in ("pts", "t", "o", "p0"))
             b["refs"] = (ctypes.byref(b["it"]), ctypes.byref(b["ev"]), ctypes.byref(b["bad"]))
             b["out"] = (b["phi"].ctypes.data, b["deg"].ctypes.data, b["ach"].ctypes.data, b["reach"].ctypes.data,
                         b["r"].ctypes.data)
@@ -173,19 +180,25 @@ class CompiledCriterion:
         if self._shape is None:
             raise CodegenError(f"{self.name}: the build has no end-to-end shaping call; run `acouman codegen`")
         g = self.geometry(array)
-        dt = self.dtype
-        pts = np.ascontiguousarray(points, dtype=np.float64)
-        K, N = pts.shape[0], g.positions.shape[0]
-        t = np.ascontiguousarray(targets, dtype=dt).reshape(-1)
-        o = np.ascontiguousarray(options, dtype=dt).reshape(-1)
-        p0 = np.ascontiguousarray(phi0, dtype=dt)
-        if t.size != K * self.n_targets or o.size != self.n_options or p0.shape != (N,):
+        N = g.positions.shape[0]
+        K = points.shape[0] if getattr(points, "ndim", 0) == 2 else -1
+        if K < 1:
             raise CodegenError(f"{self.name}: shaping inputs of the wrong size")
         b = self._bufs(K, N)
-        w = b["w"]
-        code = self._shape(K, N, *g.pointers, pts.ctypes.data, t.ctypes.data if t.size else w[0],
-                           o.ctypes.data if o.size else w[0], p0.ctypes.data, int(max_iterations),
-                           tolerance, mu0, gtol, xtol, *b["out"], *b["refs"], *w)
+        try:  # the inputs are copied into the call's own buffers (converted to its precision)
+            b["pts"][...] = points
+            b["t_in"][...] = np.reshape(targets, -1)
+            b["o_in"][...] = np.reshape(options, -1)
+            b["p0"][...] = phi0
+        except ValueError:
+            raise CodegenError(f"{self.name}: shaping inputs of the wrong size") from None
+        key = (id(g), max_iterations, tolerance, mu0, gtol, xtol)
+        args = b["args"].get(key)
+        if args is None:  # one tuple per geometry and settings: a period passes it as it is
+            args = (K, N, *g.pointers, *b["ptr"], int(max_iterations), tolerance, mu0, gtol, xtol, *b["out"],
+                    *b["refs"], *b["w"])
+            b["args"][key] = args
+        code = self._shape(*args)
         return ShapeOutput(int(code), b["phi"], b["deg"], b["ach"], b["reach"], b["r"], b["it"].value,
                            b["ev"].value, b["bad"].value)
 
