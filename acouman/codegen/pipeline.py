@@ -213,7 +213,7 @@ def _shape_values(c: Criterion) -> dict[str, str]:
                                        GY=kinds.index("gradient_y")))
     return {
         "FEAT": ", ".join(str(FEATURES.index(f)) for f in c.features),
-        "NEED": ", ".join("1" if f in c.features or f in ("p", "px", "py") else "0" for f in FEATURES),
+        "NEED": "\n".join(f"#define NEED_{i} {int(f in c.features)}" for i, f in enumerate(FEATURES[4:])),
         "ORDER": str(max(1, max(_FEATURE_ORDER[f] for f in c.features))),
         "CHECKS": "\n".join(checks),
     }

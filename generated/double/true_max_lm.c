@@ -1,5 +1,5 @@
 /* acouman generated code: Levenberg-Marquardt with the kernel trick for criterion `true_max`.
- * Do not edit; run `acouman codegen`. Problem hash 6c0cea4bce5e288de9173d7f8e4abd5d138fea87483eb2a51e836c14c692df3c. */
+ * Do not edit; run `acouman codegen`. Problem hash a4636bec7fd5a6a0d4e2286e3c4b5b7b8d105af5cb6a636892898f6d659aa2ed. */
 #include <math.h>
 #include <string.h>
 #include "acouman_common.h"
@@ -252,6 +252,9 @@ static int lm_core(int K, int N, const real* rre, const real* rim, const real* t
       tmp = r; r = r2; r2 = tmp;
       tmp = jf; jf = jf2; jf2 = tmp;
       cost = cost2;
+      /* the loop ends here (converged, or out of iterations): the new point's J and G are not needed */
+      if (absmax((int)n, r) <= tol) { status = ACOUMAN_CONVERGED; break; }
+      if (it >= max_iter) break;
       jacobian(K, N, wre, wim, jf, J);
       gram((int)n, N, J, G);
       f = 1 - q * q * q;
@@ -285,8 +288,13 @@ int acouman_true_max_lm(int K, int N, const real* rre, const real* rim, const re
 
 /* Features of acouman.field.FEATURES: p px py pz pxx pyy pzz pxy pxz pyz. */
 static const int FEAT[NF] = {0, 1, 2, 4, 5, 7};
-/* Which of the ten features are computed: the criterion's and P, dP/dx, dP/dy. */
-static const int NEED[10] = {1, 1, 1, 0, 1, 1, 0, 1, 0, 0};
+/* Which of the six second derivatives the criterion needs (xx yy zz xy xz yz). */
+#define NEED_0 1
+#define NEED_1 1
+#define NEED_2 0
+#define NEED_3 1
+#define NEED_4 0
+#define NEED_5 0
 #define ORDER 2
 
 /* J_n(s) / s^n for n = 1, 2, 3 as polynomials in s^2: the power series
@@ -314,117 +322,105 @@ static void bessel_ratios(int n, const double* s, int terms, double* r1, double*
   }
 }
 
-/* sin(theta) of the direction from a transducer to a point (0 behind or level with it). */
-static double sin_theta(const double* x, const double* pos, const double* nv) {
-  double r0 = x[0] - pos[0], r1 = x[1] - pos[1], r2 = x[2] - pos[2];
-  double d2 = r0 * r0 + r1 * r1 + r2 * r2, c = r0 * nv[0] + r1 * nv[1] + r2 * nv[2], cos2;
-  if (!(c > 0.0)) return 0.0;
-  cos2 = c * c * (1.0 / d2);
-  if (cos2 > 1.0) cos2 = 1.0;
-  return sqrt(1.0 - cos2);
-}
-
-/* The propagator M of one transducer at one point and its derivatives, as re/im of the ten
- * features. Returns 0 when the point is not in front of the transducer (all zeros), 1 else. */
-static int propagator(const double* x, const double* pos, const double* nv, double k, double ka,
-                      double P0, double r1, double r2, double r3, double sn, double cs, double* fre,
-                      double* fim) {
-  double r[3], d2, d, c, D, Ds, Dss, inv_d, inv_d2, gre, gim, pgr, pgi;
-  double w, gs[3], rh[3];
-  int i;
-  for (i = 0; i < 10; ++i) { fre[i] = 0.0; fim[i] = 0.0; }
-  r[0] = x[0] - pos[0]; r[1] = x[1] - pos[1]; r[2] = x[2] - pos[2];
-  d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-  c = r[0] * nv[0] + r[1] * nv[1] + r[2] * nv[2];
-  if (!(c > 0.0)) return 0;
-  d = sqrt(d2);
-  inv_d = 1.0 / d;
-  inv_d2 = inv_d * inv_d;
-  D = 2.0 * r1;
-  Ds = -(ka * ka) * r2;
-  Dss = 0.5 * (ka * ka * ka * ka) * r3;
-  gre = cs * inv_d; gim = sn * inv_d;
-  pgr = P0 * gre; pgi = P0 * gim;
-  fre[0] = pgr * D; fim[0] = pgi * D;
-  if (ORDER < 1) return 1;
-  w = 2.0 * c * inv_d2;
-  for (i = 0; i < 3; ++i) {
-    gs[i] = w * (c * r[i] * inv_d2 - nv[i]);
-    rh[i] = r[i] * inv_d;
-  }
-  for (i = 0; i < 3; ++i) {
-    double re = Ds * gs[i] - D * inv_d * rh[i];
-    double im = k * D * rh[i];
-    fre[1 + i] = pgr * re - pgi * im;
-    fim[1 + i] = pgr * im + pgi * re;
-  }
-  if (ORDER < 2) return 1;
-  {
-    static const int PA[6] = {0, 1, 2, 0, 0, 1}, PB[6] = {0, 1, 2, 1, 2, 2};
-    double ar = -inv_d, ai = k;                       /* j k - 1/d */
-    double g1r = gre * ar - gim * ai, g1i = gre * ai + gim * ar;
-    double sqr = ar * ar - ai * ai + inv_d * inv_d, sqi = ar * ai + ai * ar;
-    double g2r = gre * sqr - gim * sqi, g2i = gre * sqi + gim * sqr;
-    double i4 = inv_d2 * inv_d2, i6 = i4 * inv_d2;
-    int idx;
-    for (idx = 0; idx < 6; ++idx) {
-      int a = PA[idx], b = PB[idx];
-      if (!NEED[4 + idx]) continue;
-      {
-      double delta = a == b ? 1.0 : 0.0;
-      double ra = r[a], rb = r[b], na = nv[a], nb = nv[b];
-      double hs = -2.0 * na * nb * inv_d2 + 4.0 * c * (na * rb + ra * nb) * i4 + 2.0 * c * c * delta * i4
-                  - 8.0 * c * c * ra * rb * i6;
-      double e = ra * rb * inv_d2, f = (delta - e) * inv_d;
-      double hgr = g2r * e + g1r * f, hgi = g2i * e + g1i * f;
-      double gga_r = g1r * rh[a], gga_i = g1i * rh[a], ggb_r = g1r * rh[b], ggb_i = g1i * rh[b];
-      double t_r = Dss * gs[a] * gs[b] * gre + Ds * hs * gre + Ds * (gs[a] * ggb_r + gga_r * gs[b]) + D * hgr;
-      double t_i = Dss * gs[a] * gs[b] * gim + Ds * hs * gim + Ds * (gs[a] * ggb_i + gga_i * gs[b]) + D * hgi;
-      fre[4 + idx] = P0 * t_r; fim[4 + idx] = P0 * t_i;
-      }
-    }
-  }
-  return 1;
-}
-
 long acouman_true_max_shape_work_size(int K, int N) {
   return acouman_true_max_lm_work_size(K, N) + 2L * K * NF * N + 6L * K * N;
 }
 
 /* Rows of the criterion's features (K x NF x N) and of P, dP/dx, dP/dy (K x 3 x N), re and im.
- * Returns the first point that coincides with a transducer, or -1. */
+ * Returns the first point that coincides with a transducer, or -1. Every step is a loop over
+ * the transducers without branches (a dead transducer, disabled or with the point behind or
+ * level with its face, gets 1/d = 0 and so a zero propagator, as in acouman.field): the loops
+ * vectorise. */
+#define SECOND(IDX, A, B, DELTA)                                                                  \
+  if (NEED_##IDX) {                                                                              \
+    for (j = 0; j < N; ++j) {                                                                    \
+      double id = ID[j], id2 = id * id, i4 = id2 * id2, i6 = i4 * id2, c = C[j];                 \
+      double ra = R##A[j], rb = R##B[j], na = nrm[3L * j + A], nb = nrm[3L * j + B];             \
+      double gre = GR[j], gim = GI[j];                                                           \
+      double hs = -2.0 * na * nb * id2 + 4.0 * c * (na * rb + ra * nb) * i4 + 2.0 * c * c * DELTA * i4 \
+                  - 8.0 * c * c * ra * rb * i6;                                                  \
+      double e = ra * rb * id2, f = (DELTA - e) * id;                                            \
+      double g1r = gre * (-id) - gim * k, g1i = gre * k + gim * (-id);                           \
+      double sqr = id * id - k * k + id * id, sqi = -id * k + k * (-id);                         \
+      double g2r = gre * sqr - gim * sqi, g2i = gre * sqi + gim * sqr;                           \
+      double hgr = g2r * e + g1r * f, hgi = g2i * e + g1i * f;                                   \
+      double rha = ra * id, rhb = rb * id, gsa = GS##A[j], gsb = GS##B[j];                       \
+      double D = DD[j], Ds = DS[j], Dss = DSS[j];                                                \
+      double t_r = Dss * gsa * gsb * gre + Ds * hs * gre + Ds * (gsa * (g1r * rhb) + (g1r * rha) * gsb) + D * hgr; \
+      double t_i = Dss * gsa * gsb * gim + Ds * hs * gim + Ds * (gsa * (g1i * rhb) + (g1i * rha) * gsb) + D * hgi; \
+      VR[(4 + IDX) * N + j] = P0 * t_r; VI[(4 + IDX) * N + j] = P0 * t_i;                        \
+    }                                                                                            \
+  }
+
 static int rows_of(int K, int N, const double* pos, const double* nrm, const int* enabled, double k,
                    double ka, double P0, const double* pts, real* rre, real* rim, real* fre, real* fim) {
-  double vre[10], vim[10], sv[N], b1[N], b2[N], b3[N], kd[N], skd[N], ckd[N];
+  double R0[N], R1[N], R2[N], C[N], ID[N], SV[N], KD[N], SK[N], CK[N], B1[N], B2[N], B3[N];
+  double DD[N], DS[N], DSS[N], GR[N], GI[N], GS0[N], GS1[N], GS2[N], VR[10 * N], VI[10 * N];
   int kk, j, f, terms = ka <= 4.0 ? 17 : BESSEL_TERMS;
+  const double ka2 = ka * ka, ka4 = ka * ka * ka * ka;
+  for (j = 0; j < 10 * N; ++j) { VR[j] = 0.0; VI[j] = 0.0; }
   for (kk = 0; kk < K; ++kk) {
-    const double* x = pts + 3L * kk;
+    const double x0 = pts[3L * kk], x1 = pts[3L * kk + 1], x2 = pts[3L * kk + 2];
+    double dmin = 1.0;
     for (j = 0; j < N; ++j) {
-      const double* p = pos + 3L * j;
-      double dx = x[0] - p[0], dy = x[1] - p[1], dz = x[2] - p[2];
-      if (dx * dx + dy * dy + dz * dz < 1e-12) return kk;
-      sv[j] = ka * sin_theta(x, p, nrm + 3L * j);
-      kd[j] = k * sqrt(dx * dx + dy * dy + dz * dz);
+      double r0 = x0 - pos[3L * j], r1 = x1 - pos[3L * j + 1], r2 = x2 - pos[3L * j + 2];
+      double d2 = r0 * r0 + r1 * r1 + r2 * r2;
+      double c = r0 * nrm[3L * j] + r1 * nrm[3L * j + 1] + r2 * nrm[3L * j + 2];
+      double d = sqrt(d2), id = (enabled[j] && c > 0.0) ? 1.0 / d : 0.0, cos2 = c * c * (id * id);
+      if (cos2 > 1.0) cos2 = 1.0;
+      dmin = d2 < dmin ? d2 : dmin;
+      R0[j] = r0; R1[j] = r1; R2[j] = r2; C[j] = c; ID[j] = id;
+      SV[j] = ka * sqrt(1.0 - cos2);
+      KD[j] = k * d;
     }
-    bessel_ratios(N, sv, terms, b1, b2, b3);
-    sincos_d(N, kd, skd, ckd);
+    if (dmin < 1e-12) return kk;
+    bessel_ratios(N, SV, terms, B1, B2, B3);
+    sincos_d(N, KD, SK, CK);
     for (j = 0; j < N; ++j) {
-      const double* p = pos + 3L * j;
-      if (!enabled[j] || !propagator(x, p, nrm + 3L * j, k, ka, P0, b1[j], b2[j], b3[j], skd[j], ckd[j], vre, vim)) {
-        for (f = 0; f < 10; ++f) { vre[f] = 0.0; vim[f] = 0.0; }
+      double id = ID[j], D = 2.0 * B1[j], gre = CK[j] * id, gim = SK[j] * id;
+      DD[j] = D; GR[j] = gre; GI[j] = gim;
+      VR[j] = P0 * gre * D; VI[j] = P0 * gim * D;
+    }
+    if (ORDER >= 1) {
+      for (j = 0; j < N; ++j) {
+        double id = ID[j], id2 = id * id, c = C[j], w = 2.0 * c * id2, D = DD[j], Ds = -ka2 * B2[j];
+        double pgr = P0 * GR[j], pgi = P0 * GI[j];
+        double gs0 = w * (c * R0[j] * id2 - nrm[3L * j]), gs1 = w * (c * R1[j] * id2 - nrm[3L * j + 1]);
+        double gs2 = w * (c * R2[j] * id2 - nrm[3L * j + 2]);
+        double h0 = R0[j] * id, h1 = R1[j] * id, h2 = R2[j] * id;
+        double e0 = Ds * gs0 - D * id * h0, m0 = k * D * h0;
+        double e1 = Ds * gs1 - D * id * h1, m1 = k * D * h1;
+        double e2 = Ds * gs2 - D * id * h2, m2 = k * D * h2;
+        DS[j] = Ds; DSS[j] = 0.5 * ka4 * B3[j]; GS0[j] = gs0; GS1[j] = gs1; GS2[j] = gs2;
+        VR[N + j] = pgr * e0 - pgi * m0; VI[N + j] = pgr * m0 + pgi * e0;
+        VR[2 * N + j] = pgr * e1 - pgi * m1; VI[2 * N + j] = pgr * m1 + pgi * e1;
+        VR[3 * N + j] = pgr * e2 - pgi * m2; VI[3 * N + j] = pgr * m2 + pgi * e2;
       }
-      for (f = 0; f < NF; ++f) {
-        rre[((long)kk * NF + f) * N + j] = (real)vre[FEAT[f]];
-        rim[((long)kk * NF + f) * N + j] = (real)vim[FEAT[f]];
-      }
-      for (f = 0; f < 3; ++f) {
-        fre[((long)kk * 3 + f) * N + j] = (real)vre[f];
-        fim[((long)kk * 3 + f) * N + j] = (real)vim[f];
-      }
+    }
+    if (ORDER >= 2) {
+      SECOND(0, 0, 0, 1.0)
+      SECOND(1, 1, 1, 1.0)
+      SECOND(2, 2, 2, 1.0)
+      SECOND(3, 0, 1, 0.0)
+      SECOND(4, 0, 2, 0.0)
+      SECOND(5, 1, 2, 0.0)
+    }
+    for (f = 0; f < NF; ++f) {
+      real* a = rre + ((long)kk * NF + f) * N;
+      real* b = rim + ((long)kk * NF + f) * N;
+      const double* va = VR + (long)FEAT[f] * N;
+      const double* vb = VI + (long)FEAT[f] * N;
+      for (j = 0; j < N; ++j) { a[j] = (real)va[j]; b[j] = (real)vb[j]; }
+    }
+    for (f = 0; f < 3; ++f) {
+      real* a = fre + ((long)kk * 3 + f) * N;
+      real* b = fim + ((long)kk * 3 + f) * N;
+      for (j = 0; j < N; ++j) { a[j] = (real)VR[(long)f * N + j]; b[j] = (real)VI[(long)f * N + j]; }
     }
   }
   return -1;
 }
+#undef SECOND
 
 /* The criterion's propagator rows alone (for tests against acouman.field.propagators). */
 int acouman_true_max_rows(int K, int N, const double* pos, const double* nrm, const int* enabled, double k,
@@ -478,7 +474,7 @@ int acouman_true_max_shape(int K, int N, const double* pos, const double* nrm, c
       for (j = 0; j < N; ++j) { pr += a[j] * c[j] - b[j] * s[j]; pi += a[j] * s[j] + b[j] * c[j]; }
       v[2 * q] = pr; v[2 * q + 1] = pi;
     }
-    achieved[3 * kk] = (real)hypot((double)v[0], (double)v[1]);
+    achieved[3 * kk] = (real)sqrt((double)v[0] * (double)v[0] + (double)v[1] * (double)v[1]);  /* not libm's hypot: its bits differ between machines */
     achieved[3 * kk + 1] = 2 * (v[0] * v[2] + v[1] * v[3]);
     achieved[3 * kk + 2] = 2 * (v[0] * v[4] + v[1] * v[5]);
   }
