@@ -709,3 +709,13 @@ def test_the_shapers_status_table_is_the_codegen_one():
     from acouman.shaping import _LM_STATUS
 
     assert _LM_STATUS == cg.LM_STATUS
+
+
+def test_bench_shaping_runs_both_paths_in_turns_on_one_path_of_points():
+    from acouman.experiments.bench import bench_shaping
+
+    res = bench_shaping(periods=7, points=(2,), modes=("amplitude",), block=3)
+    (case,) = res["cases"]
+    assert res["settings"]["block"] == 3 and case["ok"]
+    assert case["compiled_calls"] == 6 and case["backends"] == {"c": 7}  # the cold start: the LM alone compiled
+    assert case["c"]["p50_us"] > 0 and case["ratio_p50"] == case["numpy"]["p50_us"] / case["c"]["p50_us"]

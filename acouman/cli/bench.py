@@ -161,10 +161,13 @@ def cmd_bench_shaping(args: argparse.Namespace) -> int:
 
     if args.periods < 2:
         raise InputError(f"--periods must be at least 2, got {args.periods}")
-    res = bench_shaping(periods=args.periods, seed=args.seed)
+    if args.block < 1:
+        raise InputError(f"--block must be at least 1, got {args.block}")
+    res = bench_shaping(periods=args.periods, seed=args.seed, block=args.block)
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
-    print(f"FieldShaper.shape per period, warm, points moving 3 mm/s ({args.periods} periods, seed {args.seed})")
+    print(f"FieldShaper.shape per period, warm, points moving 3 mm/s ({args.periods} periods, seed {args.seed}, "
+          f"compiled and numpy in turns of {args.block})")
     print(f"{'mode':>9} {'K':>2} {'compiled p50/p99 (us)':>22} {'numpy p50/p99 (us)':>20} {'ratio':>6} {'iter':>5}")
     for c in res["cases"]:
         print(f"{c['mode']:>9} {c['points']:>2} {c['c']['p50_us']:>10.0f} / {c['c']['p99_us']:<9.0f} "
@@ -313,6 +316,8 @@ def _register_bench(sub: Subparsers) -> None:
     p = bsub.add_parser("shaping", help="field shaping per period, compiled end to end against numpy")
     p.add_argument("--periods", type=int, default=400)
     p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--block", type=int, default=20,
+                   help="periods per turn of each path (1: alternate every period)")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_shaping)
     p = bsub.add_parser("mpc", help="one MPC step, AGP against OSQP and an exact solver")

@@ -504,11 +504,14 @@ def bench_period(task: str = "spheres", *, duration: float = 20.0, seed: int = 0
 
 
 def bench_shaping(*, periods: int = 400, points: Sequence[int] = (1, 2, 4), seed: int = 100,
-                  modes: Sequence[str] = ("amplitude", "gradient")) -> dict[str, Any]:
+                  modes: Sequence[str] = ("amplitude", "gradient"), block: int = 20) -> dict[str, Any]:
     """Field shaping as the loop does it: ``FieldShaper.shape`` each period with warm starts
     and slowly moving points (3 mm/s orbits of 30 mm), end to end (targets in, whole degrees
-    and duties out), compiled and numpy interleaved in one run so that their ratio holds on a
-    loaded machine. The cold start (first period) is left out of the statistics.
+    and duties out). Compiled and numpy take turns in blocks of ``block`` periods of the same
+    path in one run, so that their ratio holds on a loaded machine; ``block=1`` alternates
+    every period, which puts the numpy path's large temporaries in the compiled call's cache
+    between its periods (a loop running compiled code does not do that). The cold start
+    (first period) is left out of the statistics.
 
     Returns
     -------
@@ -522,7 +525,8 @@ def bench_shaping(*, periods: int = 400, points: Sequence[int] = (1, 2, 4), seed
     array = TransducerArray.acouman16()
     rng = np.random.default_rng(seed)
     res: dict[str, Any] = {"benchmark": "shaping", "machine": machine_info(),
-                           "settings": {"periods": periods, "seed": seed, "points": list(points)}, "cases": []}
+                           "settings": {"periods": periods, "seed": seed, "points": list(points), "block": block},
+                           "cases": []}
     clock = time.perf_counter
     for mode in modes:
         for K in points:
@@ -535,18 +539,19 @@ def bench_shaping(*, periods: int = 400, points: Sequence[int] = (1, 2, 4), seed
             times: dict[str, list[float]] = {"c": [], "numpy": []}
             iters: list[int] = []
             ok = True
-            for k in range(periods):
-                ang = phase0 + k * step + np.arange(K) * 2 * np.pi / K
-                pts = np.column_stack([radius * np.cos(ang), radius * np.sin(ang), np.full(K, 0.075)])
+            path = [np.column_stack([radius * np.cos(a), radius * np.sin(a), np.full(K, 0.075)])
+                    for a in (phase0 + k * step + np.arange(K) * 2 * np.pi / K for k in range(periods))]
+            for b0 in range(0, periods, block):  # blocks of periods, each shaper in turn
                 for name, sh in shapers.items():
-                    t0 = clock()
-                    r = sh.solve(mode, pts, tg)
-                    dt = clock() - t0
-                    ok &= r.ok
-                    if k:
-                        times[name].append(dt)
-                        if name == "c":
-                            iters.append(r.iterations)
+                    for k in range(b0, min(b0 + block, periods)):
+                        t0 = clock()
+                        r = sh.solve(mode, path[k], tg)
+                        dt = clock() - t0
+                        ok &= r.ok
+                        if k:
+                            times[name].append(dt)
+                            if name == "c":
+                                iters.append(r.iterations)
             st = {n: {"p50_us": float(np.median(v)) * 1e6, "p99_us": float(np.percentile(v, 99)) * 1e6,
                       "max_us": float(np.max(v)) * 1e6} for n, v in times.items()}
             res["cases"].append({"mode": mode, "points": K, **st,
