@@ -78,8 +78,9 @@ def _tilted_array(rng) -> TransducerArray:
     return TransducerArray(pos, nrm, rng.random(a.n) > 0.2, a.constants, "tilted")
 
 
-@pytest.mark.parametrize("precision", ["double", "single"])
-def test_surface_abs2_matches_the_propagators(array16, rng, precision):
+@pytest.mark.parametrize("precision,backend", [("double", "c"), ("double", "numpy"), ("single", "numpy")])
+def test_surface_abs2_matches_the_propagators(array16, rng, precision, backend):
+    """The compiled kernel and the numpy code (the reference kept), against the propagators."""
     off = array16.with_enabled(rng.random(array16.n) > 0.3)
     for arr in (array16, off, _tilted_array(rng)):
         # near the array and far across it (grazing incidence), one point level with the array
@@ -87,11 +88,14 @@ def test_surface_abs2_matches_the_propagators(array16, rng, precision):
                          [[0.4, -0.3, 0.05], [0.0, 0.3, 0.0], [0.01, 0.02, Z]]])
         for phases in (rng.uniform(0, 2 * np.pi, arr.n), focus_phases(arr, [[0.01, 0.0, Z]])):
             ref = np.abs(propagators(arr, pts, phase_precision=precision).m @ np.exp(1j * phases)) ** 2
-            assert _rel(surface_abs2(arr, phases, pts, precision), ref) <= TOL_SIMULATION["surface_vs_propagators"]
+            got = surface_abs2(arr, phases, pts, precision, backend=backend)
+            assert _rel(got, ref) <= TOL_SIMULATION["surface_vs_propagators"]
     with pytest.raises(InputError, match="phases"):
-        surface_abs2(array16, np.zeros(3), pts)
+        surface_abs2(array16, np.zeros(3), pts, backend=backend)
     with pytest.raises(InputError, match="coincides"):
-        surface_abs2(array16, np.zeros(array16.n), array16.positions[:2])
+        surface_abs2(array16, np.zeros(array16.n), array16.positions[:2], backend=backend)
+    with pytest.raises(InputError, match="finite|coincides"):
+        surface_abs2(array16, np.zeros(array16.n), [[np.nan, 0.0, Z]], backend=backend)
     with pytest.raises(InputError, match="phase_precision"):
         surface_abs2(array16, np.zeros(array16.n), pts, "half")
 
@@ -259,6 +263,19 @@ def test_a_seeded_triangle_run_follows_the_reference_plant(array16, reference_pl
     assert np.abs(new[..., :2] - new[0, :, :2]).max() > 1e-3
     assert np.abs(new[..., :2] - ref[..., :2]).max() <= TOL_SIMULATION["plant_run_m"]
     assert np.abs(new[..., 2] - ref[..., 2]).max() <= TOL_SIMULATION["plant_run_rad"]
+
+
+def test_the_plant_kernel_is_compiled_and_agrees_with_numpy(array16, rng):
+    from acouman.simrig.surface import surface_backend
+
+    assert surface_backend() == "c"
+    pts = np.column_stack([rng.uniform(-0.08, 0.08, (300, 2)), rng.uniform(0.01, 0.12, 300)])
+    phases = rng.uniform(0, 2 * np.pi, array16.n)
+    c, n = surface_abs2(array16, phases, pts), surface_abs2(array16, phases, pts, backend="numpy")
+    assert not np.array_equal(c, n)  # two computations, not one
+    assert _rel(c, n) <= TOL_SIMULATION["surface_vs_propagators"]
+    with pytest.raises(InputError, match="backend"):
+        surface_abs2(array16, phases, pts, backend="gpu")
 
 
 def test_surface_abs2_buffers_are_per_thread(array16, rng):

@@ -231,6 +231,8 @@ class CompiledLibrary:
 
     built_hashes: dict[str, str] = field(default_factory=dict)
     _checked: dict[str, int] = field(default_factory=dict, repr=False)
+    #: The simulated rig's |P|^2 kernel (``acouman_surface_abs2``), None in older builds.
+    surface: Any = field(default=None, repr=False)
 
     def get(self, name: str) -> CompiledCriterion:
         """The compiled criterion ``name``; a clear error if it is missing or stale.
@@ -349,7 +351,13 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
             rows.argtypes = [ctypes.c_int, ctypes.c_int, p, p, p, d, d, d, p, p, p, p, p]
             cc._shape, cc._shape_work_size, cc._rows = sh, sws, rows
         functions[name] = cc
+    surface = None
+    if hasattr(lib, "acouman_surface_abs2"):
+        surface = lib.acouman_surface_abs2
+        surface.restype = ctypes.c_int
+        surface.argtypes = [ctypes.c_int, ctypes.c_int, p, p, ctypes.c_double, ctypes.c_double, ctypes.c_int, p, p,
+                            p, p, ctypes.POINTER(ctypes.c_int)]
     out_lib = CompiledLibrary(lib_path, precision, target, functions, stale,
-                              dict(record.get("problems", {})), checked)
+                              dict(record.get("problems", {})), checked, surface=surface)
     _CACHE[key] = (mtime, out_lib)
     return out_lib

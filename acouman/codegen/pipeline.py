@@ -56,9 +56,12 @@ class TargetSpec:
 
 #: Compilers and flags per target. ``native`` is the machine running acouman (on a
 #: Raspberry Pi itself that is the Pi); ``aarch64`` cross-compiles for a Raspberry Pi 4.
+#: ``-std=c99`` keeps a * b + c unfused (the same bits on every machine); ``-fno-math-errno``
+#: lets loops with ``sqrt`` vectorise (the results are the same: only errno is not set).
+_COMMON_FLAGS = ("-O3", "-fPIC", "-std=c99", "-fno-math-errno")
 TARGETS: dict[str, TargetSpec] = {
-    "native": TargetSpec(os.environ.get("CC", "cc"), ("-O3", "-march=native", "-fPIC", "-std=c99")),
-    "aarch64": TargetSpec("aarch64-linux-gnu-gcc", ("-O3", "-mcpu=cortex-a72", "-fPIC", "-std=c99")),
+    "native": TargetSpec(os.environ.get("CC", "cc"), ("-march=native", *_COMMON_FLAGS)),
+    "aarch64": TargetSpec("aarch64-linux-gnu-gcc", ("-mcpu=cortex-a72", *_COMMON_FLAGS)),
 }
 
 
@@ -76,6 +79,11 @@ def default_out_dir() -> Path:
         usable = repo.is_dir() and os.access(repo, os.W_OK)
         _FALLBACK.append(repo if usable else Path.home() / ".cache" / "acouman" / "generated")
     return _FALLBACK[0]
+
+
+#: Files of a generated folder besides the criteria's: declarations, the cross-check
+#: driver, and the simulated rig's field kernel (compiled into the library).
+COMMON_FILES = ("acouman_common.h", "driver.c", "plant.c")
 
 
 def sources_dir(out: Path, precision: Precision) -> Path:
@@ -168,8 +176,8 @@ def describe(c: Criterion, precision: Precision = "double") -> dict[str, Any]:
     # the template's text is part of the hash: an edited template regenerates every problem
     d["hash"] = _sha(json.dumps({"fn": fn.serialize(), "precision": precision,
                                  "template": templates.TEMPLATE_VERSION,
-                                 "template_sha": _sha(templates.LM_C + templates.CHECK_AMPLITUDE
-                                                      + templates.CHECK_GRADIENT),
+                                 "template_sha": _sha(templates.LM_C + templates.SINCOS_C
+                                                      + templates.CHECK_AMPLITUDE + templates.CHECK_GRADIENT),
                                  "casadi": ca.__version__}, sort_keys=True))
     return d
 
@@ -280,7 +288,7 @@ def generate(
         finally:
             os.chdir(cwd)
         lm = templates.render(
-            templates.LM_C, NAME=name, NF=c.n_features, NT=max(c.n_targets, 0), NO=len(c.options),
+            templates.LM_C, SINCOS=templates.SINCOS_C, NAME=name, NF=c.n_features, NT=max(c.n_targets, 0), NO=len(c.options),
             NR=c.n_residuals, FLOAT=int(precision == "float"), HASH=desc["hash"], **_shape_values(c),
         )
         (src / f"{name}_lm.c").write_text(lm)
@@ -293,6 +301,7 @@ def generate(
     decls = "\n".join(templates.render(templates.DRIVER_DECL, NAME=n) for n in problems)
     cases = "".join(templates.render(templates.DRIVER_CASE, NAME=n) for n in problems)
     (src / "driver.c").write_text(templates.render(templates.DRIVER_C, DECLS=decls, DISPATCH=cases))
+    (src / "plant.c").write_text(templates.render(templates.PLANT_C, SINCOS=templates.SINCOS_C))
     manifest = {
         "generator": "acouman codegen",
         "template_version": templates.TEMPLATE_VERSION,
@@ -301,7 +310,7 @@ def generate(
         "options": {"with_header": True, "casadi_real": real},
         "compile": {t: {"compiler": s.compiler, "flags": list(s.flags) + ["-shared", "-lm"]}
                     for t, s in TARGETS.items()},
-        "common_files": {f: _sha((src / f).read_bytes()) for f in ("acouman_common.h", "driver.c")},
+        "common_files": {f: _sha((src / f).read_bytes()) for f in COMMON_FILES if (src / f).is_file()},
         "problems": problems,
     }
     _manifest_path(out, precision).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
@@ -390,7 +399,8 @@ def build(
     for stale_lib in bdir.glob("libacouman*.so"):
         stale_lib.unlink()
     c_files = [str(src / f) for n in names for f in (f"{n}.c", f"{n}_lm.c")]
-    cmd = [cc, *flags, "-shared", "-I", str(src), *c_files, "-o", str(lib), "-lm"]
+    extra = [str(src / f) for f in ("plant.c",) if f in manifest.get("common_files", {})]
+    cmd = [cc, *flags, "-shared", "-I", str(src), *c_files, *extra, "-o", str(lib), "-lm"]
     _run(cmd, "library")
     if driver:
         dcmd = [cc, *[f for f in flags if f != "-fPIC"], "-I", str(src), str(src / "driver.c"),

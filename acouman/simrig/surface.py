@@ -35,7 +35,7 @@ from ..array import TransducerArray
 from ..errors import InputError
 from ..field import as_points
 
-__all__ = ["cis", "surface_abs2"]
+__all__ = ["cis", "compiled_surface", "surface_abs2", "surface_backend"]
 
 _BITS = 12
 _NT = 1 << _BITS
@@ -159,12 +159,79 @@ def _directivity_into(sigma: np.ndarray, ka: float, out: np.ndarray) -> None:
     out += c[-1]
 
 
+class _Compiled:
+    """The generated library's ``acouman_surface_abs2``, loaded once per process (building the
+    committed sources on first use); None with a note, logged once, where it cannot be had."""
+
+    fn = None
+    tried = False
+    note = ""
+    geometry: dict = {}
+
+
+def compiled_surface():
+    """The compiled |P|^2 kernel, or None (then :data:`_Compiled.note` says why, and it was logged)."""
+    if not _Compiled.tried:
+        _Compiled.tried = True
+        try:
+            from ..codegen import CodegenError, load
+
+            try:
+                _Compiled.fn = load().surface
+                if _Compiled.fn is None:
+                    _Compiled.note = "the build has no plant kernel; run `acouman codegen`"
+            except CodegenError as exc:
+                _Compiled.note = str(exc)
+        except ImportError as exc:  # pragma: no cover - casadi is a dependency
+            _Compiled.note = str(exc)
+        if _Compiled.fn is None:
+            import logging
+
+            logging.getLogger("acouman.simrig").warning(
+                "simulated rig: |P|^2 on the numpy path (%s)", _Compiled.note)
+    return _Compiled.fn
+
+
+def surface_backend() -> str:
+    """``c`` when the simulated rig's |P|^2 runs compiled (``phase_precision="double"``), else ``numpy``."""
+    return "c" if compiled_surface() is not None else "numpy"
+
+
+def _surface_compiled(fn, array: TransducerArray, phi: np.ndarray, pts: np.ndarray, ka: float) -> np.ndarray:
+    g = _Compiled.geometry.get(id(array))
+    if g is None or g[0] is not array:
+        geo = np.ascontiguousarray(np.vstack([np.asarray(array.positions, float).T,
+                                              np.asarray(array.normals, float).T]))  # (6, N) columns
+        live = np.ascontiguousarray(array.enabled, dtype=np.float64)
+        coef = np.ascontiguousarray(directivity_series(ka, 1.0))
+        g = (array, geo, live, None, coef, (geo.ctypes.data, live.ctypes.data))
+        if len(_Compiled.geometry) > 16:
+            _Compiled.geometry.clear()
+        _Compiled.geometry[id(array)] = g
+    _, _, _, _, coef, ptrs = g
+    import ctypes
+
+    K = pts.shape[0]
+    x = np.ascontiguousarray(pts, dtype=np.float64)
+    out = np.empty(K)
+    bad = ctypes.c_int(-1)
+    const = array.constants
+    code = fn(K, array.n, *ptrs, float(const.wavenumber), float(const.P0), coef.shape[0], coef.ctypes.data,
+              phi.ctypes.data, x.ctypes.data, out.ctypes.data, ctypes.byref(bad))
+    if code != 0:
+        raise InputError("a field point coincides with a transducer")
+    return out
+
+
 def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
-                 phase_precision: str = "double") -> np.ndarray:
+                 phase_precision: str = "double", backend: str = "auto") -> np.ndarray:
     """|P|^2 (Pa^2) at ``points`` (K, 3), m, for ``phases`` (N,), rad, as applied.
 
     Equal, to about 1e-14 relative, to
     ``abs(propagators(array, points, phase_precision=...).m @ exp(1j * phases)) ** 2``.
+    With ``phase_precision="double"`` the generated library's kernel computes it where it is
+    built (``backend="auto"``, the default; ``"c"`` requires it, ``"numpy"`` takes the
+    reference below); the two agree to about 1e-14 relative (tested).
 
     Parameters
     ----------
@@ -179,12 +246,16 @@ def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
         and sine in float32 after reducing ``k d`` in double (the reference's own arithmetic,
         reproduced exactly); ``double`` uses :func:`cis`.
 
+    backend : {"auto", "c", "numpy"}
+
     Returns
     -------
     ndarray, shape (K,)
     """
     if phase_precision not in ("double", "single"):
         raise InputError(f"phase_precision must be 'double' or 'single', got {phase_precision!r}")
+    if backend not in ("auto", "c", "numpy"):
+        raise InputError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
     pts = as_points(points)
     phi = np.asarray(phases, dtype=float).reshape(-1)
     if phi.shape[0] != array.n:
@@ -195,6 +266,14 @@ def surface_abs2(array: TransducerArray, phases: np.ndarray, points: np.ndarray,
     if not ka <= _MAX_KA:
         raise InputError(f"surface_abs2: k a = {ka:.3g} is above {_MAX_KA}, the directivity series' range")
     K, N = pts.shape[0], array.n
+    if phase_precision == "double" and backend != "numpy" and K:
+        fn = compiled_surface()
+        if fn is not None:
+            if not np.isfinite(pts).all() or not np.isfinite(phi).all():
+                raise InputError("surface_abs2: points and phases must be finite")
+            return _surface_compiled(fn, array, np.ascontiguousarray(phi), pts, ka)
+        if backend == "c":
+            raise InputError(f"surface_abs2: no compiled kernel: {_Compiled.note}")
     w = _work((K, N))
     rx, ry, rz, d2, sigma, D, cs, sn, t, u = w.f
     pos, nrm = array.positions, array.normals

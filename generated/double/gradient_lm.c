@@ -1,5 +1,5 @@
 /* acouman generated code: Levenberg-Marquardt with the kernel trick for criterion `gradient`.
- * Do not edit; run `acouman codegen`. Problem hash 157b3c1926d24c33be30b4019203afdee04510062e6aa15d9239b23d56654edc. */
+ * Do not edit; run `acouman codegen`. Problem hash 0057341d0b02a4f3489b2d3a9c5a96fab712f08fdd406ea99d7baf5a0637f3d0. */
 #include <math.h>
 #include <string.h>
 #include "acouman_common.h"
@@ -361,19 +361,19 @@ static int rows_of(int K, int N, const double* pos, const double* nrm, const int
   for (j = 0; j < 10 * N; ++j) { VR[j] = 0.0; VI[j] = 0.0; }
   for (kk = 0; kk < K; ++kk) {
     const double x0 = pts[3L * kk], x1 = pts[3L * kk + 1], x2 = pts[3L * kk + 2];
-    double dmin = 1.0;
+    int close = 0;
     for (j = 0; j < N; ++j) {
       double r0 = x0 - pos[3L * j], r1 = x1 - pos[3L * j + 1], r2 = x2 - pos[3L * j + 2];
       double d2 = r0 * r0 + r1 * r1 + r2 * r2;
       double c = r0 * nrm[3L * j] + r1 * nrm[3L * j + 1] + r2 * nrm[3L * j + 2];
       double d = sqrt(d2), id = (enabled[j] && c > 0.0) ? 1.0 / d : 0.0, cos2 = c * c * (id * id);
       if (cos2 > 1.0) cos2 = 1.0;
-      dmin = d2 < dmin ? d2 : dmin;
+      close += d2 < 1e-12;
       R0[j] = r0; R1[j] = r1; R2[j] = r2; C[j] = c; ID[j] = id;
       SV[j] = ka * sqrt(1.0 - cos2);
       KD[j] = k * d;
     }
-    if (dmin < 1e-12) return kk;
+    if (close) return kk;
     bessel_ratios(N, SV, terms, B1, B2, B3);
     sincos_d(N, KD, SK, CK);
     for (j = 0; j < N; ++j) {
