@@ -421,3 +421,33 @@ def test_orientation_weight_can_be_scaled_per_planner():
 
     with pytest.raises(ConfigError, match="qr_scale_assembled"):
         AssemblyRunConfig(qr_scale_assembled=-1.0)
+
+
+def _bench_result(formation: str, times: list, deadline: float = 30.0) -> dict:
+    runs = [{"seed": 1000 + i, "assembled": t is not None, "time_s": t} for i, t in enumerate(times)]
+    return {"benchmark": "assembly", "settings": {"formation": formation, "deadline": deadline, "duration": 40.0},
+            "runs": runs}
+
+
+def test_the_assembly_times_figure_counts_the_seeds_within_each_deadline(tmp_path):
+    from acouman.figures.runs import plot_assembly_times
+
+    res = [_bench_result("examples/formations/four-triangles.toml", [12.0, 18.5, 31.0, None]),
+           _bench_result("examples/formations/hexagon.toml", [None, None, 55.0], deadline=60.0)]
+    out = tmp_path / "times.png"
+    s = plot_assembly_times(res, out)
+    assert out.stat().st_size > 10_000
+    four, hexa = s["four-triangles, seeds 1000-1003"], s["hexagon, seeds 1000-1002"]
+    assert (four["within_deadline"], four["runs"], four["median_s"]) == (2, 4, 15.25)
+    assert (hexa["within_deadline"], hexa["share"], hexa["median_s"]) == (1, 1 / 3, 55.0)
+
+
+def test_the_assembly_times_figure_refuses_a_file_that_is_not_a_benchmark(tmp_path):
+    bad = tmp_path / "x.json"
+    bad.write_text('{"benchmark": "spheres", "runs": []}')
+    r = _cli("figure", "assembly-times", str(bad), "--out", str(tmp_path / "f.png"))
+    assert r.returncode == 2 and "bench assembly" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    ok = tmp_path / "ok.json"
+    ok.write_text(json.dumps(_bench_result("two-triangles.toml", [20.0, None])))
+    r = _cli("figure", "assembly-times", str(ok), "--out", str(tmp_path / "f.png"))
+    assert r.returncode == 0 and "1 of 2 within 30 s, median 20.0 s" in r.stdout

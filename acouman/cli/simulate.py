@@ -17,6 +17,7 @@ from ..config import (
     SPHERE_TRAJECTORIES,
     TRIANGLE_TRAJECTORIES,
 )
+from ..errors import InputError
 from ..runtime.log import json_text
 from .common import _Parser, output_file, periods_in, progress_bar
 
@@ -179,6 +180,29 @@ def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_figure_assembly_times(args: argparse.Namespace) -> int:
+    import json
+
+    from ..figures.runs import plot_assembly_times
+
+    results = []
+    for f in args.results:
+        try:
+            res = json.loads(Path(f).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{f}: not a readable bench assembly JSON file ({exc})") from None
+        if not isinstance(res, dict) or res.get("benchmark") != "assembly" or not isinstance(res.get("runs"), list):
+            raise InputError(f"{f}: not the JSON of `acouman bench assembly --json`")
+        results.append(res)
+    out = output_file(args.out, "--out", ".png")
+    summary = plot_assembly_times(results, out)
+    for label, s in summary.items():
+        med = f"median {s['median_s']:.1f} s" if s["median_s"] is not None else "none assembled"
+        print(f"{label}: {s['within_deadline']} of {s['runs']} within {s['deadline_s']:g} s, {med}")
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ..experiments.runs import default_run_dir, load_run_config, write_summary
     from ..figures.runs import animate_run, plot_tracking
@@ -296,6 +320,10 @@ def _register_figure(sub: Subparsers) -> None:
     p.add_argument("--points", type=int, default=300, help="table size m")
     p.add_argument("--offset", type=float, default=0.004, help="distance of the table's points from the edges, m")
     p.set_defaults(func=cmd_figure_pseudo_forces)
+    p = fsub2.add_parser("assembly-times", help="assembly times over seeds per formation, against the thesis's 16 s")
+    p.add_argument("results", nargs="+", metavar="JSON", help="files written by `acouman bench assembly --json`")
+    p.add_argument("--out", default="assembly-times.png")
+    p.set_defaults(func=cmd_figure_assembly_times)
 
 
 def _register_demo(sub: Subparsers) -> None:

@@ -361,3 +361,58 @@ def plot_innovation_autocovariance(curves: dict[str, dict[str, np.ndarray]], out
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+#: The thesis's four triangles on the real rig assembled within 16 s (figure 6.2).
+THESIS_ASSEMBLY_S = 16.0
+
+
+def plot_assembly_times(results: list[dict], out: str | Path, thesis_s: float = THESIS_ASSEMBLY_S) -> dict[str, dict]:
+    """The share of seeds assembled by each time, one curve per benchmark result (an
+    ``acouman bench assembly --json`` file each: a formation on a set of seeds), against the
+    thesis's 16 s and each result's deadline.
+
+    Returns, per curve label, the seeds, the share within the deadline and the median time of
+    the seeds that assembled within it.
+    """
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [3, 2]})
+    summary: dict[str, dict] = {}
+    labels, data = [], []
+    for i, res in enumerate(results):
+        st = res.get("settings", {})
+        runs = res.get("runs", [])
+        seeds = [int(r["seed"]) for r in runs]
+        name = Path(str(st.get("formation", "?"))).stem
+        span = f"seeds {min(seeds)}-{max(seeds)}" if seeds else "no seeds"
+        label = f"{name}, {span}"
+        deadline = float(st.get("deadline", 30.0))
+        times = np.sort([float(r["time_s"]) for r in runs if r.get("assembled") and r.get("time_s") is not None])
+        n = max(len(runs), 1)
+        colour = _COLORS[i % len(_COLORS)]
+        if times.size:
+            ax.step(np.concatenate([[0.0], times]), np.arange(times.size + 1) / n * 100, where="post",
+                    color=colour, lw=1.8, label=f"{label} ({len(runs)} runs)")
+        ax.axvline(deadline, color=colour, ls=":", lw=1)
+        within = times[times <= deadline]
+        summary[label] = {"runs": len(runs), "within_deadline": int(within.size), "deadline_s": deadline,
+                          "share": within.size / n, "median_s": float(np.median(within)) if within.size else None}
+        labels.append(label)
+        data.append(times if times.size else np.array([np.nan]))
+    ax.axvline(thesis_s, color="k", ls="--", lw=1.2, label=f"thesis, real rig: {thesis_s:g} s")
+    ax.set_xlabel("assembled by (s of simulated time)")
+    ax.set_ylabel("seeds assembled (%)")
+    ax.set_ylim(0, 100)
+    ax.set_xlim(0, max([float(r.get("settings", {}).get("duration", 40)) for r in results] + [thesis_s + 5]))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    bx.boxplot([d[np.isfinite(d)] if np.isfinite(d).any() else [np.nan] for d in data], vert=False)
+    bx.set_yticks(range(1, len(labels) + 1))
+    bx.set_yticklabels([l.replace(", ", "\n") for l in labels], fontsize=8)
+    bx.axvline(thesis_s, color="k", ls="--", lw=1.2)
+    bx.set_xlabel("assembly time of the seeds that assembled (s)")
+    bx.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    fig.savefig(str(out), dpi=110)
+    plt.close(fig)
+    return summary
