@@ -406,7 +406,11 @@ def plot_assembly_times(results: list[dict], out: str | Path, thesis_s: float = 
     ax.set_xlim(0, max([float(r.get("settings", {}).get("duration", 40)) for r in results] + [thesis_s + 5]))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
-    bx.boxplot([d[np.isfinite(d)] if np.isfinite(d).any() else [np.nan] for d in data], vert=False)
+    boxes = [d[np.isfinite(d)] if np.isfinite(d).any() else [np.nan] for d in data]
+    try:  # matplotlib >= 3.10 names the orientation; earlier ones take vert
+        bx.boxplot(boxes, orientation="horizontal")
+    except TypeError:
+        bx.boxplot(boxes, vert=False)
     bx.set_yticks(range(1, len(labels) + 1))
     bx.set_yticklabels([l.replace(", ", "\n") for l in labels], fontsize=8)
     bx.axvline(thesis_s, color="k", ls="--", lw=1.2)
