@@ -63,6 +63,7 @@ def test_cli_simulate_triangles_json(tmp_path, capsys):
     assert code == 0
     for key in ("rms_position_mm", "rms_orientation_deg", "compute_ms_p50", "compute_ms_p99", "overruns", "log"):
         assert key in d
+    assert d["plant_field"] == "c"  # the simulated rig's |P|^2 ran compiled, and the summary says so
 
 
 def test_figure_5_2_and_bench_mpc(tmp_path, capsys, saved_figures):
