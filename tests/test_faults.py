@@ -102,9 +102,7 @@ def test_per_byte_faults_are_seeded_per_board_and_counted():
 
 
 # ------------------------------------------------------------------ random byte streams
-# derandomize: the same examples on every run (a random search found the counterexample below
-# once in CI; it is kept as its own test until the burst is fixed)
-STREAMS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+STREAMS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @st.composite
@@ -128,19 +126,40 @@ def byte_streams(draw) -> bytes:
     return b"".join(parts)
 
 
+def _burst_completes_no_frame(sent: bytes) -> None:
+    """The burst's guarantee for ``sent`` (from a frame boundary): with none or any one byte
+    lost, in ``sent`` or in the burst, a board accepts no frame inside the burst and ends at a
+    frame boundary."""
+    burst = P.resync_burst(sent)
+    assert all(b in P.FILLERS for b in burst)
+    whole = sent + burst
+    variants = [whole] + [whole[:i] + whole[i + 1:] for i in range(len(whole))]
+    for k, variant in enumerate(variants):
+        lost = k - 1  # -1: nothing lost
+        before, _ = reference_parse(variant[:len(sent) - (0 <= lost < len(sent))])
+        after, end = reference_parse(variant)
+        assert after == before, f"byte {lost} lost: a frame completed by the burst passed its CRC"
+        assert end is None, f"byte {lost} lost: the board is left inside a frame"
+
+
 @STREAMS
 @given(byte_streams())
 def test_resync_burst_completes_no_frame_a_board_may_hold(sent):
-    """For any bytes sent from a frame boundary, with none or any one of them lost, a board
-    that then receives the resynchronisation burst accepts no frame inside the burst and ends
-    at a frame boundary."""
-    burst = P.resync_burst(sent)
-    assert all(b in P.FILLERS for b in burst)
-    for variant in [sent] + [sent[:i] + sent[i + 1:] for i in range(len(sent))]:
-        before, _ = reference_parse(variant)
-        after, end = reference_parse(variant + burst)
-        assert after == before, "a frame completed by the burst passed its CRC"
-        assert end is None
+    """For any bytes sent from a frame boundary, with none or any one of them lost (or one of
+    the burst's), a board that then receives the resynchronisation burst accepts no frame
+    inside the burst and ends at a frame boundary."""
+    _burst_completes_no_frame(sent)
+
+
+@STREAMS
+@given(byte_streams(), byte_streams())
+def test_hypotheses_fold_in_any_split(first, second):
+    """Following the parser over ``first`` then ``second`` is following it over both: the
+    driver folds what it sent into the hypotheses and keeps only the bytes since, and the
+    burst it then chooses is the one chosen from the whole stream."""
+    folded = P.BOUNDARY.after(first)
+    assert folded.after(second) == P.BOUNDARY.after(first + second)
+    assert P.resync_burst(second, start=folded) == P.resync_burst(first + second)
 
 
 @STREAMS
@@ -366,12 +385,21 @@ def test_bench_faults_and_soak_refuse_bad_input_in_one_line(argv, message, capsy
     assert len(err) == 1 and message in err[0]
 
 
-#: Found by the property test above (a random search in CI): after these bytes, as sent or
-#: with one of them lost, the burst's bytes complete a frame whose CRC passes. A known defect of the burst's choice
-#: (docs/benchmarks.md, serial faults), kept here so that its fix shows.
+#: Found by the property test above (a random search in CI): three phase frames (the first with
+#: a bad CRC), 222 bytes. With byte 159 (a data byte of the third frame) lost, the board waits
+#: for one more byte and expects 0x07 as its CRC. The burst was chosen from the last 200 bytes
+#: only, parsed as if byte 22 (a data byte of the first frame) were a frame boundary: that
+#: parse never holds the state, and the burst began with 0x07, the first filler.
 BURST_COUNTEREXAMPLE = b'\x01\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x01\x82\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x01\x82\x01\x0e\x00\x10\x01\xb5\x00\x7f\xdeo\xf8\x9e\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00o'
 
 
-@pytest.mark.xfail(strict=True, reason="a known counterexample of the resynchronisation burst (issue 16)")
 def test_resync_burst_known_counterexample():
-    test_resync_burst_completes_no_frame_a_board_may_hold.hypothesis.inner_test(BURST_COUNTEREXAMPLE)
+    """The counterexample's board state is among those followed from the boundary (and not in
+    a parse of its last 200 bytes), the burst fails it, and the burst's guarantee holds."""
+    lost = BURST_COUNTEREXAMPLE[:159] + BURST_COUNTEREXAMPLE[160:]
+    assert reference_parse(lost)[1] == 1 and P.crc8(lost[148:]) == 0x07
+    assert (0x07, 1) in P.parser_states(BURST_COUNTEREXAMPLE)
+    assert (0x07, 1) not in P.parser_states(BURST_COUNTEREXAMPLE[-200:])
+    assert P.resync_burst(BURST_COUNTEREXAMPLE)[0] != 0x07
+    _burst_completes_no_frame(BURST_COUNTEREXAMPLE)
+

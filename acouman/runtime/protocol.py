@@ -9,6 +9,7 @@ meaning. See ``rig-protocols.md`` of the design material, section 1.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 from ..errors import InputError
@@ -17,7 +18,7 @@ __all__ = [
     "SET_PHASES", "SET_DUTIES", "PLL", "INQUIRE", "SYNC", "DATA_LENGTH", "CHANNELS",
     "R_PHASES", "R_DUTIES", "R_PLL", "R_MASTER", "R_SLAVE", "R_SYNC_DONE", "R_SYNC_IGNORED", "R_INVALID",
     "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind", "resync_byte", "resync_burst", "FILLERS",
-    "parser_states",
+    "parser_states", "Hypotheses", "BOUNDARY", "ParserState",
 ]
 
 SET_PHASES, SET_DUTIES, PLL, INQUIRE, SYNC = 0x01, 0x02, 0x04, 0x08, 0x10
@@ -109,50 +110,115 @@ def resync_byte(sent: bytes | None = None) -> int:
 FILLERS = tuple(b for b in range(256) if bin(b).count("1") >= 3)
 
 
-def _step(state: tuple[int, int] | None, b: int) -> tuple[int, int] | None:
-    """A board's parser after byte ``b``: None at a frame boundary, else (CRC so far, bytes
-    still needed, the CRC byte included)."""
+#: A board's parser: None at a frame boundary, else (CRC so far, bytes still needed, the CRC
+#: byte included).
+ParserState = tuple[int, int] | None
+
+
+def _step(state: ParserState, b: int) -> ParserState:
+    """A board's parser after byte ``b``."""
     if state is None:
         return (_TABLE[b], DATA_LENGTH[b] + 1) if b in DATA_LENGTH else None
     crc, need = state
     return None if need == 1 else (_TABLE[crc ^ b], need - 1)
 
 
-def parser_states(sent: bytes) -> set[tuple[int, int]]:
-    """Where a board's parser may be after receiving ``sent`` from a frame boundary, with none or
-    one of its bytes lost on the way (a lost code byte, or one made invalid, parses the rest as
-    codes): the set of mid-frame states (CRC so far, bytes still needed); a hypothesis that ends
-    at a frame boundary adds nothing."""
-    prefix: list[tuple[int, int] | None] = [None]
-    for b in sent:
-        prefix.append(_step(prefix[-1], b))
-    out: set[tuple[int, int]] = set()
-    if prefix[-1] is not None:
-        out.add(prefix[-1])
-    for i in range(len(sent)):  # byte i lost
-        st = prefix[i]
-        for b in sent[i + 1:]:
-            st = _step(st, b)
-        if st is not None:
-            out.add(st)
-    return out
+@dataclass(frozen=True)
+class Hypotheses:
+    """Where a board's parser may be, from a point where it was known: ``intact`` if no byte
+    was lost since, ``one_lost`` the states it may be in if exactly one was (a lost code byte,
+    or one made invalid by a flipped bit, parses the bytes after it as codes).
+
+    Both are followed byte by byte from that point (:meth:`after`), so any number of bytes can
+    be folded in without keeping them: the states do not depend on where a window of bytes
+    begins, only on the frame boundary the first of them was received at.
+    """
+
+    intact: ParserState = None
+    one_lost: frozenset[ParserState] = frozenset()
+
+    def after(self, data: bytes) -> Hypotheses:
+        """The hypotheses once the board has received ``data`` too.
+
+        Parameters
+        ----------
+        data : bytes
+            Bytes sent to the board after those already followed.
+
+        Returns
+        -------
+        Hypotheses
+            Its parser with none or one byte lost over everything since the known point
+            (``data`` included).
+        """
+        a, lost = self.intact, set(self.one_lost)
+        for b in data:
+            lost = {_step(s, b) for s in lost}
+            lost.add(a)  # b itself lost: the parser stays where it was
+            a = _step(a, b)
+        return Hypotheses(a, frozenset(lost))
+
+    def states(self) -> set[tuple[int, int]]:
+        """The mid-frame states among the hypotheses (a boundary adds nothing)."""
+        return {s for s in (self.intact, *self.one_lost) if s is not None}
 
 
-def resync_burst(sent: bytes = b"", length: int = 80) -> bytes:
-    """The bytes that bring a board that received ``sent`` from a frame boundary back to one,
-    in one write, without letting it apply a frame that was not sent.
+#: no byte since a known frame boundary
+BOUNDARY = Hypotheses()
+
+
+def parser_states(sent: bytes, start: Hypotheses = BOUNDARY) -> set[tuple[int, int]]:
+    """Where a board's parser may be after receiving ``sent`` from ``start`` (by default a frame
+    boundary), with none or one of its bytes lost on the way (a lost code byte, or one made
+    invalid, parses the rest as codes): the set of mid-frame states (CRC so far, bytes still
+    needed); a hypothesis that ends at a frame boundary adds nothing."""
+    return start.after(sent).states()
+
+
+def resync_burst(sent: bytes = b"", length: int = 80, start: Hypotheses = BOUNDARY) -> bytes:
+    """The bytes that bring a board that received ``sent`` from ``start`` (by default a frame
+    boundary) back to one, in one write, without letting it apply a frame that was not sent.
 
     Every byte is one of :data:`FILLERS`, so a board at a boundary answers each with an
     invalid-code reply and stays there. A board left inside a frame (a lost byte, a code byte
-    lost or corrupted, so that a data byte started a frame) completes it within the burst: for
-    every such state that :func:`parser_states` finds, the byte that completes it is chosen to
-    differ from the CRC it expects, so it fails. ``length`` (80) exceeds the longest frame (74).
+    lost or corrupted, so that a data byte started a frame) completes it within the burst: the
+    states it may be in are followed from the known boundary over *all* of ``sent`` and then
+    over the burst itself, one byte lost anywhere in them (the burst's bytes included), and
+    every byte is chosen to differ from the CRC of each state it would complete, so that frame
+    fails. ``length`` (80) exceeds the longest frame (74) by more than one lost byte.
+
+    The states must be followed from a boundary: the same bytes parsed from any other point
+    (a window that begins inside a frame) give other states, and a byte chosen against those
+    may be the CRC a state actually held expects.
+
+    Parameters
+    ----------
+    sent : bytes
+        The bytes sent to the board after ``start``.
+    length : int
+        Bytes in the burst.
+    start : Hypotheses
+        Where its parser may have been before ``sent``: :data:`BOUNDARY`, or older bytes
+        folded in with :meth:`Hypotheses.after`.
+
+    Returns
+    -------
+    bytes
+        ``length`` bytes of :data:`FILLERS`.
+
+    Raises
+    ------
+    InputError
+        If at some byte every filler would complete a frame a board may hold with a good CRC
+        (more than 160 such states at once).
     """
-    states = list(parser_states(sent[-200:]))
+    h = start.after(sent)
     out = bytearray()
     for _ in range(length):
-        forbidden = {crc for crc, need in states if need == 1}
-        b = next(x for x in FILLERS if x not in forbidden)  # at most len(states) of 160 ruled out
+        forbidden = {s[0] for s in (h.intact, *h.one_lost) if s is not None and s[1] == 1}
+        b = next((x for x in FILLERS if x not in forbidden), None)
+        if b is None:
+            raise InputError("no resynchronisation byte fails every frame a board may complete")
         out.append(b)
-        states = [s for s in (_step(s, b) for s in states) if s is not None]
+        h = h.after(bytes([b]))
     return bytes(out)
