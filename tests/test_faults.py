@@ -403,3 +403,23 @@ def test_resync_burst_known_counterexample():
     assert P.resync_burst(BURST_COUNTEREXAMPLE)[0] != 0x07
     _burst_completes_no_frame(BURST_COUNTEREXAMPLE)
 
+
+def test_the_driver_follows_a_boards_parser_past_what_it_keeps():
+    """Five good phase frames, then the counterexample, written by the driver with no reply
+    taken (more than the 400 bytes it keeps): its burst is the one chosen from the whole stream
+    from the boundary, and it fails the frame the counterexample's lost byte leaves open."""
+    frames = b"".join(P.frame(P.SET_PHASES, P.pack9([k * 7 % 361] * 64)) for k in range(5))
+    stream = frames + BURST_COUNTEREXAMPLE
+    with GeneratorEmulator(1, chained=False) as emu:
+        bus = GeneratorBus(emu.paths, n_transducers=64)
+        try:
+            bus._at_boundary(0)
+            bus._write(0, frames)
+            bus._write(0, BURST_COUNTEREXAMPLE)
+            assert len(bus._since_boundary[0]) < len(stream)  # (the older bytes were folded in)
+            burst = bus._burst(0)
+        finally:
+            bus.close()
+    assert burst == P.resync_burst(stream) and burst[0] != 0x07
+    _burst_completes_no_frame(stream)
+

@@ -139,8 +139,11 @@ class GeneratorBus:
             self.close()
             raise
         self._duties_sent: list[list[int] | None] = [None] * len(self.ports)
-        #: per board, the bytes sent since its parser was last known at a frame boundary, and
-        #: whether it may be inside a frame now (resynchronised before its next frame)
+        #: per board, where its parser may be (:class:`~acouman.runtime.protocol.Hypotheses`)
+        #: once the older bytes sent since it was last known at a frame boundary are folded in,
+        #: the bytes sent since then, and whether it may be inside a frame now (resynchronised
+        #: before its next frame)
+        self._folded = [P.BOUNDARY for _ in self.ports]
         self._since_boundary = [bytearray() for _ in self.ports]
         self.dirty = [True] * len(self.ports)
         #: per board, whether its phase and duty registers hold what was last sent to them: false
@@ -173,12 +176,15 @@ class GeneratorBus:
 
     def _write(self, b: int, data: bytes) -> None:
         """Write to board ``b``, keeping the bytes sent since its parser was last known to be at
-        a frame boundary (what a resynchronisation must reckon with)."""
+        a frame boundary (what a resynchronisation must reckon with). Beyond 400 of them they
+        are folded into the board's parser hypotheses, which are followed from that boundary:
+        a window of the last bytes alone would be parsed from a point inside a frame."""
         self.ports[b].write(data)
         held = self._since_boundary[b]
         held.extend(data)
         if len(held) > 400:
-            del held[:-200]
+            self._folded[b] = self._folded[b].after(bytes(held))
+            held.clear()
 
     def _read_until_inquiry(self, b: int, limit: int, window: float) -> bytes:
         """Board ``b``'s replies until the reply to an inquiry (master or slave, good CRC), at
@@ -203,7 +209,13 @@ class GeneratorBus:
             s.timeout = self.timeout
         return bytes(out)
 
+    def _burst(self, b: int) -> bytes:
+        """The resynchronisation burst for board ``b``, chosen against every state its parser
+        may be in since it was last known at a frame boundary."""
+        return P.resync_burst(bytes(self._since_boundary[b]), start=self._folded[b])
+
     def _at_boundary(self, b: int) -> None:
+        self._folded[b] = P.BOUNDARY
         self._since_boundary[b].clear()
         self.dirty[b] = False
 
@@ -223,7 +235,7 @@ class GeneratorBus:
         ``self.accepted_wrong[b]`` is set, for the caller to send the right frame at once.
         ``sent`` is the frame just sent, when the bytes since the boundary are not tracked.
         """
-        if sent and not self._since_boundary[b]:
+        if sent and not self._since_boundary[b] and self._folded[b] == P.BOUNDARY:
             self._since_boundary[b].extend(sent)
         return b in self._resynchronise_all([b], tries)
 
@@ -242,7 +254,7 @@ class GeneratorBus:
             for b in todo:
                 self._current = b
                 # fillers, then an inquiry: its reply (master or slave) is the burst's last
-                bursts[b] = P.resync_burst(bytes(self._since_boundary[b])) + P.frame(P.INQUIRE)
+                bursts[b] = self._burst(b) + P.frame(P.INQUIRE)
                 self._write(b, bursts[b])
             for b in todo:
                 self._current = b
