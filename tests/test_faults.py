@@ -67,7 +67,8 @@ def test_emulate_generators_refuses_bad_faults_in_one_line(faults):
 
 
 def _feed(emu: GeneratorEmulator, board: int, data: bytes, settle: float = 2.0) -> None:
-    """Write ``data`` to a board's port and wait until it has taken every byte."""
+    """Write ``data`` to a board's port and wait until it has taken every byte from its line
+    and its parser has taken them from its FIFO (at most ``settle`` seconds)."""
     fd = os.open(emu.paths[board], os.O_RDWR | os.O_NOCTTY)
     try:
         import tty
@@ -76,28 +77,35 @@ def _feed(emu: GeneratorEmulator, board: int, data: bytes, settle: float = 2.0) 
         before = emu.received[board]
         os.write(fd, data)
         t_end = time.monotonic() + settle
-        while emu.received[board] < before + len(data) and time.monotonic() < t_end:
+        def busy() -> bool:
+            return emu.received[board] < before + len(data) or bool(emu._buffers[board])
+
+        while busy() and time.monotonic() < t_end:
             time.sleep(0.002)
-        time.sleep(0.02)
+        time.sleep(0.05)  # (the last byte taken handled)
     finally:
         os.close(fd)
 
 
-@pytest.mark.xfail(strict=False, reason="open: in one CI run the same seed met 208 and 221 lost bytes on two boards "
-                   "(how the pseudo-terminal delivers the bytes seems to reach the fault draws); not yet traced")
 def test_per_byte_faults_are_seeded_per_board_and_counted():
-    """The same bytes with the same seed meet the same faults on a board's line; each fault
-    kind happens at about its probability."""
-    data = bytes(range(256)) * 40  # 10240 bytes of which most are invalid codes
-    counts = []
-    for seed in (3, 3, 4):
-        with GeneratorEmulator(2, chained=False, faults=Faults(byte_lost=0.02, byte_corrupt=0.03, seed=seed)) as emu:
-            _feed(emu, 1, data)
-            st_ = emu.states[1]
-            counts.append((st_.bytes_lost, st_.bytes_corrupted))
-            assert emu.states[0].bytes_lost == 0  # board 0 received nothing
-    assert counts[0] == counts[1] and counts[0] != counts[2]
-    lost, corrupted = counts[0]
+    """The same bytes with the same seed meet the same faults on a board's line, whatever
+    chunks the board reads them in (4096 bytes, 333, one at a time, as when it keeps up with
+    the host on a loaded machine) and although it replies to most of them; another seed, or
+    another board, meets others; each fault kind happens at about its probability."""
+    data = bytes(range(256)) * 40  # 10240 bytes of which most are invalid codes (each answered)
+    runs = []
+    for seed, board, read_size in [(3, 1, 4096), (3, 1, 333), (3, 1, 1), (3, 0, 4096), (4, 1, 4096)]:
+        faults = Faults(byte_lost=0.02, byte_corrupt=0.03, seed=seed)
+        with GeneratorEmulator(2, chained=False, faults=faults, read_size=read_size) as emu:
+            _feed(emu, board, data, settle=20.0)
+            assert emu.received[board] == len(data)  # every byte taken
+            st_ = emu.states[board]
+            runs.append((st_.bytes_lost, st_.bytes_corrupted, list(st_.applied_info),
+                         [(ph, du) for _, ph, du in st_.applied]))
+            assert emu.received[1 - board] == emu.states[1 - board].bytes_lost == 0  # (it received nothing)
+    assert runs[0] == runs[1] == runs[2]
+    assert runs[0][:2] != runs[3][:2] and runs[0][:2] != runs[4][:2]
+    lost, corrupted = runs[0][:2]
     assert 0.015 * len(data) < lost < 0.025 * len(data) and 0.024 * len(data) < corrupted < 0.036 * len(data)
 
 

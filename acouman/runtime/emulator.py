@@ -8,11 +8,13 @@ trigger; in standalone mode they apply on receipt. Every application is recorded
 
 Faults are injected per frame (a lost byte, a corrupted byte, or no reply, drawn once per frame
 a board starts) and per byte on the line (each byte, host to board and reply, lost or with one
-bit flipped with a probability of its own), from seeded generators: one for the per-frame
-faults, one per board for the per-byte faults, so that a board's byte faults depend only on the
-seed and the bytes it received. Each application records which faults touched the bytes of the
-frames it applies (:data:`HIT_CORRUPT`, :data:`HIT_LOST`), so that a wrong application can be
-told apart as a corruption the CRC cannot see or a misaligned frame.
+bit flipped with a probability of its own), from seeded generators of their own per board and
+kind (frames, bytes to the board, replies), each drawn once per frame, byte or reply in turn:
+the fault a byte meets is a function of the seed, the board and the byte's index in its stream
+alone, however the pseudo-terminal splits the stream into reads and however the threads are
+scheduled. Each application records which faults touched the bytes of the frames it applies
+(:data:`HIT_CORRUPT`, :data:`HIT_LOST`), so that a wrong application can be told apart as a
+corruption the CRC cannot see or a misaligned frame.
 """
 
 from __future__ import annotations
@@ -133,6 +135,23 @@ class BoardState:
     synced: bool = False
 
 
+def _fault_rng(seed: int, board: int, stream: str) -> random.Random:
+    """The generator of one board's faults of one kind (``frames``, ``line``: bytes to the
+    board, ``replies``), a function of the seed, the board and the kind alone."""
+    return random.Random(f"acouman-emulator/{seed}/{board}/{stream}")
+
+
+def _byte_fault(rng: random.Random, lost: float, corrupt: float) -> int | None:
+    """One byte's line fault, from exactly one draw of ``rng``: -1 lost, 0..7 the bit flipped,
+    None when it passes intact."""
+    x = rng.random()
+    if x < lost:
+        return -1
+    if x < lost + corrupt:
+        return min(int((x - lost) / corrupt * 8), 7)
+    return None
+
+
 class GeneratorEmulator:
     """``boards`` emulated generators, each behind its own pseudo-terminal.
 
@@ -143,15 +162,24 @@ class GeneratorEmulator:
     chained : bool
         Hold new registers until :meth:`trigger` (True) or apply on receipt (standalone).
     faults : Faults
-        Fault injection; :attr:`faults` may be replaced while the boards run.
+        Fault injection; :attr:`faults` may be replaced while the boards run (the generators
+        keep the seed given here).
+    read_size : int
+        The most bytes a board takes from its port in one read (a small value emulates a board
+        that keeps up with the host byte by byte, as on a loaded machine); no fault depends on it.
     """
 
-    def __init__(self, boards: int = 4, chained: bool = True, faults: Faults | None = None) -> None:
+    def __init__(self, boards: int = 4, chained: bool = True, faults: Faults | None = None,
+                 read_size: int = 4096) -> None:
         self.chained = chained
         self.faults = faults or Faults()
-        self._rng = random.Random(self.faults.seed)
-        # per board, for the per-byte faults (a board's faults follow its own bytes only)
-        self._byte_rngs = [random.Random(self.faults.seed * 1_000_003 + 7919 * (i + 1)) for i in range(boards)]
+        self.read_size = read_size
+        # per board and kind: a board's faults follow its own frames, bytes and replies only,
+        # each drawn in the order of its stream
+        seed = self.faults.seed
+        self._frame_rngs = [_fault_rng(seed, i, "frames") for i in range(boards)]
+        self._line_rngs = [_fault_rng(seed, i, "line") for i in range(boards)]
+        self._reply_rngs = [_fault_rng(seed, i, "replies") for i in range(boards)]
         self._lock = threading.Lock()
         self.states = [BoardState(i, master=(i == 0)) for i in range(boards)]
         #: trigger pulses so far
@@ -168,6 +196,7 @@ class GeneratorEmulator:
         self._buffers = [bytearray() for _ in range(boards)]
         self._flags = [bytearray() for _ in range(boards)]  # per buffered byte: HIT_* of that byte
         self._hits = [0] * boards  # HIT_* of the bytes taken since the current frame began
+        self._gap = [0] * boards  # HIT_LOST when the line's last byte was lost (marks the next one)
         #: bytes each board received from its line so far
         self.received = [0] * boards
         #: deterministic line faults, host to board: {board: {byte number: -1 (lost) or the bit
@@ -179,65 +208,54 @@ class GeneratorEmulator:
 
     # ------------------------------------------------------------------ the line
     def _line(self, i: int, chunk: bytes) -> None:
-        """Bytes from the host through the line's per-byte faults into board ``i``'s FIFO."""
+        """Bytes from the host through the line's faults into board ``i``'s FIFO.
+
+        Byte ``k`` of everything the board received meets the :attr:`schedule`'s fault at ``k``
+        if there is one, else the fault of the board's line generator's next draw (one draw per
+        byte while per-byte faults are on, whether or not a scheduled fault overrides it). A
+        lost byte marks the next byte taken (across reads), so the frame it belonged to is
+        marked whatever the reads were.
+        """
         f = self.faults
         buf, flags = self._buffers[i], self._flags[i]
         start, n = self.received[i], len(chunk)
         plan = self.schedule.get(i)
-        if plan:
-            chunk = self._scheduled(i, chunk, start, plan)
-        if not (f.byte_lost or f.byte_corrupt):
+        random_faults = bool(f.byte_lost or f.byte_corrupt)
+        if not (plan or random_faults or self._gap[i]):
             buf.extend(chunk)
-            flags.extend(bytes(len(chunk)))
+            flags.extend(bytes(n))
             self.received[i] += n  # (counted once handled: a reader of it sees the faults done)
             return
-        rng, st = self._byte_rngs[i], self.states[i]
-        lost_before = 0
-        for b in chunk:
-            x = rng.random()
-            if x < f.byte_lost:
-                st.bytes_lost += 1
-                lost_before = HIT_LOST  # the next byte taken follows a gap
-                continue
-            if x < f.byte_lost + f.byte_corrupt:
-                st.bytes_corrupted += 1
-                buf.append(b ^ (1 << rng.randrange(8)))
-                flags.append(HIT_CORRUPT | lost_before)
-            else:
-                buf.append(b)
-                flags.append(lost_before)
-            lost_before = 0
-        if lost_before:  # a gap at the end of a chunk marks the frame being received
-            self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
-        self.received[i] += n
-
-    def _scheduled(self, i: int, chunk: bytes, start: int, plan: dict[int, int]) -> bytes:
-        """The :attr:`schedule`'s faults on the bytes ``start..`` of board ``i``'s line."""
-        out = bytearray()
-        st = self.states[i]
+        rng, st = self._line_rngs[i], self.states[i]
+        gap = self._gap[i]
         for k, b in enumerate(chunk):
-            fault = plan.get(start + k)
+            fault = _byte_fault(rng, f.byte_lost, f.byte_corrupt) if random_faults else None
+            if plan and start + k in plan:
+                fault = plan[start + k]
             if fault is None:
-                out.append(b)
-            elif fault < 0:  # lost
+                buf.append(b)
+                flags.append(gap)
+            elif fault < 0:
                 st.bytes_lost += 1
-                self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
-            else:  # bit ``fault`` flipped
+                gap = HIT_LOST  # the next byte taken follows a gap
+                continue
+            else:
                 st.bytes_corrupted += 1
-                self._hits[i] = _add_hit(self._hits[i], HIT_CORRUPT)
-                out.append(b ^ (1 << (fault % 8)))
-        return bytes(out)
+                buf.append(b ^ (1 << (fault % 8)))
+                flags.append(HIT_CORRUPT | gap)
+            gap = 0
+        self._gap[i] = gap
+        self.received[i] += n
 
     def _reply(self, i: int, fd: int, byte: int) -> None:
         """One reply byte through the line's per-byte faults to the host."""
         f = self.faults
-        if f.byte_lost or f.byte_corrupt:
-            rng = self._byte_rngs[i]
-            x = rng.random()
-            if x < f.byte_lost:
+        if f.byte_lost or f.byte_corrupt:  # the board's replies draw from a generator of their own
+            fault = _byte_fault(self._reply_rngs[i], f.byte_lost, f.byte_corrupt)
+            if fault is not None and fault < 0:
                 return
-            if x < f.byte_lost + f.byte_corrupt:
-                byte ^= 1 << rng.randrange(8)
+            if fault is not None:
+                byte ^= 1 << fault
         try:
             os.write(fd, bytes([byte]))
         except OSError:
@@ -257,7 +275,7 @@ class GeneratorEmulator:
             r, _, _ = select.select([fd], [], [], 0.05)
             if r:
                 try:
-                    chunk = os.read(fd, 4096)
+                    chunk = os.read(fd, self.read_size)
                 except OSError:
                     return None
                 self._line(i, chunk)
@@ -295,10 +313,10 @@ class GeneratorEmulator:
             if code not in P.DATA_LENGTH:  # answered at once, high nibble stale
                 self._reply(i, fd, last_reply_high | P.R_INVALID)
                 continue
-            with self._lock:
-                fault = self._draw()
+            fault = self._draw(i)
+            rng = self._frame_rngs[i]
             n = P.DATA_LENGTH[code] + 1
-            skip_at = self._rng.randrange(n) if fault == "lost" else -1
+            skip_at = rng.randrange(n) if fault == "lost" else -1
             body = self._take(i, n + (1 if skip_at >= 0 else 0))
             if body is None:
                 return
@@ -306,8 +324,8 @@ class GeneratorEmulator:
                 del body[skip_at]  # one more, which is the next frame's first byte
                 self._hits[i] = _add_hit(self._hits[i], HIT_LOST)
             if fault == "corrupt":
-                j = self._rng.randrange(n)
-                body[j] ^= 1 << self._rng.randrange(8)
+                j = rng.randrange(n)
+                body[j] ^= 1 << rng.randrange(8)
                 self._hits[i] = _add_hit(self._hits[i], HIT_CORRUPT)
             data, crc = bytes(body[:-1]), body[-1]
             good = P.crc8(bytes([code]) + data) == crc
@@ -323,8 +341,10 @@ class GeneratorEmulator:
             if fault != "silence":
                 self._reply(i, fd, high | reply)
 
-    def _draw(self) -> str | None:
-        f, x = self.faults, self._rng.random()
+    def _draw(self, i: int) -> str | None:
+        """Board ``i``'s per-frame fault for the frame it starts: ``lost``, ``corrupt``,
+        ``silence`` or None."""
+        f, x = self.faults, self._frame_rngs[i].random()
         if x < f.lost:
             return "lost"
         if x < f.lost + f.corrupt:
