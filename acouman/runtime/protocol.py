@@ -123,6 +123,13 @@ def _step(state: ParserState, b: int) -> ParserState:
     return None if need == 1 else (_TABLE[crc ^ b], need - 1)
 
 
+def _advance(intact: ParserState, one_lost: set[ParserState], b: int) -> tuple[ParserState, set[ParserState]]:
+    """The hypotheses (see :class:`Hypotheses`) after byte ``b``."""
+    lost = {_step(s, b) for s in one_lost}
+    lost.add(intact)  # b itself lost: the parser stays where it was
+    return _step(intact, b), lost
+
+
 @dataclass(frozen=True)
 class Hypotheses:
     """Where a board's parser may be, from a point where it was known: ``intact`` if no byte
@@ -153,9 +160,7 @@ class Hypotheses:
         """
         a, lost = self.intact, set(self.one_lost)
         for b in data:
-            lost = {_step(s, b) for s in lost}
-            lost.add(a)  # b itself lost: the parser stays where it was
-            a = _step(a, b)
+            a, lost = _advance(a, lost, b)
         return Hypotheses(a, frozenset(lost))
 
     def states(self) -> set[tuple[int, int]]:
@@ -213,12 +218,16 @@ def resync_burst(sent: bytes = b"", length: int = 80, start: Hypotheses = BOUNDA
         (more than 160 such states at once).
     """
     h = start.after(sent)
+    a, lost = h.intact, set(h.one_lost)
     out = bytearray()
-    for _ in range(length):
-        forbidden = {s[0] for s in (h.intact, *h.one_lost) if s is not None and s[1] == 1}
+    while len(out) < length:
+        if a is None and lost <= {None}:  # every hypothesis at a boundary: a filler keeps it there
+            out.extend(bytes([FILLERS[0]]) * (length - len(out)))
+            break
+        forbidden = {s[0] for s in (a, *lost) if s is not None and s[1] == 1}
         b = next((x for x in FILLERS if x not in forbidden), None)
         if b is None:
             raise InputError("no resynchronisation byte fails every frame a board may complete")
         out.append(b)
-        h = h.after(bytes([b]))
+        a, lost = _advance(a, lost, b)
     return bytes(out)
