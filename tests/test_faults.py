@@ -67,7 +67,8 @@ def test_emulate_generators_refuses_bad_faults_in_one_line(faults):
 
 
 def _feed(emu: GeneratorEmulator, board: int, data: bytes, settle: float = 2.0) -> None:
-    """Write ``data`` to a board's port and wait until it has taken every byte."""
+    """Write ``data`` to a board's port and wait until it has taken every byte from its line
+    and its parser has taken them from its FIFO (at most ``settle`` seconds)."""
     fd = os.open(emu.paths[board], os.O_RDWR | os.O_NOCTTY)
     try:
         import tty
@@ -76,35 +77,40 @@ def _feed(emu: GeneratorEmulator, board: int, data: bytes, settle: float = 2.0) 
         before = emu.received[board]
         os.write(fd, data)
         t_end = time.monotonic() + settle
-        while emu.received[board] < before + len(data) and time.monotonic() < t_end:
+        def busy() -> bool:
+            return emu.received[board] < before + len(data) or bool(emu._buffers[board])
+
+        while busy() and time.monotonic() < t_end:
             time.sleep(0.002)
-        time.sleep(0.02)
+        time.sleep(0.05)  # (the last byte taken handled)
     finally:
         os.close(fd)
 
 
-@pytest.mark.xfail(strict=False, reason="open: in one CI run the same seed met 208 and 221 lost bytes on two boards "
-                   "(how the pseudo-terminal delivers the bytes seems to reach the fault draws); not yet traced")
 def test_per_byte_faults_are_seeded_per_board_and_counted():
-    """The same bytes with the same seed meet the same faults on a board's line; each fault
-    kind happens at about its probability."""
-    data = bytes(range(256)) * 40  # 10240 bytes of which most are invalid codes
-    counts = []
-    for seed in (3, 3, 4):
-        with GeneratorEmulator(2, chained=False, faults=Faults(byte_lost=0.02, byte_corrupt=0.03, seed=seed)) as emu:
-            _feed(emu, 1, data)
-            st_ = emu.states[1]
-            counts.append((st_.bytes_lost, st_.bytes_corrupted))
-            assert emu.states[0].bytes_lost == 0  # board 0 received nothing
-    assert counts[0] == counts[1] and counts[0] != counts[2]
-    lost, corrupted = counts[0]
+    """The same bytes with the same seed meet the same faults on a board's line, whatever
+    chunks the board reads them in (4096 bytes, 333, one at a time, as when it keeps up with
+    the host on a loaded machine) and although it replies to most of them; another seed, or
+    another board, meets others; each fault kind happens at about its probability."""
+    data = bytes(range(256)) * 40  # 10240 bytes of which most are invalid codes (each answered)
+    runs = []
+    for seed, board, read_size in [(3, 1, 4096), (3, 1, 333), (3, 1, 1), (3, 0, 4096), (4, 1, 4096)]:
+        faults = Faults(byte_lost=0.02, byte_corrupt=0.03, seed=seed)
+        with GeneratorEmulator(2, chained=False, faults=faults, read_size=read_size) as emu:
+            _feed(emu, board, data, settle=20.0)
+            assert emu.received[board] == len(data)  # every byte taken
+            st_ = emu.states[board]
+            runs.append((st_.bytes_lost, st_.bytes_corrupted, list(st_.applied_info),
+                         [(ph, du) for _, ph, du in st_.applied]))
+            assert emu.received[1 - board] == emu.states[1 - board].bytes_lost == 0  # (it received nothing)
+    assert runs[0] == runs[1] == runs[2]
+    assert runs[0][:2] != runs[3][:2] and runs[0][:2] != runs[4][:2]
+    lost, corrupted = runs[0][:2]
     assert 0.015 * len(data) < lost < 0.025 * len(data) and 0.024 * len(data) < corrupted < 0.036 * len(data)
 
 
 # ------------------------------------------------------------------ random byte streams
-# derandomize: the same examples on every run (a random search found the counterexample below
-# once in CI; it is kept as its own test until the burst is fixed)
-STREAMS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+STREAMS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @st.composite
@@ -128,19 +134,40 @@ def byte_streams(draw) -> bytes:
     return b"".join(parts)
 
 
+def _burst_completes_no_frame(sent: bytes) -> None:
+    """The burst's guarantee for ``sent`` (from a frame boundary): with none or any one byte
+    lost, in ``sent`` or in the burst, a board accepts no frame inside the burst and ends at a
+    frame boundary."""
+    burst = P.resync_burst(sent)
+    assert all(b in P.FILLERS for b in burst)
+    whole = sent + burst
+    variants = [whole] + [whole[:i] + whole[i + 1:] for i in range(len(whole))]
+    for k, variant in enumerate(variants):
+        lost = k - 1  # -1: nothing lost
+        before, _ = reference_parse(variant[:len(sent) - (0 <= lost < len(sent))])
+        after, end = reference_parse(variant)
+        assert after == before, f"byte {lost} lost: a frame completed by the burst passed its CRC"
+        assert end is None, f"byte {lost} lost: the board is left inside a frame"
+
+
 @STREAMS
 @given(byte_streams())
 def test_resync_burst_completes_no_frame_a_board_may_hold(sent):
-    """For any bytes sent from a frame boundary, with none or any one of them lost, a board
-    that then receives the resynchronisation burst accepts no frame inside the burst and ends
-    at a frame boundary."""
-    burst = P.resync_burst(sent)
-    assert all(b in P.FILLERS for b in burst)
-    for variant in [sent] + [sent[:i] + sent[i + 1:] for i in range(len(sent))]:
-        before, _ = reference_parse(variant)
-        after, end = reference_parse(variant + burst)
-        assert after == before, "a frame completed by the burst passed its CRC"
-        assert end is None
+    """For any bytes sent from a frame boundary, with none or any one of them lost (or one of
+    the burst's), a board that then receives the resynchronisation burst accepts no frame
+    inside the burst and ends at a frame boundary."""
+    _burst_completes_no_frame(sent)
+
+
+@STREAMS
+@given(byte_streams(), byte_streams())
+def test_hypotheses_fold_in_any_split(first, second):
+    """Following the parser over ``first`` then ``second`` is following it over both: the
+    driver folds what it sent into the hypotheses and keeps only the bytes since, and the
+    burst it then chooses is the one chosen from the whole stream."""
+    folded = P.BOUNDARY.after(first)
+    assert folded.after(second) == P.BOUNDARY.after(first + second)
+    assert P.resync_burst(second, start=folded) == P.resync_burst(first + second)
 
 
 @STREAMS
@@ -366,12 +393,41 @@ def test_bench_faults_and_soak_refuse_bad_input_in_one_line(argv, message, capsy
     assert len(err) == 1 and message in err[0]
 
 
-#: Found by the property test above (a random search in CI): after these bytes, as sent or
-#: with one of them lost, the burst's bytes complete a frame whose CRC passes. A known defect of the burst's choice
-#: (docs/benchmarks.md, serial faults), kept here so that its fix shows.
+#: Found by the property test above (a random search in CI): three phase frames (the first with
+#: a bad CRC), 222 bytes. With byte 159 (a data byte of the third frame) lost, the board waits
+#: for one more byte and expects 0x07 as its CRC. The burst was chosen from the last 200 bytes
+#: only, parsed as if byte 22 (a data byte of the first frame) were a frame boundary: that
+#: parse never holds the state, and the burst began with 0x07, the first filler.
 BURST_COUNTEREXAMPLE = b'\x01\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x01\x82\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x01\x82\x01\x0e\x00\x10\x01\xb5\x00\x7f\xdeo\xf8\x9e\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00o'
 
 
-@pytest.mark.xfail(strict=True, reason="a known counterexample of the resynchronisation burst (issue 16)")
 def test_resync_burst_known_counterexample():
-    test_resync_burst_completes_no_frame_a_board_may_hold.hypothesis.inner_test(BURST_COUNTEREXAMPLE)
+    """The counterexample's board state is among those followed from the boundary (and not in
+    a parse of its last 200 bytes), the burst fails it, and the burst's guarantee holds."""
+    lost = BURST_COUNTEREXAMPLE[:159] + BURST_COUNTEREXAMPLE[160:]
+    assert reference_parse(lost)[1] == 1 and P.crc8(lost[148:]) == 0x07
+    assert (0x07, 1) in P.parser_states(BURST_COUNTEREXAMPLE)
+    assert (0x07, 1) not in P.parser_states(BURST_COUNTEREXAMPLE[-200:])
+    assert P.resync_burst(BURST_COUNTEREXAMPLE)[0] != 0x07
+    _burst_completes_no_frame(BURST_COUNTEREXAMPLE)
+
+
+def test_the_driver_follows_a_boards_parser_past_what_it_keeps():
+    """Five good phase frames, then the counterexample, written by the driver with no reply
+    taken (more than the 400 bytes it keeps): its burst is the one chosen from the whole stream
+    from the boundary, and it fails the frame the counterexample's lost byte leaves open."""
+    frames = b"".join(P.frame(P.SET_PHASES, P.pack9([k * 7 % 361] * 64)) for k in range(5))
+    stream = frames + BURST_COUNTEREXAMPLE
+    with GeneratorEmulator(1, chained=False) as emu:
+        bus = GeneratorBus(emu.paths, n_transducers=64)
+        try:
+            bus._at_boundary(0)
+            bus._write(0, frames)
+            bus._write(0, BURST_COUNTEREXAMPLE)
+            assert len(bus._since_boundary[0]) < len(stream)  # (the older bytes were folded in)
+            burst = bus._burst(0)
+        finally:
+            bus.close()
+    assert burst == P.resync_burst(stream) and burst[0] != 0x07
+    _burst_completes_no_frame(stream)
+
