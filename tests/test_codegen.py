@@ -690,6 +690,19 @@ def test_a_build_from_older_sources_is_rebuilt_on_first_use(tmp_path, monkeypatc
     assert json.loads(rec.read_text())["sources_hash"] != "0" * 64
 
 
+def test_a_kernel_build_keeps_the_mpc_library(tmp_path):
+    """The kernels' build removes its own earlier libraries, not the MPC's beside it (which the
+    next run would otherwise build again, or, refused a build, run in numpy)."""
+    from acouman.codegen.mpc import build_mpc
+
+    shutil.copytree(ROOT / "generated" / "double", tmp_path / "double")
+    mpc = build_mpc(tmp_path)  # a run's MPC is loaded, and built, before the shaper's kernels
+    bdir = cg.build_dir(tmp_path, "double", "native")
+    (bdir / "libacouman-000000000000.so").write_bytes(b"")  # a library of earlier sources
+    record = cg.build(tmp_path, "double", "native")
+    assert sorted(p.name for p in bdir.glob("*.so")) == sorted([record["library"], mpc.name])
+
+
 def test_no_autobuild_refuses_and_the_shaper_says_it_fell_back(tmp_path, monkeypatch, array16):
     from acouman.codegen import library as lib_mod
     from acouman.shaping import FieldShaper

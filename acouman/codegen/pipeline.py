@@ -396,7 +396,7 @@ def build(
         if same and lib.is_file() and (not driver or drv.is_file()):
             log.info("codegen: build %s up to date, not recompiled", bdir)
             return old
-    for stale_lib in bdir.glob("libacouman*.so"):
+    for stale_lib in bdir.glob("libacouman-*.so"):  # the kernels' own: the MPC's library stays
         stale_lib.unlink()
     c_files = [str(src / f) for n in names for f in (f"{n}.c", f"{n}_lm.c")]
     extra = [str(src / f) for f in ("plant.c",) if f in manifest.get("common_files", {})]
