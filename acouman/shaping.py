@@ -242,12 +242,16 @@ class FieldShaper:
         self.notes: list[str] = []
         #: periods shaped end to end by one compiled call (the rest: problem built in numpy)
         self.compiled_calls = 0
+        #: the compiled library the periods were shaped with (None when none was loaded)
+        self.library: str | None = None
         self._compiled: dict[str, Any] = {}
         self._options: dict[str, np.ndarray] = {}
 
     def report(self) -> dict[str, Any]:
-        """Which backends shaped the periods, and why any fell back: for a run's summary."""
-        return {"backends": dict(self.backends), "compiled_calls": self.compiled_calls, "notes": list(self.notes)}
+        """Which backends shaped the periods, and why any fell back, and the compiled library's
+        path (its name carries the hash of the sources it was built from): for a run's summary."""
+        return {"backends": dict(self.backends), "compiled_calls": self.compiled_calls, "notes": list(self.notes),
+                "library": self.library}
 
     def prepare(self) -> None:
         """Load (and on a machine's first use, build) the compiled shaping of every mode now,
@@ -268,10 +272,12 @@ class FieldShaper:
             from .codegen import CodegenError, load
 
             try:
-                cc = load(precision="float" if self.backend == "c-float" else "double").get(self.criteria[mode])
+                lib = load(precision="float" if self.backend == "c-float" else "double")
+                cc = lib.get(self.criteria[mode])
                 if cc._shape is None:
                     raise CodegenError(f"the build of {self.criteria[mode]!r} has no end-to-end shaping call; "
                                        "run `acouman codegen`")
+                self.library = str(lib.path)
             except CodegenError as exc:
                 if self.backend != "auto":
                     raise

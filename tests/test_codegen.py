@@ -606,8 +606,10 @@ def test_shaper_runs_each_period_in_one_compiled_call_as_the_numpy_path_does(use
         assert (a.phases_deg == b.phases_deg).all() and (a.duties == b.duties).all()
         assert _wrapped(a.phases, b.phases) < TOL_CODEGEN["shape_rad"]
         assert np.allclose(a.achieved, b.achieved, rtol=TOL_CODEGEN["shape_field"], atol=0)
-    assert c.report() == {"backends": {"c": 30}, "compiled_calls": 29, "notes": []}
-    assert n.report() == {"backends": {"numpy": 30}, "compiled_calls": 0, "notes": []}
+    lib = cg.load().path
+    assert c.report() == {"backends": {"c": 30}, "compiled_calls": 29, "notes": [], "library": str(lib)}
+    assert n.report() == {"backends": {"numpy": 30}, "compiled_calls": 0, "notes": [], "library": None}
+    assert lib.parent == cg.build_dir(use_build, "double", "native")
 
 
 def test_compiled_shaper_refuses_what_the_numpy_shaper_refuses(use_build, array16):

@@ -148,7 +148,7 @@ def test_every_task_runs_paced_on_the_rig_path(tmp_path, task, poses, extra):
     assert config["task"] == task and s["task"] == task and "rig on" in s["where"]
     assert s["periods"] == 75 and len(a["t"]) == 75 and bool(a["complete"])
     assert wall >= 3.0  # paced: 75 periods of 40 ms take at least 3 s
-    assert a["generator_ok"].all() and s["failed_periods"] == 0
+    assert a["generator_ok"].all() and s["failed_periods"] == 0 and s["first_failed_period_s"] is None
     assert s["outputs_off_at_exit"] is True and bool(a["outputs_off_at_exit"])
     assert np.isnan(a["true"]).all()  # a real rig knows no truth
     seen = np.isfinite(a["measured"][:, :, 0])
@@ -237,6 +237,8 @@ def test_silent_boards_cost_a_period_each_and_stop_the_run(tmp_path, capsys):
     assert wall < 6.0  # 25 good periods, 10 failed ones of at most about 40 ms each, four boards switched off
     assert (~a["generator_ok"][-10:]).all() and a["generator_ok"][:20].all()
     assert s["failed_periods"] >= 10 and s["outputs_off_at_exit"] is False and not bool(a["complete"])
+    first = int(np.argmin(a["generator_ok"]))  # the summary says when the first failed period was
+    assert s["failed_periods"] == (~a["generator_ok"]).sum() and s["first_failed_period_s"] == a["t"][first]
 
 
 def test_a_board_whose_port_vanishes_stops_the_run_in_one_line(tmp_path, capsys):

@@ -25,6 +25,17 @@ if TYPE_CHECKING:
     from .common import Registrar, Subparsers
 
 
+def _print_run_caveats(s: dict[str, Any]) -> None:
+    """What makes a seeded run differ from another of the same seed: periods a board did not
+    acknowledge (the emulated boards under load), and field shaping off the compiled path."""
+    if s.get("failed_periods"):
+        print(f"{s['failed_periods']} failed period(s), the first at t = {s['first_failed_period_s']:.2f} s: a board "
+              "did not acknowledge and the plant kept the previous phases; from there the run can differ from "
+              "another of this seed (--generators direct has no serial path)")
+    for note in (s.get("shaping") or {}).get("notes", []):
+        print(note)
+
+
 def _print_sphere_summary(s: dict[str, Any]) -> None:
     print(f"{s['mode']} control, {s['trajectory']['name']}, {s['objects']} ball(s), {s['periods']} periods "
           f"({'complete' if s['complete'] else 'interrupted'})")
@@ -43,6 +54,7 @@ def _print_sphere_summary(s: dict[str, Any]) -> None:
           f"{s['overruns']} overrun(s); {s['realtime_factor']:.1f}x faster than real time")
     if s.get("n_messages"):
         print(f"{s['n_messages']} period(s) kept their last phases (see summary.json)")
+    _print_run_caveats(s)
     print(f"log: {s['log']}")
 
 
@@ -124,6 +136,7 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
         print(f"  {name:>10}: {pe:6.2f} mm, {oe:6.2f} deg from its goal")
     print(f"worst overlap {s['max_overlap_mm']:.3f} mm; compute per period: median {s['compute_ms_p50']:.1f} ms; "
           f"{s['realtime_factor']:.1f}x real time")
+    _print_run_caveats(s)
     if args.plot:
         print(f"wrote {out / 'assembly.png'} and {out / 'assembly.gif'}")
     print(f"log: {s['log']}")
@@ -165,6 +178,7 @@ def cmd_simulate_triangles(args: argparse.Namespace) -> int:
             print(f"triangle {i + 1}: RMS position error {p_:.2f} mm, RMS orientation error {o_:.1f} deg")
     print(f"compute per period: median {s['compute_ms_p50']:.2f} ms, 99th percentile {s['compute_ms_p99']:.2f} ms, "
           f"{s['overruns']} overrun(s); {s['realtime_factor']:.1f}x faster than real time")
+    _print_run_caveats(s)
     print(f"log: {s['log']}")
     return 0
 

@@ -49,6 +49,10 @@ RunConfig = SphereRunConfig | TriangleRunConfig | AssemblyRunConfig
 _CONFIGS: dict[str, type] = {"spheres": SphereRunConfig, "triangles": TriangleRunConfig, "assembly": AssemblyRunConfig}
 
 
+#: the acouman package this process runs (a summary names it: the ``acouman`` script imports
+#: the installed checkout, ``python -m acouman.cli`` the one in the working directory, if any)
+_PACKAGE = str(Path(__file__).resolve().parents[1])
+
 #: run folders this process made, so that a run that fails to start removes its own empty folder
 _MADE: set[Path] = set()
 
@@ -140,7 +144,7 @@ def run_task(task: Task, edges: Edges, out: str | Path, *, where: str, array: Tr
             summary.update(loop.result.summary())
             summary.update({"task": task.name, "where": where, "log": str(out / "log.npz"),
                             "generators": edges.report(), "shaping": task.shaper.report(),
-                            "interrupted": interrupted})
+                            "package": _PACKAGE, "interrupted": interrupted})
             if outcome is not None:
                 summary.update(outcome())
             write_summary(summary, out / "summary.json")

@@ -41,8 +41,9 @@ class LoopResult:
     paced, the deadlines the ticker found already past; ``missed_periods`` the grid points a
     paced loop skipped after them (its time follows the clock: the reference moves on and the
     estimator predicts across them). ``failed_periods`` are periods that
-    some generator board did not acknowledge, ``solve_failures`` those that kept their last
-    phases. ``outputs_off`` is what :meth:`Edges.off` measured at the end.
+    some generator board did not acknowledge (the plant kept the previous phases),
+    ``first_failed_s`` the time of the first of them, ``solve_failures`` the periods that kept
+    their last phases. ``outputs_off`` is what :meth:`Edges.off` measured at the end.
     """
 
     periods: int
@@ -56,6 +57,7 @@ class LoopResult:
     outputs_off: bool
     wall_s: float
     messages: list[str] = field(default_factory=list)
+    first_failed_s: float | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -69,7 +71,7 @@ class LoopResult:
         return {"periods": self.periods, "complete": self.complete, "compute_ms_p50": pct(50),
                 "compute_ms_p99": pct(99), "compute_ms_max": float(c.max()) if c.size else None,
                 "overruns": self.overruns, "missed_periods": self.missed_periods,
-                "failed_periods": self.failed_periods,
+                "failed_periods": self.failed_periods, "first_failed_period_s": self.first_failed_s,
                 "solve_failures": self.solve_failures, "outputs_off_at_exit": self.outputs_off,
                 "realtime_factor": self.realtime_factor, "wall_time_s": self.wall_s,
                 "messages": self.messages[:20], "n_messages": len(self.messages)}
@@ -112,6 +114,7 @@ class Loop:
         self.compute_s: list[float] = []
         self.overruns = 0
         self.failed_periods = 0
+        self.first_failed_s: float | None = None
         self.solve_failures = 0
         self.missed_periods = 0
         self._failed_in_a_row = 0
@@ -170,7 +173,7 @@ class Loop:
         if compute > self.period:
             self.overruns += 1
         if not acked:
-            self.failed_periods += 1
+            self._failed(t)
             self._failed_in_a_row += 1
         else:
             self._failed_in_a_row = 0
@@ -204,6 +207,12 @@ class Loop:
             raise GeneratorError(f"{self._failed_in_a_row} periods in a row not acknowledged by every generator "
                                  "board: the run stops with every output off")
 
+    def _failed(self, t: float) -> None:
+        """A period some board did not acknowledge: counted, and the first one's time kept."""
+        self.failed_periods += 1
+        if self.first_failed_s is None:
+            self.first_failed_s = t
+
     def _snapshot(self, c: Controller, t: float, measured: np.ndarray, truth: np.ndarray | None,
                   points: np.ndarray, amps: np.ndarray, compute: float, acked: bool, phases_deg: np.ndarray,
                   duties: np.ndarray, op: OperatorPort) -> Snapshot:
@@ -235,7 +244,7 @@ class Loop:
         t2 = clock()
         self.compute_s.append(t1 - t0)  # the measurement: nothing else is computed
         if not acked:
-            self.failed_periods += 1
+            self._failed(t)
         n = c.n
         u = np.zeros((n, 2)) if self._u is None else np.zeros_like(self._u)
         poses = np.full((n, 3), np.nan)
@@ -298,5 +307,5 @@ class Loop:
                 overruns = self.overruns + (self.ticker.overruns if self.ticker is not None else 0)
                 self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s), overruns,
                                          self.failed_periods, self.solve_failures, self.missed_periods, outputs_off,
-                                         time.perf_counter() - t_wall, self.messages)
+                                         time.perf_counter() - t_wall, self.messages, self.first_failed_s)
         return self.result
