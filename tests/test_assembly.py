@@ -302,18 +302,48 @@ def _cli(*args, timeout=300):
                           timeout=timeout, cwd=ROOT)
 
 
+#: what pip writes as the ``acouman`` console script (``[project.scripts]``)
+CONSOLE_SCRIPT = """import re
+import sys
+from acouman.cli import main
+if __name__ == '__main__':
+    sys.argv[0] = re.sub(r'(-script\\.pyw|\\.exe)?$', '', sys.argv[0])
+    sys.exit(main())
+"""
+
+
+def _script(tmp_path, *args, timeout=300):
+    """``acouman ARGS`` through a console script as pip makes it: run from another folder, its
+    own folder first on sys.path; this checkout imported (PYTHONPATH), not an installed one."""
+    import os
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    (bin_dir / "acouman").write_text(CONSOLE_SCRIPT)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    return subprocess.run([sys.executable, str(bin_dir / "acouman"), *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=tmp_path, env=env, check=False)
+
+
+TWO = ("simulate", "assembly", "--formation", str(FORMATIONS / "two-triangles.toml"), "--seed", "2")
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="open: this seed assembles at 31.8 s through the `acouman` script but not "
-                   "within 35 s through `python -m acouman.cli` on the same machine (orientation 6.6 deg at the end); "
-                   "the cause of the difference is not found yet")
 def test_two_triangles_assemble_on_the_simulated_rig(tmp_path):
-    # one seeded case end to end; the success rate over seeds is a benchmark (acouman bench assembly).
-    # The run is the benchmark's length (when this seed closes moved from 22.5 s to 31.8 s with
-    # rounding-level changes: a phase rounding to the other whole degree makes another run).
-    r = _cli("simulate", "assembly", "--formation", str(FORMATIONS / "two-triangles.toml"), "--seed", "2",
-             "--duration", "35", "--json", "--out", str(tmp_path / "run"))
+    # One seeded case end to end; the success rate over seeds is a benchmark (acouman bench
+    # assembly). The run is the benchmark's length, with idealised edges: through the emulated
+    # boards a period that a loaded machine does not get acknowledged in time is a failed
+    # period, and the run goes on from other phases. When this seed closes moves with
+    # rounding-level changes: 34.6 s with this code (4.8 degrees off at the end, of the 5
+    # allowed), 22.4 s and 31.8 s with earlier forms of the generated propagators. On the numpy shaping path,
+    # whose phases part from the compiled path's in the last bits and flip whole degrees from
+    # the eighth period on, it does not close within 35 s (6.6 degrees at the end): hence the
+    # check of the backend first.
+    r = _cli(*TWO, "--duration", "35", "--generators", "direct", "--json", "--out", str(tmp_path / "run"))
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
+    assert s["package"] == str(ROOT / "acouman") and s["where"] == "simulated rig"
+    assert set(s["shaping"]["backends"]) == {"c"} and not s["shaping"]["notes"], s["shaping"]
     for key in ("assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "order"):
         assert key in s
     assert s["order"] == ["east", "west"]
@@ -325,6 +355,60 @@ def test_two_triangles_assemble_on_the_simulated_rig(tmp_path):
     a, cfg = load_log(s["log"])
     assert a["true"].shape == (875, 2, 3) and cfg["formation"]["order"] == ["east", "west"]
     assert np.isfinite(a["slot"][-1]).all() and sorted(a["slot"][-1].tolist()) == [0, 1]
+
+
+#: logged per period, but wall-clock times
+_TIMES = ("compute_s", "stage_s", "late_s")
+
+
+@pytest.mark.slow
+def test_a_seeded_run_is_the_same_through_the_script_and_python_m(tmp_path):
+    """With idealised edges a seed's run is a function of the seed and the code: the console
+    script and ``python -m acouman.cli``, each in a process of its own, log the same bits in
+    every period, with the same compiled library, and end the same."""
+    from acouman.runtime.log import load_log
+
+    args = (*TWO, "--duration", "35", "--generators", "direct", "--json", "--out")
+    runs = [_cli(*args, str(tmp_path / "m")), _script(tmp_path, *args, str(tmp_path / "script"))]
+    for r in runs:
+        assert r.returncode == 0, r.stderr
+    m, sc = (json.loads(r.stdout) for r in runs)
+    assert m["package"] == sc["package"] == str(ROOT / "acouman")
+    assert m["shaping"] == sc["shaping"] and m["shaping"]["library"]
+    a, _ = load_log(m["log"])
+    b, _ = load_log(sc["log"])
+    assert a.keys() == b.keys() and len(a["t"]) == 875
+    for key in a:
+        if key not in _TIMES:
+            assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key
+    keys = ("assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "switched_at_s", "plant_field")
+    assert [m[k] for k in keys] == [sc[k] for k in keys]
+
+
+def test_a_failed_period_is_said_in_the_summary_and_the_text(tmp_path, capsys, monkeypatch):
+    """A period the boards did not acknowledge (the plant keeps the previous phases, as behind
+    the emulated boards on a loaded machine): counted, its time in the summary, and a line in
+    the text output that says the run can differ from another of its seed from there."""
+    from acouman.cli import main
+    from acouman.runtime.log import load_log
+    from acouman.simrig.edges import DirectEdges
+
+    calls = []
+    apply = DirectEdges.apply
+
+    def tenth_fails(self, phases_deg, duties):
+        calls.append(1)
+        return False if len(calls) == 10 else apply(self, phases_deg, duties)
+
+    monkeypatch.setattr(DirectEdges, "apply", tenth_fails)
+    run = tmp_path / "run"
+    assert main([*TWO, "--duration", "1", "--generators", "direct", "--out", str(run)]) == 0
+    out = capsys.readouterr().out
+    a, _ = load_log(run / "log.npz")
+    s = json.loads((run / "summary.json").read_text())
+    assert np.flatnonzero(~a["generator_ok"]).tolist() == [9]
+    assert s["failed_periods"] == 1 and s["first_failed_period_s"] == a["t"][9]
+    assert f"1 failed period(s), the first at t = {a['t'][9]:.2f} s" in out and "can differ" in out
 
 
 @pytest.mark.slow
