@@ -60,7 +60,8 @@ def test_no_binaries_are_committed():
 def test_manifest_records_what_the_issue_asks_for(built):
     m = cg.read_manifest(built, "double")
     assert m["casadi_version"] and m["options"]["casadi_real"] == "double"
-    assert m["compile"]["native"]["flags"][:1] == ["-O3"] and "-mcpu=cortex-a72" in m["compile"]["aarch64"]["flags"]
+    assert "-O3" in m["compile"]["native"]["flags"] and "-std=c99" in m["compile"]["native"]["flags"]
+    assert "-mcpu=cortex-a72" in m["compile"]["aarch64"]["flags"] and "-fno-math-errno" in m["compile"]["aarch64"]["flags"]
     for name in BUILTIN_CRITERIA:
         assert len(m["problems"][name]["hash"]) == 64
     rec = json.loads((cg.build_dir(built, "double", "native") / "build.json").read_text())
