@@ -3,8 +3,9 @@ is the one reader.
 
 During the run the periods go to disk in chunks, one file a second, written by a thread of
 their own, so that a period costs the loop the same at minute 1 and at minute 600; at the end
-the chunks are joined into the ``.npz``. A run interrupted by a signal joins them as it stops;
-one killed outright leaves them, and :func:`load_log` reads them.
+the chunks are joined into the ``.npz``, key by key and chunk by chunk, so that the join holds
+about one chunk in memory however long the run was. A run interrupted by a signal joins them
+as it stops; one killed outright leaves them, and :func:`load_log` reads them.
 
 Every period records ``t`` (s), ``phases`` (rad, as sent), ``phases_deg`` (whole degrees),
 ``duties``, ``points`` (n, 3), ``amplitudes`` (n,), ``gradients`` (n, 2), ``reference``,
@@ -24,16 +25,21 @@ import json
 import math
 import os
 import queue
+import re
 import shutil
 import signal
+import struct
 import threading
 import time
 import zipfile
+from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 from ..errors import AcoumanError, InputError
 
@@ -56,9 +62,10 @@ class RunLog:
     ``<path>.d/chunk-NNNNNN.npz`` (numpy's own format, written to a temporary name and renamed),
     next to ``<path>.d/meta.npz`` with the static arrays and the configuration. The loop's
     thread only appends to lists and hands a reference over. :meth:`flush` at the end waits for
-    the writer, joins the chunks into ``path`` (compressed) and removes them. A run killed
-    before that (SIGKILL, power) leaves its chunks, up to the last ``flush_every`` seconds;
-    :func:`load_log` reads them as a log marked incomplete.
+    the writer, joins the chunks into ``path`` (compressed, streamed: one chunk's key in memory
+    at a time) and removes them. A run killed before that (SIGKILL, power) leaves its chunks,
+    up to the last ``flush_every`` seconds; :func:`load_log` reads them as a log marked
+    incomplete.
 
     Parameters
     ----------
@@ -83,7 +90,7 @@ class RunLog:
         self.complete = False
         self._keys: tuple[str, ...] | None = None
         self._rows: dict[str, list[np.ndarray]] = {}
-        self._base: dict[str, np.ndarray] = {}
+        self._joined = False  # whether ``path`` holds periods of an earlier flush
         self._n = 0
         self._chunk = 0
         self._last = time.monotonic()
@@ -154,6 +161,11 @@ class RunLog:
     def flush(self, complete: bool = False) -> Path:
         """End of the run: every record written, the chunks joined into ``path``.
 
+        The join streams: ``path`` is written key by key, each key's periods copied chunk by
+        chunk (see :func:`_join`), so that it holds about one chunk's key in memory whatever
+        the length of the run. Periods recorded after a flush join the earlier ones at the
+        next: they are read back from ``path`` piece by piece.
+
         Raises
         ------
         LogWriteError
@@ -161,6 +173,38 @@ class RunLog:
             and the message names the file.
         """
         self.complete = complete or self.complete
+        self._finish_writing()
+        statics = {**self._meta(self.complete), "periods": np.array(self._n)}
+        keys = [k for k in (self._keys or ()) if k not in statics]
+        parts: list[_Part] = []
+        if self._joined:
+            parts.append(_JoinedLog(self.path, keys))
+        if self.chunks.is_dir():
+            parts.append(_ChunkFiles(self.chunks))
+        if self._rows:
+            parts.append(_Rows(self._rows))
+        try:
+            _join(self.path, parts, statics)
+        except OSError as exc:
+            kept = self._keep_tail()
+            raise LogWriteError(f"cannot write the run log {self.path}: {exc.strerror or exc}"
+                                + (f"; {kept} in {self.chunks}" if kept else "")) from None
+        if self.chunks.is_dir():
+            shutil.rmtree(self.chunks, ignore_errors=True)
+        # ``path`` now holds every period: later ones start a new chunk series and are joined
+        # after these, read back from ``path``, at the next flush
+        self._joined = self._n > 0
+        self._rows, self._chunk = {}, 0
+        return self.path
+
+    def _finish_writing(self) -> None:
+        """Wait for the writer thread to write every chunk handed to it, and stop it.
+
+        Raises
+        ------
+        LogWriteError
+            If it could not write one (the message names the file).
+        """
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join()
@@ -168,28 +212,6 @@ class RunLog:
         if self._error is not None:
             raise LogWriteError(f"cannot write the run log: {self._error}; the periods written so far are in "
                                 f"{self.chunks}")
-        arrays = dict(self._base)  # the periods of an earlier flush
-        for k, v in (_read_chunks(self.chunks) if self.chunks.is_dir() else {}).items():
-            arrays[k] = np.concatenate([arrays[k], v]) if k in arrays else v
-        for k, v in self._rows.items():
-            tail = np.stack(v)
-            arrays[k] = np.concatenate([arrays[k], tail]) if k in arrays else tail
-        arrays.update(self._meta(self.complete))
-        arrays["periods"] = np.array(self._n)
-        try:
-            _save(self.path, arrays, compressed=True)
-        except OSError as exc:
-            kept = self._keep_tail()
-            raise LogWriteError(f"cannot write the run log {self.path}: {exc.strerror or exc}"
-                                + (f"; {kept} in {self.chunks}" if kept else "")) from None
-        if self.chunks.is_dir():
-            shutil.rmtree(self.chunks, ignore_errors=True)
-        # the log now holds every row: later rows start a new chunk series after these arrays
-        # (kept whole: a list of one array per period cost 1.8 million objects after an hour)
-        self._base = {k: arrays[k] for k in (self._keys or ()) if k in arrays}
-        self._rows, self._chunk = {}, 0
-        return self.path
-
 
     def _keep_tail(self) -> str:
         """After the joined log could not be written: the periods still in memory as one more
@@ -220,13 +242,252 @@ def _save(path: Path, arrays: dict[str, np.ndarray], compressed: bool) -> None:
 
 
 def _read_chunks(folder: Path) -> dict[str, np.ndarray]:
-    """The periods of a run's chunk files, joined in order (the static arrays not included)."""
-    parts: dict[str, list[np.ndarray]] = {}
-    for f in sorted(folder.glob("chunk-*.npz")):
-        with np.load(f, allow_pickle=False) as d:
-            for k in d.files:
-                parts.setdefault(k, []).append(d[k])
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    """The periods of a run's chunk files, joined in order (the static arrays not included):
+    each key's array made at its final size and filled chunk by chunk."""
+    parts: list[_Part] = [_ChunkFiles(folder)]
+    out = {}
+    for key, col in _columns(parts).items():
+        a = np.empty((col.rows, *col.shape), col.dtype)
+        r = 0
+        for piece in parts[0].pieces(key):
+            a[r: r + len(piece)] = piece
+            r += len(piece)
+        out[key] = a
+    return out
+
+
+# ---------------------------------------------------------------------------- the streaming join
+#: the chunk files of a run (``chunk-NNNNNN.npz``; their ``.tmp`` names while being written are not)
+_CHUNK_NAME = re.compile(r"chunk-(\d+)\.npz")
+#: bytes of one piece of a key read back from a compressed log (the earlier periods at a later flush)
+_PIECE = 1 << 18
+
+
+@dataclass
+class _Column:
+    """What the joined log holds under one per-period key: the dtype the old concatenation
+    would give (the promotion of every part's), one period's shape and the number of periods."""
+
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    rows: int
+
+
+class _Part:
+    """Periods of a run in one place (the earlier log, the chunk files, the rows still in
+    memory), read as columns: :meth:`scan` adds each key's dtype, shape and number of rows to
+    ``columns`` without reading the data, :meth:`pieces` gives one key's periods in order, a
+    bounded piece at a time."""
+
+    keys: list[str]
+
+    def scan(self, columns: dict[str, _Column], skip: set[str]) -> None:
+        raise NotImplementedError
+
+    def pieces(self, key: str) -> Iterator[np.ndarray]:
+        raise NotImplementedError
+
+
+def _add(columns: dict[str, _Column], key: str, dtype: np.dtype, shape: tuple[int, ...], where: Path | str) -> None:
+    """Add one part's array of ``key`` (``shape``: periods first) to ``columns``; a
+    ``ValueError`` where its periods' shape differs from the earlier parts' (as
+    ``np.concatenate`` raises)."""
+    if dtype.hasobject:
+        raise ValueError(f"{where}: {key!r} holds Python objects")
+    if not shape:
+        raise ValueError(f"{where}: {key!r} has no period axis")
+    col = columns.get(key)
+    if col is None:
+        columns[key] = _Column(dtype, shape[1:], shape[0])
+        return
+    if shape[1:] != col.shape:
+        raise ValueError(f"{where}: the periods of {key!r} have the shape {shape[1:]}, the earlier ones {col.shape}")
+    col.dtype = np.promote_types(col.dtype, dtype)
+    col.rows += shape[0]
+
+
+def _columns(parts: list[_Part], skip: frozenset[str] = frozenset()) -> dict[str, _Column]:
+    """The columns of the joined log, in the first part's order, the keys in ``skip`` left
+    out (once-per-run names, which win as they did when the joined arrays were a dict); every
+    part with periods must hold the same keys."""
+    columns: dict[str, _Column] = {}
+    for part in parts:
+        part.scan(columns, skip)
+    for part in parts:
+        keys = set(part.keys) - skip
+        if keys and keys != set(columns):
+            raise ValueError(f"log parts hold different keys: {sorted(keys ^ set(columns))}")
+    return columns
+
+
+def _npy_header(fh: Any) -> tuple[np.dtype, tuple[int, ...], bool]:
+    """dtype, shape and Fortran order of the ``.npy`` data starting at ``fh``'s position; the
+    position is left at the first byte of the data."""
+    version = npy_format.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = npy_format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = npy_format.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"npy format version {version} is not one a run log is written in")
+    return np.dtype(dtype), tuple(int(n) for n in shape), bool(fortran)
+
+
+def _write_npy_header(out: Any, dtype: np.dtype, shape: tuple[int, ...]) -> None:
+    """The header :func:`numpy.lib.format.write_array` writes for a C-ordered array of
+    ``dtype`` and ``shape`` (version 1.0, or 2.0 when 1.0 cannot hold it)."""
+    d = {"descr": npy_format.dtype_to_descr(dtype), "fortran_order": False, "shape": tuple(int(n) for n in shape)}
+    try:
+        npy_format.write_array_header_1_0(out, d)
+    except ValueError:
+        npy_format.write_array_header_2_0(out, d)
+
+
+class _ChunkFiles(_Part):
+    """The chunk files of ``folder``, in the order of their numbers. :meth:`scan` opens each
+    once and keeps where each key's member starts in it (8 bytes a key and chunk, with the
+    chunk's number); :meth:`pieces` reads one key of one chunk at a time from there."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        numbers = (int(m.group(1)) for e in os.scandir(folder) if (m := _CHUNK_NAME.fullmatch(e.name)))
+        self.numbers = np.sort(np.fromiter(numbers, np.int64))
+        self.keys = []
+        self._offsets = np.zeros((len(self.numbers), 0), np.int64)
+
+    def _path(self, number: int) -> Path:
+        return self.folder / f"chunk-{number:06d}.npz"
+
+    @staticmethod
+    def _member(fh: Any, offset: int, path: Path) -> tuple[np.dtype, tuple[int, ...], bool]:
+        """The ``.npy`` header of the stored member whose local header starts at ``offset``;
+        ``fh`` left at its data."""
+        fh.seek(offset)
+        local = fh.read(30)
+        if len(local) != 30 or local[:4] != b"PK\x03\x04":
+            raise zipfile.BadZipFile(f"{path}: no zip member at byte {offset}")
+        method, = struct.unpack_from("<H", local, 8)
+        if method != zipfile.ZIP_STORED:
+            raise zipfile.BadZipFile(f"{path}: a compressed member (chunks are written uncompressed)")
+        name_len, extra_len = struct.unpack_from("<HH", local, 26)
+        fh.seek(offset + 30 + name_len + extra_len)
+        return _npy_header(fh)
+
+    def scan(self, columns: dict[str, _Column], skip: set[str]) -> None:
+        for c, number in enumerate(self.numbers):
+            path = self._path(int(number))
+            with open(path, "rb") as fh:
+                with zipfile.ZipFile(fh) as zf:
+                    infos = zf.infolist()
+                names = [info.filename.removesuffix(".npy") for info in infos]
+                if c == 0:
+                    self.keys = names
+                    self._offsets = np.zeros((len(self.numbers), len(names)), np.int64)
+                elif sorted(names) != sorted(self.keys):
+                    raise ValueError(f"{path}: keys {sorted(names)}, the first chunk's {sorted(self.keys)}")
+                for info, name in zip(infos, names):
+                    self._offsets[c, self.keys.index(name)] = info.header_offset
+                    if name not in skip:
+                        dtype, shape, _ = self._member(fh, info.header_offset, path)
+                        _add(columns, name, dtype, shape, path)
+
+    def pieces(self, key: str) -> Iterator[np.ndarray]:
+        j = self.keys.index(key)
+        for c, number in enumerate(self.numbers):
+            path = self._path(int(number))
+            with open(path, "rb") as fh:
+                dtype, shape, fortran = self._member(fh, int(self._offsets[c, j]), path)
+                count = math.prod(shape)
+                a = np.fromfile(fh, dtype=dtype, count=count) if count and dtype.itemsize else np.empty(count, dtype)
+            if a.size != count:
+                raise ValueError(f"{path}: {key!r} is cut short ({a.size} of {count} values)")
+            yield a.reshape(shape[::-1]).T if fortran else a.reshape(shape)
+
+
+class _JoinedLog(_Part):
+    """The per-period ``keys`` of a joined log (written by an earlier flush), read back
+    through its compression in pieces of at most :data:`_PIECE` bytes."""
+
+    def __init__(self, path: Path, keys: list[str]) -> None:
+        self.path, self.keys = path, list(keys)
+
+    def scan(self, columns: dict[str, _Column], skip: set[str]) -> None:
+        with zipfile.ZipFile(self.path) as zf:
+            for key in self.keys:
+                if key in skip:
+                    continue
+                with zf.open(key + ".npy") as member:
+                    dtype, shape, _ = _npy_header(member)
+                _add(columns, key, dtype, shape, self.path)
+
+    def pieces(self, key: str) -> Iterator[np.ndarray]:
+        with zipfile.ZipFile(self.path) as zf, zf.open(key + ".npy") as member:
+            dtype, shape, fortran = _npy_header(member)
+            if fortran:
+                raise ValueError(f"{self.path}: {key!r} is in Fortran order (a joined log never is)")
+            row = math.prod(shape[1:]) * dtype.itemsize
+            if row == 0:
+                yield np.empty(shape, dtype)
+                return
+            step = max(1, _PIECE // row)
+            for start in range(0, shape[0], step):
+                n = min(step, shape[0] - start)
+                data = member.read(n * row)
+                if len(data) != n * row:
+                    raise ValueError(f"{self.path}: {key!r} is cut short")
+                yield np.frombuffer(data, dtype).reshape(n, *shape[1:])
+
+
+class _Rows(_Part):
+    """The periods still in memory (the last ``flush_every`` seconds), one array per key."""
+
+    def __init__(self, rows: dict[str, list[np.ndarray]]) -> None:
+        self.arrays = {k: np.stack(v) for k, v in rows.items()}
+        self.keys = list(self.arrays)
+
+    def scan(self, columns: dict[str, _Column], skip: set[str]) -> None:
+        for key, a in self.arrays.items():
+            if key not in skip:
+                _add(columns, key, a.dtype, a.shape, "the periods in memory")
+
+    def pieces(self, key: str) -> Iterator[np.ndarray]:
+        yield self.arrays[key]
+
+
+def _join(path: Path, parts: list[_Part], statics: dict[str, Any]) -> None:
+    """Write the joined log ``path`` (atomically, as :func:`_save`): the per-period keys of
+    ``parts`` joined in order, then ``statics``, in the file ``np.savez_compressed`` writes for
+    the joined arrays (the same members, headers, bytes and compression).
+
+    It streams: each key's member is opened in the archive, its header written for the final
+    shape, then every part's periods of that key copied into it a piece at a time (a chunk's
+    key, or :data:`_PIECE` bytes of an earlier log), cast to the dtype that concatenating them
+    would give. What it holds at once is one piece (twice when it is cast), zlib's state and
+    the chunks' offsets, not the log.
+    """
+    columns = _columns(parts, frozenset(statics))
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as fh, zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+            for key, col in columns.items():
+                with zf.open(key + ".npy", "w", force_zip64=True) as out:
+                    _write_npy_header(out, col.dtype, (col.rows, *col.shape))
+                    rows = 0
+                    for part in parts:
+                        for piece in part.pieces(key):
+                            piece = np.ascontiguousarray(piece, dtype=col.dtype)
+                            rows += len(piece)
+                            if piece.nbytes:
+                                out.write(piece.reshape(-1).view(np.uint8))
+                    if rows != col.rows:
+                        raise ValueError(f"{key!r}: {rows} periods read, {col.rows} expected")
+            for key, value in statics.items():
+                with zf.open(key + ".npy", "w", force_zip64=True) as out:
+                    npy_format.write_array(out, np.asanyarray(value))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def json_safe(obj: Any) -> Any:
