@@ -21,6 +21,7 @@ started, paced runs) and ``missed`` (grid points skipped before it), and a task'
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -259,8 +260,9 @@ def _read_chunks(folder: Path) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------- the streaming join
 #: the chunk files of a run (``chunk-NNNNNN.npz``; their ``.tmp`` names while being written are not)
 _CHUNK_NAME = re.compile(r"chunk-(\d+)\.npz")
-#: bytes of one piece of a key read back from a compressed log (the earlier periods at a later flush)
-_PIECE = 1 << 18
+#: bytes of one piece of a key read back from a compressed log (the earlier periods at a later flush):
+#: about one chunk's largest key (a second of 256 phases, 51,200 bytes)
+_PIECE = 1 << 16
 
 
 @dataclass
@@ -320,17 +322,31 @@ def _columns(parts: list[_Part], skip: frozenset[str] = frozenset()) -> dict[str
     return columns
 
 
+#: the ``.npy`` headers parsed so far, by their bytes: a run's chunks repeat a few (one per key
+#: and number of periods in a chunk), and parsing one (``ast.literal_eval``) leaves garbage
+#: cycles that only the collector frees
+_HEADERS: dict[bytes, tuple[np.dtype, tuple[int, ...], bool]] = {}
+
+
 def _npy_header(fh: Any) -> tuple[np.dtype, tuple[int, ...], bool]:
     """dtype, shape and Fortran order of the ``.npy`` data starting at ``fh``'s position; the
     position is left at the first byte of the data."""
-    version = npy_format.read_magic(fh)
-    if version == (1, 0):
-        shape, fortran, dtype = npy_format.read_array_header_1_0(fh)
-    elif version == (2, 0):
-        shape, fortran, dtype = npy_format.read_array_header_2_0(fh)
-    else:
-        raise ValueError(f"npy format version {version} is not one a run log is written in")
-    return np.dtype(dtype), tuple(int(n) for n in shape), bool(fortran)
+    start = fh.read(8)  # the magic string and the version
+    if len(start) != 8 or start[:6] != npy_format.MAGIC_PREFIX or start[6] not in (1, 2):
+        raise ValueError(f"not an npy header of version 1.0 or 2.0 (a run log's): {start!r}")
+    size = fh.read(2 if start[6] == 1 else 4)
+    raw = start + size + fh.read(int.from_bytes(size, "little"))
+    header = _HEADERS.get(raw)
+    if header is None:
+        b = io.BytesIO(raw)
+        version = npy_format.read_magic(b)
+        read = npy_format.read_array_header_1_0 if version == (1, 0) else npy_format.read_array_header_2_0
+        shape, fortran, dtype = read(b)
+        header = np.dtype(dtype), tuple(int(n) for n in shape), bool(fortran)
+        if len(_HEADERS) >= 1024:
+            _HEADERS.clear()
+        _HEADERS[raw] = header
+    return header
 
 
 def _write_npy_header(out: Any, dtype: np.dtype, shape: tuple[int, ...]) -> None:
@@ -355,11 +371,13 @@ class _ChunkFiles(_Part):
         self.keys = []
         self._offsets = np.zeros((len(self.numbers), 0), np.int64)
 
-    def _path(self, number: int) -> Path:
-        return self.folder / f"chunk-{number:06d}.npz"
+    def _path(self, number: int) -> str:
+        # a str, not a Path: pathlib interns each name, which grows the interpreter's table of
+        # interned strings by one a chunk
+        return os.path.join(self.folder, f"chunk-{number:06d}.npz")
 
     @staticmethod
-    def _member(fh: Any, offset: int, path: Path) -> tuple[np.dtype, tuple[int, ...], bool]:
+    def _member(fh: Any, offset: int, path: str) -> tuple[np.dtype, tuple[int, ...], bool]:
         """The ``.npy`` header of the stored member whose local header starts at ``offset``;
         ``fh`` left at its data."""
         fh.seek(offset)
