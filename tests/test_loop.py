@@ -127,6 +127,36 @@ def test_a_controller_failure_switches_off(tmp_path):
     assert edges.offs == 1 and not edges.duties.any() and len(load_log(tmp_path / "log.npz")[0]["t"]) == 4
 
 
+
+def test_the_loop_keeps_compute_times_compactly_and_the_first_messages(tmp_path):
+    """Each period's compute time is one double in an array (not a Python float in a list), the
+    same values the log holds; of a message every period the loop keeps the first
+    MESSAGES_KEPT and counts them all; the summary's figures are those of the logged periods."""
+    import dataclasses
+    from array import array
+
+    from acouman.runtime.log import RunLog
+    from acouman.runtime.loop import MESSAGES_KEPT, Loop
+
+    task, plant, camera = _task(duration=1.6)  # 40 periods, a message in each
+    shape = task.shaper.shape
+    task.shaper.shape = lambda targets: dataclasses.replace(shape(targets), message="kept the last phases")
+    log = RunLog(tmp_path / "log.npz", {"transducers": plant.array.positions}, {"task": task.name})
+    loop = Loop(task.controller, task.shaper, DirectEdges(plant, camera), log)
+    task.shaper.prepare()
+    s = loop.run(task.periods).summary()
+    a, _ = load_log(tmp_path / "log.npz")
+    assert isinstance(loop.compute_s, array) and loop.compute_s.typecode == "d" and len(loop.compute_s) == 40
+    assert np.array_equal(np.asarray(loop.compute_s), a["compute_s"])
+    assert np.array_equal(loop.result.compute_s, a["compute_s"]) and loop.result.compute_s.dtype == np.float64
+    c = a["compute_s"] * 1e3
+    assert [s["compute_ms_p50"], s["compute_ms_p99"], s["compute_ms_max"]] == [
+        float(np.percentile(c, 50)), float(np.percentile(c, 99)), float(c.max())]
+    assert s["overruns"] == int(np.sum(a["compute_s"] > 0.040)) and s["periods"] == 40
+    assert MESSAGES_KEPT < 40 and len(loop.messages) == MESSAGES_KEPT and loop.n_messages == 40
+    assert s["n_messages"] == 40
+    assert s["messages"] == [f"t={t:.2f}s: kept the last phases" for t in a["t"][:MESSAGES_KEPT]]
+
 @pytest.mark.parametrize("task", ["spheres", "triangles", "assembly"])
 def test_every_period_logs_the_time_of_each_stage(logs, task):
     from acouman.runtime.loop import STAGES

@@ -34,6 +34,7 @@ def test_ticker_counts_overruns_and_keeps_the_grid():
     now[0] = 0.13  # the next period ran 90 ms
     t.wait()
     assert t.overruns == 1 and now[0] == pytest.approx(0.16)  # next grid point, not 0.13 + 0.04
+    assert t.late.typecode == "d" and list(t.late) == pytest.approx([0.05])  # 0.13 against the 0.08 deadline
 
 
 @pytest.mark.parametrize("text, message", [

@@ -63,8 +63,9 @@ def test_the_streamed_join_writes_what_concatenating_the_chunks_wrote(tmp_path):
         measured = rng.normal(0, 1e-3, (3, 2))
         if k % 7 == 0:
             measured[1] = np.nan  # a missed detection
-        log.record(t=k * 0.04, phases=rng.uniform(0, 2 * np.pi, 8), phases_deg=rng.integers(0, 360, 8).astype(np.int16),
-                   measured=measured, solve_ok=k % 5 != 0, iterations=k % 4,
+        log.record(t=k * 0.04, phases=rng.uniform(0, 2 * np.pi, 8),
+                   phases_deg=rng.integers(0, 360, 8).astype(np.int16), measured=measured, solve_ok=k % 5 != 0,
+                   iterations=k % 4,
                    late_s=0 if k < 50 else k * 1e-4,  # Python ints in the first two chunks, floats after
                    stage=("hold" if k < 60 else "assemble") if k < 110 else "assemble-again",
                    level=np.int16(k) if k < 110 else np.int32(70_000 + k))

@@ -416,7 +416,10 @@ class _ChunkFiles(_Part):
             with open(path, "rb") as fh:
                 dtype, shape, fortran = self._member(fh, int(self._offsets[c, j]), path)
                 count = math.prod(shape)
-                a = np.fromfile(fh, dtype=dtype, count=count) if count and dtype.itemsize else np.empty(count, dtype)
+                if count and dtype.itemsize:
+                    a = np.fromfile(fh, dtype=dtype, count=count)
+                else:
+                    a = np.empty(count, dtype)
             if a.size != count:
                 raise ValueError(f"{path}: {key!r} is cut short ({a.size} of {count} values)")
             yield a.reshape(shape[::-1]).T if fortran else a.reshape(shape)
@@ -486,7 +489,8 @@ def _join(path: Path, parts: list[_Part], statics: dict[str, Any]) -> None:
     columns = _columns(parts, frozenset(statics))
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with open(tmp, "wb") as fh, zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+        with open(tmp, "wb") as fh, \
+                zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
             for key, col in columns.items():
                 with zf.open(key + ".npy", "w", force_zip64=True) as out:
                     _write_npy_header(out, col.dtype, (col.rows, *col.shape))

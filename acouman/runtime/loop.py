@@ -4,6 +4,7 @@ control, shape the field, quantise, send, log, advance. Only the edges differ.""
 from __future__ import annotations
 
 import time
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -19,7 +20,11 @@ from .log import LogWriteError, RunLog, sigterm_as_interrupt
 from .operator import OperatorPort, PointTarget, Snapshot
 from .ticker import Ticker
 
-__all__ = ["Loop", "LoopResult", "STAGES"]
+__all__ = ["Loop", "LoopResult", "STAGES", "MESSAGES_KEPT"]
+
+#: how many of a run's shaping messages the loop keeps (the first ones; every one is counted):
+#: a run whose solves fail every period would otherwise keep a string a period
+MESSAGES_KEPT = 20
 
 
 def _point_targets(point: PointTarget, u: np.ndarray) -> FieldTargets:
@@ -42,7 +47,9 @@ class LoopResult:
     paced loop skipped after them (its time follows the clock: the reference moves on and the
     estimator predicts across them). ``failed_periods`` are periods that
     some generator board did not acknowledge, ``solve_failures`` those that kept their last
-    phases. ``outputs_off`` is what :meth:`Edges.off` measured at the end.
+    phases. ``outputs_off`` is what :meth:`Edges.off` measured at the end. ``messages`` are the
+    first :data:`MESSAGES_KEPT` of the shaper's messages, ``n_messages`` how many there were
+    (None: as many as ``messages``).
     """
 
     periods: int
@@ -56,6 +63,7 @@ class LoopResult:
     outputs_off: bool
     wall_s: float
     messages: list[str] = field(default_factory=list)
+    n_messages: int | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -72,7 +80,8 @@ class LoopResult:
                 "failed_periods": self.failed_periods,
                 "solve_failures": self.solve_failures, "outputs_off_at_exit": self.outputs_off,
                 "realtime_factor": self.realtime_factor, "wall_time_s": self.wall_s,
-                "messages": self.messages[:20], "n_messages": len(self.messages)}
+                "messages": self.messages[:MESSAGES_KEPT],
+                "n_messages": len(self.messages) if self.n_messages is None else self.n_messages}
 
 
 class Loop:
@@ -109,14 +118,17 @@ class Loop:
         self.period = period
         self.ticker = ticker
         self.k = 0
-        self.compute_s: list[float] = []
+        #: each period's compute time, s: 8 bytes a period (a list of floats took 32)
+        self.compute_s = array("d")
         self.overruns = 0
         self.failed_periods = 0
         self.solve_failures = 0
         self.missed_periods = 0
         self._failed_in_a_row = 0
         self._grid: int | None = None
+        #: the first :data:`MESSAGES_KEPT` messages of the shaper, and how many there were
         self.messages: list[str] = []
+        self.n_messages = 0
         #: what the last :meth:`run` did; set on every exit, an interrupted one included
         self.result: LoopResult | None = None
         n = controller.n
@@ -177,7 +189,9 @@ class Loop:
         if not res.ok:
             self.solve_failures += 1
         if res.message:
-            self.messages.append(f"t={t:.2f}s: {res.message}")
+            self.n_messages += 1
+            if len(self.messages) < MESSAGES_KEPT:
+                self.messages.append(f"t={t:.2f}s: {res.message}")
         truth = self.edges.truth()
         rec = c.record()
         points, amps, grads = targets.per_object(c.n)
@@ -296,7 +310,8 @@ class Loop:
                 except LogWriteError as exc:  # a full disk: say what the outputs did, in the same line
                     raise LogWriteError(f"{exc}; outputs off at exit (measured): {outputs_off}") from None
                 overruns = self.overruns + (self.ticker.overruns if self.ticker is not None else 0)
-                self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s), overruns,
-                                         self.failed_periods, self.solve_failures, self.missed_periods, outputs_off,
-                                         time.perf_counter() - t_wall, self.messages)
+                self.result = LoopResult(self.k, periods, complete, np.array(self.compute_s, dtype=float),
+                                         overruns, self.failed_periods, self.solve_failures, self.missed_periods,
+                                         outputs_off, time.perf_counter() - t_wall, list(self.messages),
+                                         self.n_messages)
         return self.result

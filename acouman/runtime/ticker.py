@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from array import array
 from typing import Callable
 
 __all__ = ["Ticker"]
@@ -21,7 +22,8 @@ class Ticker:
         self.t0 = clock()
         self.k = 0
         self.overruns = 0
-        self.late: list[float] = []
+        #: how late each overrun ended, s (8 bytes each)
+        self.late = array("d")
 
     def start(self) -> None:
         """Put grid point 0 at now (the loop's first period)."""
