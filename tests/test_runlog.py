@@ -54,7 +54,8 @@ def _assert_same_file(path: Path, want: dict[str, np.ndarray]) -> None:
 def test_the_streamed_join_writes_what_concatenating_the_chunks_wrote(tmp_path):
     """Several chunks, periods still in memory, keys whose dtype changes between chunks (ints
     then floats, short then longer strings, int16 then int32 after a flush), NaN, 0-d and 2-d
-    periods; then periods recorded after the flush, joined after the earlier ones."""
+    periods; then periods recorded after the flush, joined after the earlier ones. The chunks
+    alone, as a killed run leaves them, read with load_log as their concatenation."""
     log = RunLog(tmp_path / "log.npz", {"transducers": np.arange(12.0).reshape(4, 3)},
                  {"task": "test", "gain": 0.5}, flush_every=math.inf)  # chunks handed off here, by hand
     rng = np.random.default_rng(3)
@@ -76,6 +77,12 @@ def test_the_streamed_join_writes_what_concatenating_the_chunks_wrote(tmp_path):
         record(k)
     log._finish_writing()
     assert len(list(log.chunks.glob("chunk-*.npz"))) == 4 and len(log._rows["t"]) == 10
+    recovered, _ = load_log(log.path)  # the chunks as a killed run leaves them, read the same way
+    assert bool(recovered["recovered"]) and len(recovered["t"]) == 100
+    chunks = _old_join({}, log.chunks, {}, {}, 0)
+    for k in log._keys:
+        assert recovered[k].dtype == chunks[k].dtype and recovered[k].shape == chunks[k].shape
+        assert np.array_equal(recovered[k], chunks[k], equal_nan=chunks[k].dtype.kind == "f"), k
     want = _old_join({}, log.chunks, log._rows, log._meta(True), len(log))
     assert want["late_s"].dtype == np.float64 and want["stage"].dtype == np.dtype("<U8")  # the changes are there
     log.flush(complete=True)
