@@ -250,3 +250,38 @@ def test_cli_demo_writes_its_files(tmp_path, capsys, saved_figures):
         refs = anim.to_pixels(ax, a["reference"][k, :, 0] * mm, a["reference"][k, :, 1] * mm)
         assert near(colour_mask(frame, "#ff4136", 0.2), *refs, 2).all(), f"frame at period {k}"
     assert not np.array_equal(frames[0], frames[-1])
+
+
+def test_achieved_amplitudes_are_made_period_by_period(array16):
+    """The field the logged phases and duties make at the logged points: the same values as
+    the transducers' amplitudes made for the whole log at once, without holding them (for
+    2,000 periods of 256 transducers, 8.2 MB of complex amplitudes and as much again for
+    their temporaries; the bound is an eighth of one of them)."""
+    import tracemalloc
+
+    from acouman.experiments.summaries import achieved_amplitudes
+    from acouman.field import propagators
+
+    rng = np.random.default_rng(5)
+    T, N = 2000, array16.n
+    pts = np.column_stack([rng.uniform(-0.02, 0.02, (T * 2, 2)), np.full(T * 2, 0.03)]).reshape(T, 2, 3)
+    pts[::3, 1] = np.nan  # one point commanded in every third period
+    pts[::7] = np.nan  # none in every seventh
+    arrays = {"points": pts, "phases": np.radians(rng.integers(0, 360, (T, N))).astype(float),
+              "duties": np.where(rng.random((T, N)) < 0.9, 180, 0).astype(np.int16)}
+    u = np.exp(1j * arrays["phases"]) * (arrays["duties"] > 0)  # the whole log's amplitudes, (T, N) complex
+    want = np.full((T, 2), np.nan)
+    for k in range(T):
+        ok = np.all(np.isfinite(pts[k]), axis=1)
+        if ok.any():
+            want[k, ok] = np.abs(propagators(array16, pts[k, ok]).m @ u[k])
+    whole = u.nbytes
+    del u
+    tracemalloc.start()
+    try:
+        got = achieved_amplitudes(arrays, array16)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert np.array_equal(got, want, equal_nan=True) and np.isfinite(got).sum() == np.isfinite(want).sum() > T
+    assert whole == T * N * 16 and peak < whole / 8, f"peak {peak:,} bytes, the whole log's amplitudes {whole:,}"

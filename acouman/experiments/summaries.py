@@ -33,15 +33,20 @@ def _tracked(a: dict[str, np.ndarray]) -> tuple[np.ndarray, str]:
 
 
 def achieved_amplitudes(arrays: dict[str, np.ndarray], array: TransducerArray) -> np.ndarray:
-    """|P| that the logged phases and duties make at the logged commanded points (T, K); NaN where none."""
+    """|P| that the logged phases and duties make at the logged commanded points (T, K); NaN where none.
+
+    The transducers' complex amplitudes are made period by period (4 kB for 256), not for the
+    whole log at once (4 kB a period, 1.3 GB for a 90,000-period hour with its temporaries).
+    """
     pts = arrays["points"]
     T, K, _ = pts.shape
     out = np.full((T, K), np.nan)
-    u = np.exp(1j * arrays["phases"]) * (arrays["duties"] > 0)
+    phases, duties = arrays["phases"], arrays["duties"]
     for k in range(T):
         ok = np.all(np.isfinite(pts[k]), axis=1)
         if ok.any():
-            out[k, ok] = np.abs(propagators(array, pts[k, ok]).m @ u[k])
+            u = np.exp(1j * phases[k]) * (duties[k] > 0)
+            out[k, ok] = np.abs(propagators(array, pts[k, ok]).m @ u)
     return out
 
 
@@ -179,7 +184,7 @@ def summarise_assembly(log_path: str | Path, position_tolerance: float | None = 
 
 def summarise(log_path: str | Path, array: TransducerArray | None = None) -> dict[str, Any]:
     """The summary of any task's log (the task is read from the log)."""
-    _, config = load_log(log_path)
+    config = load_log(log_path)[1]  # the arrays let go at once: the task's summary reads them again
     task = config.get("task")
     if task == "spheres":
         return summarise_spheres(log_path, array)
