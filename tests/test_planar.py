@@ -252,3 +252,29 @@ def test_vectorised_clearance_and_nearest_allowed_equal_their_references():
     ties = np.zeros(m, bool)
     ties[[10, 20]] = True  # index 15 is 5 from both: the lower one
     assert p.near_allowed(ties)[15] == 10 and p.near_allowed(ties)[165] == 10 and p.near_allowed(ties)[164] == 20
+
+
+def test_the_clearance_of_every_object_at_once_is_each_objects_own():
+    """``_clear_many`` (one expression over objects, table points, neighbours and edges) gives
+    ``_clear``'s masks object by object, and those agree with the outline distances of
+    ``_allowed``: crowded, spread and partly unseen configurations."""
+    from acouman.control.planar import TriangleController, TriangleControllerConfig
+
+    rng = np.random.default_rng(12)
+    ctl = TriangleController(5, config=TriangleControllerConfig(clearance=0.004))
+    differs = 0
+    for spread in (0.02, 0.04, 0.15):
+        for _ in range(6):
+            est = np.column_stack([rng.uniform(-spread, spread, (5, 2)), rng.uniform(0, 2 * np.pi, 5)])
+            if spread == 0.04:
+                est[rng.integers(5)] = np.nan  # an object not seen
+            rows = np.flatnonzero(np.isfinite(est).all(axis=1))
+            worlds = [ctl.table.world(*est[i]) for i in rows]
+            V, N = ctl._outlines(est)
+            many = ctl._clear_many(rows, est, worlds)
+            for i, w, ok in zip(rows, worlds, many):
+                one = ctl._clear(i, est, w[0], V, N)
+                assert np.array_equal(ok, one)
+                assert np.array_equal(ok, ctl._allowed(i, est, w[0]))
+                differs += not ok.all()
+    assert differs > 10  # neighbours did restrict the tables

@@ -418,6 +418,35 @@ class TriangleController:
         dist = np.max(np.einsum("mjkd,jkd->mjk", pts[:, None, None, :] - V[None, near], N[near]), axis=2)
         return (dist >= self.config.clearance).all(axis=1)
 
+    def _clear_many(self, rows: np.ndarray, est: np.ndarray, worlds: list) -> list[np.ndarray]:
+        """:meth:`_clear` of every object in ``rows`` at once (their table points ``worlds[r][0]``):
+        one array expression over objects, table points, neighbours and edges, the same
+        arithmetic elementwise."""
+        V, N = self._outlines(est)
+        m = [w[0].shape[0] for w in worlds]
+        if len(set(m)) != 1:  # tables of different sizes: one object at a time
+            return [self._clear(i, est, w[0], V, N) for i, w in zip(rows, worlds)]
+        P = np.stack([w[0] for w in worlds])  # (a, m, 2)
+        fin = np.isfinite(est).all(axis=1)
+        gap = est[None, :, :2] - est[rows, None, :2]
+        near = fin[None, :] & (np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2) <= 0.1)  # (a, n)
+        near[np.arange(len(rows)), rows] = False
+        if not near.any():
+            return [np.ones(m[0], bool) for _ in rows]
+        r, j = np.nonzero(near)  # the (object, neighbour) pairs, by object
+        px, py = P[r, :, 0], P[r, :, 1]  # (pairs, m): the long axis last, for numpy's inner loops
+        dist = None
+        for k in range(3):  # each edge of the neighbour: (p - v) . n, as the einsum of _clear
+            vx, vy = V[j, k, 0][:, None], V[j, k, 1][:, None]
+            nx, ny = N[j, k, 0][:, None], N[j, k, 1][:, None]
+            dk = (px - vx) * nx + (py - vy) * ny
+            dist = dk if dist is None else np.maximum(dist, dk)
+        bad = dist < self.config.clearance
+        ok = np.ones((len(rows), m[0]), bool)
+        first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+        ok[r[first]] = ~np.logical_or.reduceat(bad, first, axis=0)
+        return list(ok)
+
     def describe(self) -> dict:
         c = self.config
         return {"controller": c.controller, "w_tau": c.w_tau, "clearance": c.clearance, "Rt": self.Rt, "Rr": self.Rr,
@@ -505,11 +534,11 @@ class TriangleController:
         X0 = np.column_stack([et[:, 0, 0], et[:, 0, 1], et[:, 1, 0], et[:, 1, 1], er[:, 0, 0], er[:, 0, 1]])
         idx, worlds, allowed = [], [], []
         check = self.n > 1 and cfg.clearance > 0
-        if check:
-            V, N = self._outlines(est)
-        for i in np.flatnonzero(active):
-            world = self.table.world(X0[i, 1], X0[i, 3], X0[i, 5])  # table points and values at this pose, once
-            ok = self._clear(i, est, world[0], V, N) if check else None
+        rows = np.flatnonzero(active)
+        # table points and values at each pose, once
+        world_of = [self.table.world(X0[i, 1], X0[i, 3], X0[i, 5]) for i in rows]
+        clear = self._clear_many(rows, est, world_of) if check and len(rows) else [None] * len(rows)
+        for i, world, ok in zip(rows, world_of, clear):
             if ok is not None and not ok.any():
                 continue  # every point would push a neighbour: leave this object to the others
             idx.append(i)
