@@ -61,3 +61,24 @@ def test_cli_bench_triangles_takes_a_seed_range_and_jobs(tmp_path, capsys):
     assert [r["seed"] for r in res["runs"]] == [5, 6] and all(r["mpc_backend"] for r in res["runs"])
     assert main(["bench", "assembly", "--seeds", "5-3"]) == 2
     assert "range ends before it starts" in capsys.readouterr().err
+
+
+def test_cli_bench_assembly_with_direct_edges_on_two_workers_matches_one(tmp_path, capsys):
+    """`bench assembly --generators direct`: the same per-seed outcome serially and on two
+    processes, the wall time and the jobs recorded."""
+    import json
+
+    from acouman.cli import main
+
+    res = {}
+    for jobs in (1, 2):
+        js = tmp_path / f"a{jobs}.json"
+        assert main(["bench", "assembly", "--formation", "examples/formations/two-triangles.toml", "--seeds", "7-8",
+                     "--duration", "2", "--generators", "direct", "--jobs", str(jobs), "--json", str(js),
+                     "--out", str(tmp_path / f"runs{jobs}")]) == 0
+        res[jobs] = json.loads(js.read_text())
+    assert "wall time" in capsys.readouterr().out and res[2]["settings"]["jobs"] == 2 and res[1]["wall_s"] > 0
+    assert res[1]["settings"]["overrides"] == {"generators": "direct"}
+    keys = ("seed", "assembled", "pose_errors_mm", "orientation_errors_deg", "max_overlap_mm")
+    assert [[r[k] for k in keys] for r in res[1]["runs"]] == [[r[k] for k in keys] for r in res[2]["runs"]]
+    assert res[1]["runs"][0]["pose_errors_mm"] != res[1]["runs"][1]["pose_errors_mm"]  # two different seeds

@@ -88,6 +88,7 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     load_formation(args.formation)  # a bad file fails here, once
     res = bench_assembly(args.formation, seeds=parse_seeds(args.seeds), duration=args.duration,
                          deadline=args.deadline, jobs=args.jobs, out_root=args.out,
+                         overrides={"generators": args.generators} if args.generators != "emulated" else None,
                          backend=parallel_backend(args.parallel_backend, args.scheduler))
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
@@ -99,6 +100,7 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     tm = res["time_s"]
     print(f"success (assembled within {args.deadline:.0f} s): {res['success_rate'] * 100:.0f} % of {len(res['runs'])} "
           f"seeds" + (f"; time median {tm['median']:.1f} s, range {tm['min']:.1f}-{tm['max']:.1f} s" if tm else ""))
+    print(f"wall time {res['wall_s']:.1f} s, {args.generators} generators")
     return 0
 
 
@@ -334,6 +336,9 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--seeds", default="10", help="N (seeds 0..N-1, default 10), A-B (inclusive) or A,B,C")
     p.add_argument("--duration", type=float, default=35.0)
     p.add_argument("--deadline", type=float, default=30.0, help="success: assembled by this time (s)")
+    p.add_argument("--generators", choices=["emulated", "direct"], default="emulated",
+                   help="emulated boards on pseudo-terminals (default) or direct (the plant takes the phases as "
+                   "sent: faster, and a run's outcome does not depend on the machine's load)")
     _sweep_options(p)
     p.add_argument("--out", help="folder for the runs (default a temporary one)")
     p.add_argument("--json", help="write the results to this file")

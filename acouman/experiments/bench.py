@@ -448,15 +448,18 @@ def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), d
     from .sweeps import sweep
 
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-assembly-"))
+    t0 = time.perf_counter()
     runs = sweep(_assembly_run, [((str(formation), int(s), float(duration), str(root), dict(overrides or {})),)
                                  for s in seeds], jobs, backend)
+    wall = time.perf_counter() - t0
     for r in runs:
         r["success"] = bool(r["assembled"] and r["time_s"] is not None and r["time_s"] <= deadline)
     ok = [r for r in runs if r["success"]]
     times = [r["time_s"] for r in ok]
     return {"benchmark": "assembly", "machine": machine_info(),
             "settings": {"formation": str(formation), "seeds": list(seeds), "duration": duration,
-                         "deadline": deadline, "overrides": overrides or {}},
+                         "deadline": deadline, "overrides": overrides or {}, "jobs": jobs},
+            "wall_s": wall,
             "success_rate": len(ok) / len(runs) if runs else 0.0,
             "time_s": {"min": min(times), "median": float(np.median(times)), "max": max(times)} if times else None,
             "runs": runs}
