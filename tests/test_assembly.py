@@ -421,3 +421,75 @@ def test_orientation_weight_can_be_scaled_per_planner():
 
     with pytest.raises(ConfigError, match="qr_scale_assembled"):
         AssemblyRunConfig(qr_scale_assembled=-1.0)
+
+
+def test_turn_first_holds_the_position_while_far_from_the_orientation():
+    """turn_first: an object far from its target orientation and clear to turn is attracted
+    to where its turn began, not to its target; within the angle it heads for the target."""
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    centre = f.order[0]
+    est = f.waiting.copy()
+    est[centre] = f.goals[centre] + [0.0, 0.065, 0.0]  # well clear of the others' waiting positions
+    cfg = PlannerConfig(turn_first=math.radians(45.0), staging_distance=0.0)
+    for turn, spins in ((math.radians(90.0), True), (math.radians(30.0), False)):
+        sup = AssemblySupervisor(f, cfg, assign="file")
+        e = est.copy()
+        e[centre, 2] = f.goals[centre, 2] + turn
+        ref = sup.plan(0.0, e)
+        assert bool(sup.spinning_objects()[centre]) == spins
+        step = ref[centre, :2] - e[centre, :2]
+        if spins:  # the position reference stays where it is, the orientation reference is the goal's
+            assert np.allclose(step, 0.0) and np.allclose(ref[centre, 2], f.goals[centre, 2])
+            e[centre, :2] += [0.001, 0.0]  # pushed off: drawn back to where the turn began
+            ref = sup.plan(0.04, e)
+            assert ref[centre, 0] < e[centre, 0]
+        else:
+            assert step @ (f.goals[centre, :2] - e[centre, :2]) > 0
+    off = AssemblySupervisor(f, PlannerConfig(turn_first=0.0, staging_distance=0.0), assign="file")
+    e = est.copy()
+    e[centre, 2] += math.radians(90.0)
+    off.plan(0.0, e)
+    assert not off.spinning_objects().any()
+    for bad in (-0.1, math.pi, float("nan")):
+        with pytest.raises(ConfigError, match="turn_first"):
+            PlannerConfig(turn_first=bad)
+
+
+def test_orientation_weight_per_phase_and_no_focus_without_a_reference():
+    """AssemblyController: Q_r x qr_scale_turning for a triangle turning in place, x
+    qr_scale_assembled for all once closed; a triangle the supervisor has not planned yet (NaN
+    reference) gets no focus and its estimate stays finite."""
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1)
+    ctrl = AssemblyController(f, cfg, PlannerConfig(turn_first=math.radians(45.0)), assign="file",
+                              qr_scale_assembled=1.0, qr_scale_turning=100.0)
+    centre = f.order[0]
+    sup = ctrl.supervisor
+    est = f.goals.copy()
+    est[centre, 2] += math.radians(90.0)
+    for i in f.order[1:]:
+        est[i] = sup.staging[i]
+    sup.plan(0.0, est)
+    factor = ctrl.orientation_factors()
+    assert factor[centre] == pytest.approx(100.0 / 33.0)
+    assert np.allclose(np.delete(factor, centre), 1.0)
+    sup.count_g[:] = sup.config.dwell  # closed
+    assert np.allclose(ctrl.orientation_factors(), 1.0 / 33.0)
+    with pytest.raises(ConfigError, match="qr_scale_turning"):
+        AssemblyController(f, cfg, PlannerConfig(), qr_scale_turning=0.0)
+    from acouman.experiments.tasks import AssemblyRunConfig
+
+    with pytest.raises(ConfigError, match="qr_scale_turning"):
+        AssemblyRunConfig(qr_scale_turning=-1.0)
+    # one triangle seen, the others not yet: the supervisor plans nothing, nobody gets a focus
+    fresh = AssemblyController(f, cfg, PlannerConfig(), assign="file")
+    seen = np.full((f.n, 3), np.nan)
+    seen[0] = [0.02, 0.02, 0.0]
+    for k in range(4):
+        targets = fresh.step(seen, 0.04 * k)
+        assert len(targets.objects) == 0
+    assert np.isfinite(fresh.estimate[0]).all()
+    assert np.isfinite(fresh.triangles._last_u).all()

@@ -4,6 +4,7 @@ pseudo-forces``: closed-loop runs on the simulated rig and the figures of the mo
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -97,9 +98,12 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
     planner = {k: getattr(args, k) for k in ("cv", "ca", "cr", "wait_for", "staging_distance", "swirl")
                if getattr(args, k) is not None}
+    if args.turn_first is not None:
+        planner["turn_first"] = math.radians(args.turn_first)
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
                             generators=args.generators,
                             backend=args.backend, qr_scale=args.qr_scale, qr_scale_assembled=args.qr_scale_assembled,
+                            qr_scale_turning=args.qr_scale_turning,
                             planner=from_table(PlannerConfig, planner),
                             assign=args.assign)
     out = Path(args.out) if args.out else default_run_dir(f"assembly-{formation.name}")
@@ -259,8 +263,13 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
-    p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=10.0,
-                   help="the factor while every triangle is at its goal (default 10)")
+    p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=1.0,
+                   help="the factor while every triangle is at its goal (default 1)")
+    p.add_argument("--qr-scale-turning", dest="qr_scale_turning", type=float, default=100.0,
+                   help="the factor for a triangle turning in place (default 100)")
+    p.add_argument("--turn-first", dest="turn_first", type=float, default=None,
+                   help="degrees: a triangle further than this from its target orientation turns in place "
+                   "before it moves on (default 45; 0: turn while moving)")
     p.add_argument("--waiting-distance", dest="waiting_distance", type=float, default=None,
                    help="m; overrides the formation file's")
     p.add_argument("--cv", type=float, default=None, help="retained velocity of (6.1)-(6.3) (default 0.8)")

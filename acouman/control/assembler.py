@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..shaping import FieldTargets
 from .assembly import AssemblySupervisor, Formation, PlannerConfig
 from .planar import TriangleController, TriangleControllerConfig
@@ -32,20 +33,28 @@ class AssemblyController:
         ``config.qr_scale``); the weights change only when the formation closes or opens.
     table : LookupTable, optional
         Default: the table of the formation's triangle.
+    qr_scale_turning : float or None
+        The MPC's orientation-weight factor for an object that the supervisor has turning in
+        place (``PlannerConfig.turn_first``) while the formation is open (None: keep
+        ``config.qr_scale``). With its position held, the larger weight costs no tracking,
+        and the MPC turns it faster.
     """
 
     pose_dims = 3
 
     def __init__(self, formation: Formation, config: TriangleControllerConfig, planner: PlannerConfig,
                  assign: str = "nearest", rotation_cost: float = 0.03, qr_scale_assembled: float | None = None,
-                 table: LookupTable | None = None) -> None:
+                 table: LookupTable | None = None, qr_scale_turning: float | None = None) -> None:
+        for name, value in (("qr_scale_assembled", qr_scale_assembled), ("qr_scale_turning", qr_scale_turning)):
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be positive, got {value}")
         self.formation = formation
         self.supervisor = AssemblySupervisor(formation, planner, assign=assign, rotation_cost=rotation_cost)
         self.triangles = TriangleController(formation.n, table=table or LookupTable(formation.triangle),
                                             config=config, trajectory=self.supervisor.reference)
         self.n = formation.n
         self.qr_scale_assembled = qr_scale_assembled
-        self._closed = False
+        self.qr_scale_turning = qr_scale_turning
 
     @property
     def estimate(self) -> np.ndarray:
@@ -64,12 +73,24 @@ class AssemblyController:
         tri = self.triangles
         est = tri.update(measured)
         self.supervisor.plan(t, est)
-        scale = self.qr_scale_assembled
-        if tri.config.controller == "mpc" and scale is not None and self.supervisor.closed() != self._closed:
-            self._closed = self.supervisor.closed()
-            for planner in tri.planners:
-                planner.scale_orientation_weight(scale / tri.config.qr_scale if self._closed else 1.0)
+        if tri.config.controller == "mpc":
+            factor = self.orientation_factors()
+            for planner, fi in zip(tri.planners, factor):
+                if planner.qr_scale != fi:
+                    planner.scale_orientation_weight(float(fi))
         return tri.targets(*tri.control(t))
+
+    def orientation_factors(self) -> np.ndarray:
+        """Per object (n,): the factor on its MPC's orientation weight this period, relative
+        to ``config.qr_scale``: ``qr_scale_assembled`` for all while the formation is closed,
+        else ``qr_scale_turning`` for those turning in place, else 1."""
+        q = self.triangles.config.qr_scale
+        factor = np.ones(self.n)
+        if self.qr_scale_assembled is not None and self.supervisor.closed():
+            factor[:] = self.qr_scale_assembled / q
+        elif self.qr_scale_turning is not None:
+            factor[self.supervisor.spinning_objects()] = self.qr_scale_turning / q
+        return factor
 
     def coast(self, periods: int) -> None:
         """The triangles' estimators predict across ``periods`` periods (the plan waits)."""
@@ -82,4 +103,5 @@ class AssemblyController:
         return {"goal": sup.goals_of_objects(), "slot": slot.copy(), "stage": sup.stage_of_objects()}
 
     def describe(self) -> dict[str, Any]:
-        return {**self.triangles.describe(), "qr_scale_assembled": self.qr_scale_assembled}
+        return {**self.triangles.describe(), "qr_scale_assembled": self.qr_scale_assembled,
+                "qr_scale_turning": self.qr_scale_turning}

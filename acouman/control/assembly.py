@@ -370,6 +370,16 @@ class PlannerConfig:
     (``swirl`` times as large, to the side of the target) is added, so that an object whose
     target lies behind others goes round them instead of stopping where the attraction and
     the repulsion cancel.
+
+    ``turn_first`` (rad; 0 disables) gives turning a phase of its own: an object more than
+    this far from its target orientation, and clear to turn (no other outline inside the disc
+    it sweeps), is attracted to where its turn began instead of to its target, so that its
+    position reference stays there (the repulsion still acts) and the MPC spends its one
+    focus on torque; the controller may also give it a larger orientation weight
+    (:class:`~acouman.control.assembler.AssemblyController`, ``qr_scale_turning``). It moves
+    on once within ``turn_first`` of the target orientation, turning the rest of the way as it
+    goes. The MPC shares one focus between moving and turning: a triangle that moves while it
+    turns turns at about a third of the rate the model allows.
     """
 
     cv: float = 0.8
@@ -388,6 +398,7 @@ class PlannerConfig:
     wait_for: Literal["neighbours", "all"] = "neighbours"
     staging_distance: float = 0.020
     swirl: float = 1.0
+    turn_first: float = math.radians(45.0)
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -408,6 +419,8 @@ class PlannerConfig:
             raise ConfigError(f"repulsion must be outlines or centroids, got {self.repulsion!r}")
         if not self.repulsion_range > 0 or not self.goal_repulsion >= 0:
             raise ConfigError("repulsion_range must be positive and goal_repulsion non-negative")
+        if not (math.isfinite(self.turn_first) and 0 <= self.turn_first < math.pi):
+            raise ConfigError(f"turn_first must be in [0, pi) rad, got {self.turn_first}")
 
 
 class PlannedReference:
@@ -501,6 +514,8 @@ class AssemblySupervisor:
         self.staging = formation.staging(self.config.staging_distance)
         self._waits_for = [self._predecessors(i) for i in range(n)]  # static: from the formation
         self.released = np.zeros(n, bool)  # past staging: heading for the waiting position
+        self.spinning = np.zeros(n, bool)  # turning in place this period (PlannerConfig.turn_first), by goal
+        self.anchor = np.full((n, 2), np.nan)  # where each object's turn in place began, by goal
 
     def target(self, i: int) -> np.ndarray:
         if self.phase[i] == self.GOAL:
@@ -632,10 +647,22 @@ class AssemblySupervisor:
         targets = np.array([self.target(i) for i in range(n)])
         vmax = c.max_speed * self.period
         known = np.isfinite(est).all(axis=1)
-        turning = np.abs(_wrap(est[:, 2] - targets[:, 2])) > c.turning_angle
+        err_th = np.abs(_wrap(est[:, 2] - targets[:, 2]))
+        turning = err_th > c.turning_angle
+        spin = known & (err_th > c.turn_first) if c.turn_first > 0 else np.zeros(n, bool)
+        self.spinning[:] = False
+        self.anchor[~spin] = np.nan
         for i in np.flatnonzero(known):
             x = est[i, :2]
-            v = c.cv * self.v[i] + c.ca * (targets[i, :2] - x)  # (6.1) / (6.3), attraction
+            clear = self._clear_to_turn(i, est, known) if spin[i] or (c.turn_when_clear and turning[i]) else True
+            self.spinning[i] = spin[i] and clear
+            if self.spinning[i]:  # turning in place: attracted to where the turn began
+                if not np.isfinite(self.anchor[i]).all():
+                    self.anchor[i] = x
+                v = c.cv * self.v[i] + c.ca * (self.anchor[i] - x)
+            else:
+                self.anchor[i] = np.nan
+                v = c.cv * self.v[i] + c.ca * (targets[i, :2] - x)  # (6.1) / (6.3), attraction
             s = float(np.linalg.norm(v))
             if s > vmax:  # the cap acts on the attraction, so that repulsion still tells
                 v = v * (vmax / s)
@@ -656,12 +683,19 @@ class AssemblySupervisor:
             self.v[i] = v
             pose[i, :2] = x + v  # (6.2)
             pose[i, 2] = targets[i, 2]
-            if c.turn_when_clear and turning[i] and not self._clear_to_turn(i, est, known):
+            if c.turn_when_clear and turning[i] and not clear:
                 pose[i, 2] = est[i, 2]
             vel[i, :2] = v / self.period
         s = self.slot
         self.reference.update(t, pose[s], vel[s], targets[s])
         return pose[s]
+
+    def spinning_objects(self) -> np.ndarray:
+        """Per object (n,) bool: turning in place this period (``PlannerConfig.turn_first``);
+        all False before the assignment."""
+        if self.slot is None:
+            return np.zeros(self.f.n, bool)
+        return self.spinning[self.slot]
 
     def stage_of_objects(self) -> np.ndarray:
         """0 (waiting) or 1 (heading for or at its goal) per object; 0 before the assignment."""

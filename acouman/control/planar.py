@@ -497,9 +497,12 @@ class TriangleController:
         the same to the last bit."""
         et, er, est = self._et, self._er, self.estimate
         cfg = self.config
-        active = np.isfinite(est).all(axis=1) & (self.trans.missed < cfg.lost_after)
         ref = self.trajectory(t)
         vref = self.trajectory.velocity(t)
+        # an object without a reference (a supervisor that has not planned it yet) gets no
+        # focus: a NaN reference gives a NaN input, which the estimator would keep for good
+        active = (np.isfinite(est).all(axis=1) & (self.trans.missed < cfg.lost_after)
+                  & np.isfinite(np.asarray(ref, float)).all(axis=1))
         self.reference = np.asarray(ref, float).copy()
         u = np.zeros((self.n, 3))
         X0 = np.column_stack([et[:, 0, 0], et[:, 0, 1], et[:, 1, 0], et[:, 1, 1], er[:, 0, 0], er[:, 0, 1]])

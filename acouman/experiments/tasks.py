@@ -228,7 +228,8 @@ class AssemblyRunConfig:
     for assembly, docs/triangles.md). ``qr_scale_assembled`` (None: keep ``qr_scale``)
     replaces it while every triangle is at its goal: the bonded formation turns as one body,
     far slower than one triangle, and the weight tuned for one triangle makes it wobble by a
-    few degrees and up to 1.5 mm. The controller uses the thesis's models (5.36), on which the
+    few degrees and up to 1.5 mm. ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
+    for a triangle turning in place (``PlannerConfig.turn_first``). The controller uses the thesis's models (5.36), on which the
     planner was tuned."""
 
     controller: str = "mpc"
@@ -246,7 +247,8 @@ class AssemblyRunConfig:
     contact: ContactConfig = field(default_factory=ContactConfig)
     generators: str = "emulated"
     shaping: str = "lm"
-    qr_scale_assembled: float | None = 10.0
+    qr_scale_assembled: float | None = 1.0
+    qr_scale_turning: float | None = 100.0
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
@@ -262,6 +264,8 @@ class AssemblyRunConfig:
             raise ConfigError("tolerances must be positive")
         if not self.qr_scale > 0 or (self.qr_scale_assembled is not None and not self.qr_scale_assembled > 0):
             raise ConfigError("qr_scale and qr_scale_assembled must be positive")
+        if self.qr_scale_turning is not None and not self.qr_scale_turning > 0:
+            raise ConfigError("qr_scale_turning must be positive")
         if self.seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed}")
 
@@ -408,7 +412,8 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                                                           qr_scale=cfg.qr_scale, shaping=cfg.shaping,
                                                           mpc_backend=_mpc_backend(cfg.backend)),
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
-                              qr_scale_assembled=cfg.qr_scale_assembled, table=table)
+                              qr_scale_assembled=cfg.qr_scale_assembled, table=table,
+                              qr_scale_turning=cfg.qr_scale_turning)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     def simulated_rig(rng: np.random.Generator) -> tuple[TrianglePlant, TriangleCamera]:
         q0 = start_poses(f, rng, cfg.start_clearance)
