@@ -319,3 +319,14 @@ def test_json_output_is_always_valid_json():
                       "e": np.array([[1.0, np.nan]]), "f": np.bool_(True)})
     assert json.loads(text) == {"a": None, "b": None, "c": [None, 1.5], "d": 3, "e": [[1.0, None]], "f": True}
     assert "NaN" not in text and "Infinity" not in text
+
+
+def test_the_loop_leaves_the_objects_made_before_it_out_of_the_collectors_scans():
+    import gc
+
+    from acouman.runtime.loop import _frozen_heap
+
+    before = gc.get_freeze_count()
+    with _frozen_heap():
+        assert gc.get_freeze_count() > before + 1000  # modules, numpy, the package: frozen
+    assert gc.get_freeze_count() == 0

@@ -3,6 +3,8 @@ control, shape the field, quantise, send, log, advance. Only the edges differ.""
 
 from __future__ import annotations
 
+import contextlib
+
 import time
 from array import array
 from dataclasses import dataclass, field
@@ -84,6 +86,22 @@ class LoopResult:
                 "realtime_factor": self.realtime_factor, "wall_time_s": self.wall_s,
                 "messages": self.messages[:MESSAGES_KEPT],
                 "n_messages": len(self.messages) if self.n_messages is None else self.n_messages}
+
+
+@contextlib.contextmanager
+def _frozen_heap():
+    """While the loop runs, the objects made before it (modules, models, tables, buffers: a
+    few hundred thousand) are left out of the garbage collector's scans (``gc.freeze``), so
+    that a full collection walks only what the periods made: it took milliseconds at a time
+    when it walked them all."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 class Loop:
@@ -293,7 +311,7 @@ class Loop:
         try:
             # The loop's matrices are small (at most 256 x 48): a second BLAS thread only adds
             # synchronisation (measured 20 % slower here), and on the rig the core is shared.
-            with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"):
+            with sigterm_as_interrupt(), threadpool_limits(limits=1, user_api="blas"), _frozen_heap():
                 if self.ticker is not None:
                     self.ticker.start()
                 for _ in range(periods):
