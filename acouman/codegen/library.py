@@ -266,14 +266,14 @@ _CACHE: dict[tuple[str, str, str], tuple[int, CompiledLibrary]] = {}
 _TRIED: set[tuple[str, str, str]] = set()
 
 
-def _autobuilt(out: str, precision: str, target: str) -> bool:
-    """Build the committed sources on first use (once per process); whether a build is there now."""
+def _first_use(out: str, precision: str, target: str) -> None:
+    """Once per process: build the committed sources when this machine has no build of them,
+    or one made from older sources (the checkout was updated since), instead of leaving every
+    criterion missing or stale."""
     key = (out, precision, target)
-    if key in _TRIED:
-        return False
-    _TRIED.add(key)
-    ensure_built(Path(out), precision, target)  # type: ignore[arg-type]
-    return (build_dir(Path(out), precision, target) / "build.json").is_file()  # type: ignore[arg-type]
+    if key not in _TRIED:
+        _TRIED.add(key)
+        ensure_built(Path(out), precision, target)  # type: ignore[arg-type]
 
 
 def load(out: Path | None = None, precision: Precision = "double", target: Target = "native") -> CompiledLibrary:
@@ -285,17 +285,12 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
     out_s = str(out if out is not None else default_out_dir())
     rec_s = str(build_dir(Path(out_s), precision, target) / "build.json")
     key = (rec_s, precision, target)
-    if (out_s, precision, target) not in _TRIED:
-        # once per process: a build made from older sources (the checkout was updated since)
-        # is rebuilt like a missing one, instead of leaving every criterion stale
-        _autobuilt(out_s, precision, target)
+    _first_use(out_s, precision, target)
     try:
         mtime = os.stat(rec_s).st_mtime_ns
     except OSError:
-        if not _autobuilt(out_s, precision, target):
-            raise CodegenError(f"no {target}-{precision} build for this machine in {out_s}; run `acouman codegen`"
-                               ) from None
-        mtime = os.stat(rec_s).st_mtime_ns
+        raise CodegenError(f"no {target}-{precision} build for this machine in {out_s}; run `acouman codegen`"
+                           ) from None
     cached = _CACHE.get(key)
     if cached is not None and cached[0] == mtime:  # one stat per call on the real-time path
         return cached[1]

@@ -419,20 +419,18 @@ class TriangleController:
         return (dist >= self.config.clearance).all(axis=1)
 
     def _clear_many(self, rows: np.ndarray, est: np.ndarray, worlds: list) -> list[np.ndarray]:
-        """:meth:`_clear` of every object in ``rows`` at once (their table points ``worlds[r][0]``):
-        one array expression over objects, table points, neighbours and edges, the same
-        arithmetic elementwise."""
+        """:meth:`_clear` of every object in ``rows`` at once (their table points ``worlds[r][0]``,
+        the table's m points each): one pass over the (object, neighbour) pairs within 0.1 m,
+        the same arithmetic elementwise."""
         V, N = self._outlines(est)
-        m = [w[0].shape[0] for w in worlds]
-        if len(set(m)) != 1:  # tables of different sizes: one object at a time
-            return [self._clear(i, est, w[0], V, N) for i, w in zip(rows, worlds)]
         P = np.stack([w[0] for w in worlds])  # (a, m, 2)
+        m = P.shape[1]
         fin = np.isfinite(est).all(axis=1)
         gap = est[None, :, :2] - est[rows, None, :2]
         near = fin[None, :] & (np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2) <= 0.1)  # (a, n)
         near[np.arange(len(rows)), rows] = False
         if not near.any():
-            return [np.ones(m[0], bool) for _ in rows]
+            return [np.ones(m, bool) for _ in rows]
         r, j = np.nonzero(near)  # the (object, neighbour) pairs, by object
         px, py = P[r, :, 0], P[r, :, 1]  # (pairs, m): the long axis last, for numpy's inner loops
         dist = None
@@ -442,7 +440,7 @@ class TriangleController:
             dk = (px - vx) * nx + (py - vy) * ny
             dist = dk if dist is None else np.maximum(dist, dk)
         bad = dist < self.config.clearance
-        ok = np.ones((len(rows), m[0]), bool)
+        ok = np.ones((len(rows), m), bool)
         first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
         ok[r[first]] = ~np.logical_or.reduceat(bad, first, axis=0)
         return list(ok)

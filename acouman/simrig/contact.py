@@ -43,6 +43,19 @@ from ..geometry import outward_normals
 __all__ = ["ContactConfig", "TriangleContacts"]
 
 
+def _push_apart(q: np.ndarray, v: np.ndarray, i: int, j: int, n: np.ndarray, depth: float) -> None:
+    """Move triangles i and j (poses ``q``, velocities ``v``) apart by ``depth`` along the unit
+    axis ``n`` (pointing from i to j), half each, and remove the approaching part of their
+    relative velocity along it."""
+    shift = 0.5 * depth * n
+    q[i, :2] -= shift
+    q[j, :2] += shift
+    vn = (v[j, :2] - v[i, :2]) @ n
+    if vn < 0:
+        v[i, :2] += 0.5 * vn * n
+        v[j, :2] -= 0.5 * vn * n
+
+
 @dataclass
 class ContactConfig:
     """Contact and adhesion parameters (SI; accelerations per unit mass)."""
@@ -217,15 +230,7 @@ class TriangleContacts:
         sep, axis = S[rows, best], N[rows, best]
         worst = max(worst, float((-sep).max()))
         for k in np.flatnonzero(-sep > lim):
-            i, j = int(P[k, 0]), int(P[k, 1])
-            n = axis[k]
-            shift = 0.5 * (-sep[k] - lim) * n
-            q[i, :2] -= shift
-            q[j, :2] += shift
-            vn = (v[j, :2] - v[i, :2]) @ n
-            if vn < 0:
-                v[i, :2] += 0.5 * vn * n
-                v[j, :2] -= 0.5 * vn * n
+            _push_apart(q, v, int(P[k, 0]), int(P[k, 1]), axis[k], -sep[k] - lim)
         return worst
 
     def separate_reference(self, q: np.ndarray, v: np.ndarray) -> float:
@@ -244,13 +249,7 @@ class TriangleContacts:
             s, n = separation_axis(V[i], V[j])
             worst = max(worst, -s)
             if -s > lim:
-                shift = 0.5 * (-s - lim) * n
-                q[i, :2] -= shift
-                q[j, :2] += shift
-                vn = (v[j, :2] - v[i, :2]) @ n
-                if vn < 0:
-                    v[i, :2] += 0.5 * vn * n
-                    v[j, :2] -= 0.5 * vn * n
+                _push_apart(q, v, i, j, n, -s - lim)
         return worst
 
     def world(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -346,6 +346,12 @@ class SpherePlant(_Driven):
         dvec = self.p[j] - self.p[i]
         if np.hypot(dvec[:, 0], dvec[:, 1]).min() >= 2 * r:
             return  # no pair overlaps: the pass below would change nothing
+        self._push_apart()
+
+    def _push_apart(self) -> None:
+        """Up to three passes over the pairs: each overlapping pair is pushed apart along its
+        centre line, half each, and the approaching part of its relative velocity removed."""
+        r = self.config.radius
         for _ in range(3):
             moved = False
             for i in range(self.n):
@@ -364,7 +370,6 @@ class SpherePlant(_Driven):
                         moved = True
             if not moved:
                 break
-
 
     def _advance_clear_reference(self, a: np.ndarray, Ts: float, margin: float = 0.002) -> bool:
         """:meth:`_advance_clear` as first written (the tests' reference)."""
@@ -387,31 +392,16 @@ class SpherePlant(_Driven):
         return True
 
     def _resolve_contacts_reference(self) -> None:
-        """:meth:`_resolve_contacts` as first written (the tests' reference)."""
-        r, L = self.config.radius, self.config.pool_half_width - self.config.radius
+        """:meth:`_resolve_contacts` as first written, without its shortcuts (the tests'
+        reference): the walls every time, then the pair passes (:meth:`_push_apart`) whether
+        or not a pair overlaps."""
+        L = self.config.pool_half_width - self.config.radius
         for k in range(2):
             lo, hi = self.p[:, k] < -L, self.p[:, k] > L
             self.p[lo, k], self.p[hi, k] = -L, L
             self.v[lo & (self.v[:, k] < 0), k] = 0.0
             self.v[hi & (self.v[:, k] > 0), k] = 0.0
-        for _ in range(3):
-            moved = False
-            for i in range(self.n):
-                for j in range(i + 1, self.n):
-                    dvec = self.p[j] - self.p[i]
-                    dist = float(np.hypot(*dvec))
-                    if dist < 2 * r:
-                        nvec = dvec / dist if dist > 1e-12 else np.array([1.0, 0.0])
-                        push = 0.5 * (2 * r - dist) * nvec
-                        self.p[i] -= push
-                        self.p[j] += push
-                        rel = float((self.v[j] - self.v[i]) @ nvec)
-                        if rel < 0:
-                            self.v[i] += 0.5 * rel * nvec
-                            self.v[j] -= 0.5 * rel * nvec
-                        moved = True
-            if not moved:
-                break
+        self._push_apart()
 
 # ------------------------------------------------------------------------------- triangles
 @dataclass

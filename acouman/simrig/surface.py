@@ -25,6 +25,7 @@ cosine and sine).
 
 from __future__ import annotations
 
+import ctypes
 import math
 import threading
 from functools import lru_cache
@@ -209,8 +210,6 @@ def _surface_compiled(fn, array: TransducerArray, phi: np.ndarray, pts: np.ndarr
             _Compiled.geometry.clear()
         _Compiled.geometry[id(array)] = g
     _, _, _, _, coef, ptrs = g
-    import ctypes
-
     K = pts.shape[0]
     x = np.ascontiguousarray(pts, dtype=np.float64)
     out = np.empty(K)
