@@ -544,6 +544,7 @@ class EmulatorProcess:
         args = [sys.executable, "-m", "acouman.runtime.emulator", str(boards), json.dumps(faults or {})]
         if record:
             args.append(str(record))
+        self._record = record
         self._p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.pid = self._p.pid
         sel = selectors.DefaultSelector()
@@ -556,15 +557,50 @@ class EmulatorProcess:
             raise AcoumanError(f"the generator emulator did not start within {timeout:.0f} s")
         self.paths: list[str] = json.loads(line)
 
-    def stop(self, timeout: float = 10.0) -> list | None:
-        """Stop the boards; their final (phases, duties), or None if the child did not answer."""
+    def stop(self, timeout: float = 10.0, wait: bool = True) -> list | None:
+        """Stop the boards; their final (phases, duties), or None if the child did not answer.
+
+        With ``wait`` (the default), or a ``record`` (written when the child exits), the child
+        has exited when this returns. Without, the final outputs are read from the child's
+        line and its exit is awaited by a thread of its own (the boards' threads take up to
+        50 ms to notice the stop, and the interpreter as long again to exit).
+        """
+        if self._record or wait:
+            try:
+                out, _ = self._p.communicate("stop\n", timeout=timeout)
+                return json.loads(out.strip().splitlines()[-1]) if out.strip() else None
+            except (subprocess.TimeoutExpired, ValueError, OSError):
+                self._kill()
+                return None
+        import selectors
+
         try:
-            out, _ = self._p.communicate("stop\n", timeout=timeout)
-            return json.loads(out.strip().splitlines()[-1]) if out.strip() else None
-        except (subprocess.TimeoutExpired, ValueError, OSError):
-            self._p.kill()
-            self._p.wait()
+            self._p.stdin.write("stop\n")
+            self._p.stdin.close()
+            sel = selectors.DefaultSelector()
+            sel.register(self._p.stdout, selectors.EVENT_READ)
+            line = self._p.stdout.readline() if sel.select(timeout) else ""
+            sel.close()
+            outs = json.loads(line) if line.strip() else None
+        except (ValueError, OSError):
+            outs = None
+        if outs is None:
+            self._kill()
             return None
+        threading.Thread(target=self._reap, args=(timeout,), daemon=True).start()
+        return outs
+
+    def _reap(self, timeout: float) -> None:
+        try:
+            self._p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self._kill()
+        finally:
+            self._p.stdout.close()
+
+    def _kill(self) -> None:
+        self._p.kill()
+        self._p.wait()
 
 
 def _serve(boards: int, faults: dict, record: str | None = None) -> None:
@@ -588,14 +624,16 @@ def _serve(boards: int, faults: dict, record: str | None = None) -> None:
             pass
     finally:
         signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # the parent's death signal and end of file come together
-        outs = emu.outputs()
-        emu.close()
+        outs = emu.outputs()  # final: the host switched the boards off and closed its ports first
         if record:
+            emu.close()
             record_applications(emu.states, record, emu.triggers)
-        try:
+        try:  # without a record the outputs go first: the parent need not wait for the threads
             print(json.dumps([list(map(list, o)) for o in outs]), flush=True)
         except (BrokenPipeError, OSError):
             pass
+        if not record:
+            emu.close()
 
 
 if __name__ == "__main__":

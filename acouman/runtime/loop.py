@@ -96,8 +96,7 @@ def _frozen_heap():
     when it walked them all."""
     import gc
 
-    gc.collect()
-    gc.freeze()
+    gc.freeze()  # no full collection first (70 ms here): start-up garbage is held until the run ends
     try:
         yield
     finally:

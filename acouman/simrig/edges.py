@@ -103,7 +103,7 @@ class EmulatedEdges(_PlantEdges):
             acked = self.bus.off()
         finally:
             self.bus.close()
-            self.final_outputs = self._proc.stop()
+            self.final_outputs = self._proc.stop(wait=False)  # read back; the child exits on its own
         if acked:
             self.duties = np.zeros_like(self.duties)
         outs = self.final_outputs
