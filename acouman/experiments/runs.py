@@ -172,10 +172,9 @@ def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = N
     def outcome() -> dict[str, Any]:
         from ..simrig.surface import compiled_surface
 
-        # the triangles' |P|^2 runs compiled where the library is built (a fallback is logged and
-        # shown here); the balls' rims use the reference's single-precision arithmetic in numpy
-        field = ("numpy (single-precision phase factors)" if task.name == "spheres"
-                 else "c" if compiled_surface() is not None else "numpy (no compiled kernel)")
+        # the plant's |P|^2 (the balls' rims, the triangles' edges) runs compiled where the library
+        # is built; a fallback is logged and shown here
+        field = "c" if compiled_surface() is not None else "numpy (no compiled kernel)"
         res: dict[str, Any] = {"plant": plant.describe(), "plant_field": field}
         if task.name == "assembly":
             sup = task.controller.supervisor

@@ -139,15 +139,15 @@ def footprint_gradient(array: TransducerArray, phases: np.ndarray, positions: np
 
     The mean over a disc is ``(2/r) mean(|P|^2 n)`` on its rim (divergence theorem), at
     ``rim_points`` points per ball, all balls' rims in one :func:`~acouman.simrig.surface.surface_abs2`
-    call, with single-precision phase factors (2e-7 relative in P, far below the footprint
-    quadrature's 2e-6). Equal to :func:`footprint_gradient_reference` to about 1e-14 relative.
+    call: the generated kernel where the library is built, else numpy (logged once). Equal to
+    :func:`footprint_gradient_reference` to about 1e-14 relative.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     nrm = _rim(rim_points)
     pts = np.empty((pos.shape[0], rim_points, 3))
     pts[:, :, :2] = pos[:, None, :] + radius * nrm[None, :, :]
     pts[:, :, 2] = z
-    f = surface_abs2(array, phases, pts.reshape(-1, 3), phase_precision="single").reshape(pos.shape[0], rim_points)
+    f = surface_abs2(array, phases, pts.reshape(-1, 3)).reshape(pos.shape[0], rim_points)
     return (2.0 / radius) * (f @ nrm) / rim_points
 
 
@@ -159,8 +159,7 @@ def footprint_gradient_reference(array: TransducerArray, phases: np.ndarray, pos
     nrm = _rim(rim_points)
     pts = (pos[:, None, :] + radius * nrm[None, :, :]).reshape(-1, 2)
     pts3 = np.column_stack([pts, np.full(pts.shape[0], z)])
-    # single-precision phase factors: 2e-7 relative in P, far below the footprint quadrature's 2e-6
-    p = propagators(array, pts3, phase_precision="single").m @ np.exp(1j * np.asarray(phases, float))
+    p = propagators(array, pts3).m @ np.exp(1j * np.asarray(phases, float))
     f = (p.real**2 + p.imag**2).reshape(pos.shape[0], rim_points)
     return (2.0 / radius) * np.einsum("nq,qk->nk", f, nrm) / rim_points
 
