@@ -185,6 +185,9 @@ def test_bench_period_reports_every_stage(tmp_path, capsys):
     shape = a["stage_s"][:, STAGES.index("shape")] * 1e3
     assert d["stages"]["shape"]["p99_ms"] == pytest.approx(np.percentile(shape, 99))
     assert d["period"]["p50_ms"] >= d["stages"]["shape"]["p50_ms"]
+    compute = [STAGES.index(n) for n in ("measure", "estimate", "control", "shape", "quantise")]
+    assert d["compute"]["p99_ms"] == pytest.approx(np.percentile(a["stage_s"][:, compute].sum(axis=1), 99) * 1e3)
+    assert d["compute"]["p50_ms"] < d["period"]["p50_ms"]  # without the exchange and the log
     assert {"overruns", "realtime_factor"} <= set(d) and "period" in capsys.readouterr().out
     assert main(["bench", "period", "--duration", "0.5"]) == 2
 

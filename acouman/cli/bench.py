@@ -151,10 +151,11 @@ def cmd_bench_period(args: argparse.Namespace) -> int:
     print(f"{res['task']}: {args.duration:g} s, seed {args.seed}, through {args.generators} generators"
           + (f"; MPC {res['mpc_backend']}" if res.get("mpc_backend") else ""))
     print(f"{'stage':>10} {'p50 (ms)':>9} {'p99 (ms)':>9} {'max (ms)':>9}")
-    for name, st in [*res["stages"].items(), ("period", res["period"])]:
+    for name, st in [*res["stages"].items(), ("period", res["period"]), ("compute", res["compute"])]:
         print(f"{name:>10} {st['p50_ms']:9.3f} {st['p99_ms']:9.3f} {st['max_ms']:9.3f}")
     print(f"overruns {res['overruns']}, failed periods {res['failed_periods']}, "
-          f"{res['realtime_factor']:.1f}x real time (the period is measure to log; advance is the simulated plant)")
+          f"{res['realtime_factor']:.1f}x real time (the period is measure to log, compute measure to quantise; "
+          "advance is the simulated plant)")
     return 0
 
 
@@ -313,7 +314,7 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--generators", choices=GENERATOR_KINDS[:2], default="emulated")
     p.add_argument("--formation", default="examples/formations/four-triangles.toml", help="with --task assembly")
     p.add_argument("--json", metavar="FILE", help="write task, stages {name: {p50_ms, p99_ms, max_ms}}, period, "
-                   "overruns, realtime_factor")
+                   "compute (measure to quantise), overruns, realtime_factor")
     p.set_defaults(func=cmd_bench_period)
     p = bsub.add_parser("shaping", help="field shaping per period, compiled end to end against numpy")
     p.add_argument("--periods", type=int, default=400)

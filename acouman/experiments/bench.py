@@ -466,8 +466,9 @@ def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), d
 
 
 def period_stages(log_path: str | Path) -> dict[str, Any]:
-    """p50, p99 and max (ms) of each stage of the loop and of the whole period (measure to
-    log, what a real rig's period costs) from a run's log."""
+    """p50, p99 and max (ms) of each stage of the loop, of the whole period (measure to log,
+    what a real rig's period costs) and of its compute (measure to quantise: the period
+    without the generators' exchange and the log) from a run's log."""
     from ..runtime.log import load_log
     from ..runtime.loop import STAGES
 
@@ -478,7 +479,9 @@ def period_stages(log_path: str | Path) -> dict[str, Any]:
         return {"p50_ms": float(np.percentile(x, 50)), "p99_ms": float(np.percentile(x, 99)), "max_ms": float(x.max())}
 
     own = [i for i, n in enumerate(STAGES) if n != "advance"]
-    return {"stages": {n: stats(s[:, i]) for i, n in enumerate(STAGES)}, "period": stats(s[:, own].sum(axis=1))}
+    compute = [STAGES.index(n) for n in ("measure", "estimate", "control", "shape", "quantise")]
+    return {"stages": {n: stats(s[:, i]) for i, n in enumerate(STAGES)}, "period": stats(s[:, own].sum(axis=1)),
+            "compute": stats(s[:, compute].sum(axis=1))}
 
 
 def bench_period(task: str = "spheres", *, duration: float = 20.0, seed: int = 0, generators: str = "emulated",
