@@ -60,7 +60,9 @@ def separation(A: np.ndarray, B: np.ndarray) -> float:
     best = -np.inf
     for P, Q in ((A, B), (B, A)):
         for v, n in zip(P, outward_normals(P)):
-            best = max(best, float(np.min((Q - v) @ n)))
+            # (Q - v) . n written out: the same rounding as the planner's all-pairs form (a
+            # matrix product may fuse the multiply and the add)
+            best = max(best, float(np.min((Q[:, 0] - v[0]) * n[0] + (Q[:, 1] - v[1]) * n[1])))
     return best
 
 

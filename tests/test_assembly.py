@@ -381,8 +381,9 @@ def test_a_seeded_run_is_the_same_through_the_script_and_python_m(tmp_path):
     for key in a:
         if key not in _TIMES:
             assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key
-    keys = ("assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "switched_at_s", "plant_field")
-    assert [m[k] for k in keys] == [sc[k] for k in keys]
+    keys = ("assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "switched_at_s", "plant_field",
+            "geometry_backend")
+    assert [m[k] for k in keys] == [sc[k] for k in keys] and m["geometry_backend"] == "c"
 
 
 def test_a_failed_period_is_said_in_the_summary_and_the_text(tmp_path, capsys, monkeypatch):
@@ -607,3 +608,119 @@ def test_orientation_weight_per_phase_and_no_focus_without_a_reference():
         assert len(targets.objects) == 0
     assert np.isfinite(fresh.estimate[0]).all()
     assert np.isfinite(fresh.triangles._last_u).all()
+
+
+def _crowded_poses(f, rng, spread=0.012):
+    """Poses near the goals and waiting positions, many pairs within reach of each other and
+    some overlapping, one lost now and then."""
+    base = np.where(rng.random(f.n)[:, None] < 0.5, f.goals, f.waiting)
+    est = base + np.column_stack([rng.normal(0, spread, (f.n, 2)), rng.normal(0, 0.6, f.n)])
+    if rng.random() < 0.2:
+        est[rng.integers(f.n)] = np.nan
+    return est
+
+
+@pytest.mark.parametrize("name", ["four-triangles", "hexagon", "two-triangles"])
+@pytest.mark.parametrize("cfg", [
+    PlannerConfig(),
+    PlannerConfig(repulsion="centroids"),
+    PlannerConfig(turn_first=math.radians(45.0), goal_repulsion=0.0),
+    PlannerConfig(swirl=0.0, turn_when_clear=False),
+    PlannerConfig(cr=0.0),
+], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion"])
+def test_the_planners_pair_terms_at_once_match_the_pair_by_pair_reference(name, cfg):
+    """plan (every pair's repulsion and clearance at once) and plan_reference (pair by pair)
+    give the same references, phases and turns, period after period, through crowded and
+    overlapping poses that move as the references say."""
+    f = load_formation(FORMATIONS / f"{name}.toml")
+    rng = np.random.default_rng(31)
+    fast, ref = AssemblySupervisor(f, cfg), AssemblySupervisor(f, cfg)
+    est = _crowded_poses(f, rng)
+    est[np.isnan(est)] = 0.0  # all seen at the assignment
+    repelled = 0
+    for k in range(160):
+        a, b = fast.plan(0.04 * k, est), ref.plan_reference(0.04 * k, est)
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        ok = np.isfinite(a)
+        assert np.abs(a[ok] - b[ok]).max(initial=0.0) <= 1e-15
+        assert np.array_equal(fast.phase, ref.phase) and np.array_equal(fast.spinning, ref.spinning)
+        assert fast.switched_at == ref.switched_at and fast.attached == ref.attached
+        assert np.array_equal(fast.count_w, ref.count_w) and np.array_equal(fast.count_g, ref.count_g)
+        if cfg.cr > 0:
+            known = np.isfinite(est[fast.obj]).all(axis=1)
+            rep, _ = fast._pair_terms(est[fast.obj], known, np.zeros(f.n, bool), np.array(
+                [fast.target(i) for i in range(f.n)]))
+            repelled += int(rep.any(axis=2).sum())
+        # the poses move halfway to the references, or jump to a new crowd now and then
+        step = np.where(np.isfinite(a), a, est)
+        est = _crowded_poses(f, rng) if k % 20 == 19 else est + 0.5 * (step - est)
+    if cfg.cr > 0:
+        assert repelled >= 10 * (f.n - 1)  # the comparison went through many repelled pairs
+
+
+def test_the_planners_reach_and_attachment_tests_at_once_match_the_per_object_ones():
+    """_near_all and _attached_all against _near and _attached, on poses placed at the
+    formation's relative poses with errors on both sides of the tolerances."""
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    c = PlannerConfig()
+    rng = np.random.default_rng(8)
+    hits = {"near": 0, "attached": 0}
+    for trial in range(300):
+        sup = AssemblySupervisor(f, c, assign="file")
+        moved = trial % 2  # half at the goals themselves, half moved as a body
+        shift = np.r_[rng.uniform(-0.02, 0.02, 2) * moved, 0.0]
+        turn = rng.uniform(-np.pi, np.pi) * moved
+        R = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]])
+        est = f.goals.copy()
+        est[:, :2] = f.goals[:, :2] @ R.T + shift[:2]  # the formation moved and turned as a body
+        est[:, 2] += turn
+        scale = rng.choice([0.5, 1.0, 2.0])
+        est[:, :2] += rng.normal(0, scale * c.reach_position / 2, (f.n, 2))
+        est[:, 2] += rng.normal(0, scale * c.reach_orientation / 2, f.n)
+        if trial % 7 == 0:
+            est[rng.integers(f.n)] = np.nan
+        sup.phase[:] = rng.integers(0, 2, f.n)
+        near = sup._near_all(est, f.goals, c.reach_position)
+        assert list(near) == [sup._near(est[i], f.goals[i], c.reach_position) for i in range(f.n)]
+        stuck = sup._attached_all(est)
+        for i in range(f.n):
+            if np.isfinite(est[i]).all():
+                mine = bool((stuck[i] & (sup.phase == sup.GOAL)).any())
+                assert mine == sup._attached(i, est)
+                hits["attached"] += mine
+        hits["near"] += int(near.sum())
+    assert hits["attached"] > 100 and hits["near"] > 20  # both outcomes were tested
+
+
+@pytest.mark.parametrize("cfg", [
+    PlannerConfig(),
+    PlannerConfig(repulsion="centroids"),
+    PlannerConfig(turn_first=math.radians(45.0), goal_repulsion=0.0),
+    PlannerConfig(swirl=0.0),
+    PlannerConfig(cr=0.0),
+], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion"])
+def test_the_compiled_pair_terms_equal_the_numpy_reference(cfg):
+    """acouman_pair_terms (planner.c) against _pair_terms_numpy, bit for bit (the centroids'
+    d^3 to the last bit or so: C's pow and numpy's power), on crowded poses with every mix of
+    turning, waiting and lost objects."""
+    rng = np.random.default_rng(77)
+    repelled = 0
+    for name in ("four-triangles", "hexagon"):
+        f = load_formation(FORMATIONS / f"{name}.toml")
+        sup = AssemblySupervisor(f, cfg, assign="file", geometry_backend="c")
+        assert sup.geometry_backend == "c"
+        for _ in range(150):
+            est = _crowded_poses(f, rng)
+            known = np.isfinite(est).all(axis=1)
+            turning = rng.random(f.n) < 0.4
+            sup.phase[:] = rng.integers(0, 2, f.n)
+            targets = np.where(rng.random(f.n)[:, None] < 0.5, f.goals, f.waiting)
+            rep, clear = sup._pair_terms(est, known, turning, targets)
+            rep0, clear0 = sup._pair_terms_numpy(est, known, turning, targets)
+            assert np.array_equal(clear, clear0)
+            if cfg.repulsion == "centroids":
+                assert np.abs(rep - rep0).max() <= 1e-15 * max(np.abs(rep0).max(), 1e-300)
+            else:
+                assert np.array_equal(rep, rep0)
+            repelled += int(rep.any(axis=2).sum())
+    assert (repelled > 200) == (cfg.cr > 0)

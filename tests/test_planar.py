@@ -255,13 +255,14 @@ def test_vectorised_clearance_and_nearest_allowed_equal_their_references():
 
 
 def test_the_clearance_of_every_object_at_once_is_each_objects_own():
-    """``_clear_many`` (one expression over objects, table points, neighbours and edges) gives
-    ``_clear``'s masks object by object, and those agree with the outline distances of
-    ``_allowed``: crowded, spread and partly unseen configurations."""
+    """``_clear_many`` (the generated kernel over objects, table points, neighbours and edges)
+    and its numpy reference give ``_clear``'s masks object by object, and those agree with the
+    outline distances of ``_allowed``: crowded, spread and partly unseen configurations."""
     from acouman.control.planar import TriangleController, TriangleControllerConfig
 
     rng = np.random.default_rng(12)
-    ctl = TriangleController(5, config=TriangleControllerConfig(clearance=0.004))
+    ctl = TriangleController(5, config=TriangleControllerConfig(clearance=0.004, geometry_backend="c"))
+    assert ctl.geometry_backend == "c"
     differs = 0
     for spread in (0.02, 0.04, 0.15):
         for _ in range(6):
@@ -272,6 +273,8 @@ def test_the_clearance_of_every_object_at_once_is_each_objects_own():
             worlds = [ctl.table.world(*est[i]) for i in rows]
             V, N = ctl._outlines(est)
             many = ctl._clear_many(rows, est, worlds)
+            for got, want in zip(many, ctl._clear_many_numpy(rows, est, worlds), strict=True):
+                assert got.dtype == bool and np.array_equal(got, want)
             for i, w, ok in zip(rows, worlds, many):
                 one = ctl._clear(i, est, w[0], V, N)
                 assert np.array_equal(ok, one)

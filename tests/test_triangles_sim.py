@@ -64,6 +64,11 @@ def test_cli_simulate_triangles_json(tmp_path, capsys):
     for key in ("rms_position_mm", "rms_orientation_deg", "compute_ms_p50", "compute_ms_p99", "overruns", "log"):
         assert key in d
     assert d["plant_field"] == "c"  # the simulated rig's |P|^2 ran compiled, and the summary says so
+    assert d["geometry_backend"] == "c"  # so did the controller's clearance test
+    code = main(["simulate", "triangles", "--controller", "lqr", "--trajectory", "hold", "--duration", "1",
+                 "--out", str(tmp_path / "numpy"), "--json", "--backend", "numpy"])
+    d = json.loads(capsys.readouterr().out)
+    assert code == 0 and d["geometry_backend"] == "numpy"  # the reference path, forced and said
 
 
 def test_figure_5_2_and_bench_mpc(tmp_path, capsys, saved_figures):

@@ -233,6 +233,10 @@ class CompiledLibrary:
     _checked: dict[str, int] = field(default_factory=dict, repr=False)
     #: The simulated rig's |P|^2 kernel (``acouman_surface_abs2``), None in older builds.
     surface: Any = field(default=None, repr=False)
+    #: The controllers' pairwise geometry (``acouman_clearance``, ``acouman_pair_terms``),
+    #: None in older builds.
+    clearance: Any = field(default=None, repr=False)
+    pair_terms: Any = field(default=None, repr=False)
 
     def get(self, name: str) -> CompiledCriterion:
         """The compiled criterion ``name``; a clear error if it is missing or stale.
@@ -352,7 +356,17 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
         surface.restype = ctypes.c_int
         surface.argtypes = [ctypes.c_int, ctypes.c_int, p, p, ctypes.c_double, ctypes.c_double, ctypes.c_int, p, p,
                             p, p, ctypes.POINTER(ctypes.c_int)]
+    clearance = pair_terms = None
+    if hasattr(lib, "acouman_clearance") and hasattr(lib, "acouman_pair_terms"):
+        i, d = ctypes.c_int, ctypes.c_double
+        clearance = lib.acouman_clearance
+        clearance.restype = None
+        clearance.argtypes = [i, i, i, p, p, p, p, p, p, d, d, p]
+        pair_terms = lib.acouman_pair_terms
+        pair_terms.restype = None
+        pair_terms.argtypes = [i, p, p, p, p, p, p, p, d, d, i, d, d, i, d, d, p, p]
     out_lib = CompiledLibrary(lib_path, precision, target, functions, stale,
-                              dict(record.get("problems", {})), checked, surface=surface)
+                              dict(record.get("problems", {})), checked, surface=surface,
+                              clearance=clearance, pair_terms=pair_terms)
     _CACHE[key] = (mtime, out_lib)
     return out_lib

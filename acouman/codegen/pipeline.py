@@ -82,8 +82,11 @@ def default_out_dir() -> Path:
 
 
 #: Files of a generated folder besides the criteria's: declarations, the cross-check
-#: driver, and the simulated rig's field kernel (compiled into the library).
-COMMON_FILES = ("acouman_common.h", "driver.c", "plant.c")
+#: driver, the simulated rig's field kernel and the controllers' pairwise geometry (the last
+#: two compiled into the library).
+COMMON_FILES = ("acouman_common.h", "driver.c", "plant.c", "planner.c")
+#: The common files compiled into the library.
+LIBRARY_FILES = ("plant.c", "planner.c")
 
 
 def sources_dir(out: Path, precision: Precision) -> Path:
@@ -302,6 +305,7 @@ def generate(
     cases = "".join(templates.render(templates.DRIVER_CASE, NAME=n) for n in problems)
     (src / "driver.c").write_text(templates.render(templates.DRIVER_C, DECLS=decls, DISPATCH=cases))
     (src / "plant.c").write_text(templates.render(templates.PLANT_C, SINCOS=templates.SINCOS_C))
+    (src / "planner.c").write_text(templates.PLANNER_C)
     manifest = {
         "generator": "acouman codegen",
         "template_version": templates.TEMPLATE_VERSION,
@@ -399,7 +403,7 @@ def build(
     for stale_lib in bdir.glob("libacouman-*.so"):  # the kernels' own: the MPC's library stays
         stale_lib.unlink()
     c_files = [str(src / f) for n in names for f in (f"{n}.c", f"{n}_lm.c")]
-    extra = [str(src / f) for f in ("plant.c",) if f in manifest.get("common_files", {})]
+    extra = [str(src / f) for f in LIBRARY_FILES if f in manifest.get("common_files", {})]
     cmd = [cc, *flags, "-shared", "-I", str(src), *c_files, *extra, "-o", str(lib), "-lm"]
     _run(cmd, "library")
     if driver:

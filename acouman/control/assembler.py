@@ -49,7 +49,8 @@ class AssemblyController:
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be positive, got {value}")
         self.formation = formation
-        self.supervisor = AssemblySupervisor(formation, planner, assign=assign, rotation_cost=rotation_cost)
+        self.supervisor = AssemblySupervisor(formation, planner, assign=assign, rotation_cost=rotation_cost,
+                                             geometry_backend=config.geometry_backend)
         self.triangles = TriangleController(formation.n, table=table or LookupTable(formation.triangle),
                                             config=config, trajectory=self.supervisor.reference)
         self.n = formation.n

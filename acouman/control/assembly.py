@@ -493,9 +493,15 @@ class AssemblySupervisor:
     WAITING, GOAL = 0, 1
 
     def __init__(self, formation: Formation, config: PlannerConfig | None = None,
-                 period: float = CONTROL_PERIOD, assign: str = "nearest", rotation_cost: float = 0.03) -> None:
+                 period: float = CONTROL_PERIOD, assign: str = "nearest", rotation_cost: float = 0.03,
+                 geometry_backend: str = "auto") -> None:
+        from .kernels import geometry_kernels
+
         if assign not in ("nearest", "file"):
             raise ConfigError(f"assign must be nearest or file, got {assign!r}")
+        self._kernels, self.geometry_note = geometry_kernels(geometry_backend)
+        #: ``c`` when the pairs' repulsion and clearance run in the generated kernel, else ``numpy``
+        self.geometry_backend = "c" if self._kernels is not None else "numpy"
         self.assign, self.rotation_cost = assign, rotation_cost
         self.obj: np.ndarray | None = None  # object of each goal
         self.slot: np.ndarray | None = None  # goal of each object
@@ -517,6 +523,19 @@ class AssemblySupervisor:
         self.released = np.zeros(n, bool)  # past staging: heading for the waiting position
         self.spinning = np.zeros(n, bool)  # turning in place this period (PlannerConfig.turn_first), by goal
         self.anchor = np.full((n, 2), np.nan)  # where each object's turn in place began, by goal
+        self._rel_goal: np.ndarray | None = None  # each goal in the frame of each other (_attached_all)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_kernels"] = None  # a loaded library does not pickle: loaded again on unpickling
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        from .kernels import geometry_kernels
+
+        self.__dict__.update(state)
+        if self.geometry_backend == "c":
+            self._kernels = geometry_kernels("c")[0]
 
     def target(self, i: int) -> np.ndarray:
         if self.phase[i] == self.GOAL:
@@ -534,10 +553,10 @@ class AssemblySupervisor:
         its vertices sweep."""
         c = self.config
         dvec = pi[:2] - pj[:2]
+        D = math.sqrt(dvec[0] * dvec[0] + dvec[1] * dvec[1])  # elementwise as in _pair_terms (no dot's fused sums)
         if c.repulsion == "centroids":
-            d = max(float(np.linalg.norm(dvec)), 1e-3)
+            d = max(D, 1e-3)
             return c.cr * dvec / d**3  # (6.1)
-        D = float(np.linalg.norm(dvec))
         R = self.radius
         if D > 2 * R + rng:
             return np.zeros(2)
@@ -556,10 +575,98 @@ class AssemblySupervisor:
         mag = min(c.cr * (1 / gap**2 - 1 / rng**2), c.max_speed * self.period)  # no pair drowns the attraction
         return mag * dvec / max(D, 1e-6)
 
+    def _pair_terms(self, est: np.ndarray, known: np.ndarray, turning: np.ndarray, targets: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every pair at once: the repulsion ``R[i, j]`` (n, n, 2) of object i from object j
+        (:meth:`_repulsion` with i's range, and the ``swirl`` about i's way to its target),
+        zero for the pairs the planner does not repel, and whether each object is clear to
+        turn (n,; :meth:`_clear_to_turn`). The generated kernel (``acouman_pair_terms``) where
+        it is built, else :meth:`_pair_terms_numpy`; the two agree bit for bit."""
+        lib = self._kernels
+        if lib is None:
+            return self._pair_terms_numpy(est, known, turning, targets)
+        c = self.config
+        n = self.f.n
+        e = np.where(known[:, None], est, 0.0)
+        V = self.f.triangle.world_vertices_many(e)
+        N = self._normals(V)
+        tg = np.ascontiguousarray(targets, dtype=float)
+        flags = np.empty((3, n), np.uint8)
+        flags[0], flags[1], flags[2] = known, turning, self.phase == self.WAITING
+        rep = np.empty((n, n, 2))
+        clear = np.empty(n, np.uint8)
+        goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
+        lib.pair_terms(n, e.ctypes.data, flags[0].ctypes.data, flags[1].ctypes.data, flags[2].ctypes.data,
+                       tg.ctypes.data, V.ctypes.data, N.ctypes.data, self.radius, c.cr,
+                       int(c.repulsion == "centroids"), c.repulsion_range, c.goal_repulsion, int(goal_rep),
+                       c.max_speed * self.period, c.swirl, rep.ctypes.data, clear.ctypes.data)
+        return rep, clear.view(bool)
+
+    def _normals(self, V: np.ndarray) -> np.ndarray:
+        """Unit outward edge normals (n, 3, 2) of outlines V (n, 3, 2), elementwise as
+        :func:`~acouman.geometry.outward_normals`."""
+        d = V[:, (1, 2, 0)] - V
+        d /= np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)[..., None]
+        N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
+        return N if self.f.triangle._ccw else -N  # a rotation keeps the outline's orientation
+
+    def _pair_terms_numpy(self, est: np.ndarray, known: np.ndarray, turning: np.ndarray, targets: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """The reference of :meth:`_pair_terms`: the arithmetic of the per-pair methods,
+        elementwise over every pair."""
+        c = self.config
+        n = self.f.n
+        R = self.radius
+        e = np.where(known[:, None], est, 0.0)
+        dvec = e[:, None, :2] - e[None, :, :2]  # (i, j, 2): p_i - p_j
+        D = np.sqrt(dvec[..., 0] ** 2 + dvec[..., 1] ** 2)
+        pair = known[:, None] & known[None, :] & ~np.eye(n, dtype=bool)
+        tri = self.f.triangle
+        V = tri.world_vertices_many(e)  # (n, 3, 2), each as world_vertices
+        N = self._normals(V)
+        # sd[i, j]: signed distance of centre i to outline j (signed_distance)
+        cv = e[:, None, None, :2] - V[None, :, :, :]  # (i, j, edge, 2)
+        sd = np.max(cv[..., 0] * N[None, :, :, 0] + cv[..., 1] * N[None, :, :, 1], axis=2)
+        clear = ~(pair & (D <= 2 * R) & (sd < R)).any(axis=1)
+        rep = np.zeros((n, n, 2))
+        waiting = self.phase == self.WAITING
+        goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
+        if not c.cr > 0:
+            return rep, clear
+        rows = waiting | goal_rep
+        pair &= rows[:, None] & (waiting[:, None] | waiting[None, :])
+        if c.repulsion == "centroids":
+            dd = np.maximum(D, 1e-3)
+            rep = c.cr * dvec / (dd ** 3)[..., None]  # (6.1)
+        else:
+            rng = np.where(waiting, c.repulsion_range, c.goal_repulsion)[:, None]  # (i, 1)
+            # sep[i, j]: the outlines' separation (separation): each edge of one against the other's vertices
+            q = V[None, :, None, :, :] - V[:, None, :, None, :]  # (i, j, edge of i, vertex of j, 2)
+            s1 = np.max(np.min(q[..., 0] * N[:, None, :, None, 0] + q[..., 1] * N[:, None, :, None, 1], axis=3),
+                        axis=2)
+            sep = np.maximum(s1, s1.T)
+            ti, tj = turning[:, None], turning[None, :]
+            gap = np.where(ti & tj, D - 2 * R, np.where(ti, sd - R, np.where(tj, sd.T - R, sep)))
+            pair &= (D <= 2 * R + rng) & (gap < rng)
+            g = np.maximum(gap, 0.5e-3)
+            with np.errstate(divide="ignore", invalid="ignore"):  # a zero range: rows not repelled
+                mag = np.minimum(c.cr * (1 / g**2 - 1 / rng**2), c.max_speed * self.period)
+                rep = mag[..., None] * dvec / np.maximum(D, 1e-6)[..., None]  # as in _repulsion
+        rep[~pair] = 0.0
+        if c.swirl > 0:
+            way = targets[:, None, :2] - e[:, None, :2]  # (i, 1, 2)
+            against = pair & ((rep[..., 0] * way[..., 0] + rep[..., 1] * way[..., 1]) < 0)
+            if against.any():
+                across = np.stack([-rep[..., 1], rep[..., 0]], axis=-1)
+                side = np.where((across[..., 0] * way[..., 0] + across[..., 1] * way[..., 1]) >= 0, 1.0, -1.0)
+                rep = np.where(against[..., None], rep + c.swirl * (side[..., None] * across), rep)
+        return rep, clear
+
     def _clear_to_turn(self, i: int, est: np.ndarray, known: np.ndarray) -> bool:
         R = self.radius
         for j in np.flatnonzero(known):
-            if j == i or np.linalg.norm(est[j, :2] - est[i, :2]) > 2 * R:
+            dx, dy = est[i, 0] - est[j, 0], est[i, 1] - est[j, 1]
+            if j == i or math.sqrt(dx * dx + dy * dy) > 2 * R:
                 continue
             V = self.f.triangle.world_vertices(*est[j])
             if float(signed_distance(est[i, :2], V)[0]) < R:
@@ -579,6 +686,33 @@ class AssemblySupervisor:
                     _wrap(rel[2] - rel_goal[2])) <= c.reach_orientation:
                 return True
         return False
+
+    def _near_all(self, est: np.ndarray, poses: np.ndarray, radius: float) -> np.ndarray:
+        """:meth:`_near` of every object at once (n,)."""
+        d = est[:, :2] - poses[:, :2]
+        with np.errstate(invalid="ignore"):
+            return (np.isfinite(est).all(axis=1) & (np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2) <= radius)
+                    & (np.abs(_wrap(est[:, 2] - poses[:, 2])) <= self.config.reach_orientation))
+
+    def _attached_all(self, est: np.ndarray) -> np.ndarray:
+        """``stuck[i, j]`` (n, n): object i sits where the formation puts it relative to object
+        j (known, j != i), whatever j's phase; :meth:`_attached` of i is ``stuck[i]`` among
+        those heading for their goals."""
+        c = self.config
+        if self._rel_goal is None:
+            g = self.f.goals
+            self._rel_goal = np.array([[_relative(g[j], g[i]) for j in range(self.f.n)] for i in range(self.f.n)])
+        fin = np.isfinite(est).all(axis=1)
+        e = np.where(fin[:, None], est, 0.0)
+        cj, sj = np.cos(e[:, 2]), np.sin(e[:, 2])  # (j,)
+        d = e[:, None, :2] - e[None, :, :2]  # (i, j, 2): p_i - p_j
+        rx = cj[None, :] * d[..., 0] + sj[None, :] * d[..., 1]
+        ry = -sj[None, :] * d[..., 0] + cj[None, :] * d[..., 1]
+        rt = _wrap(e[:, None, 2] - e[None, :, 2])
+        G = self._rel_goal
+        ex, ey = rx - G[..., 0], ry - G[..., 1]
+        ok = (np.sqrt(ex**2 + ey**2) <= c.reach_position) & (np.abs(_wrap(rt - G[..., 2])) <= c.reach_orientation)
+        return ok & fin[:, None] & fin[None, :] & ~np.eye(self.f.n, dtype=bool)
 
     def predecessors(self, i: int) -> list[int]:
         """The objects that object i waits for (rule 2, ``PlannerConfig.wait_for``)."""
@@ -616,7 +750,17 @@ class AssemblySupervisor:
         self.slot = np.argsort(self.obj)
 
     def plan(self, t: float, est_objects: np.ndarray) -> np.ndarray:
-        """Reference poses (n, 3), per object, for the estimated poses (per object) at time ``t``."""
+        """Reference poses (n, 3), per object, for the estimated poses (per object) at time ``t``.
+
+        Every pair's repulsion and clearance is taken at once (:meth:`_pair_terms`);
+        :meth:`plan_reference` takes them pair by pair (the tests compare the two)."""
+        return self._plan(t, est_objects, fast=True)
+
+    def plan_reference(self, t: float, est_objects: np.ndarray) -> np.ndarray:
+        """:meth:`plan` through the per-pair methods (:meth:`_repulsion`, :meth:`_clear_to_turn`)."""
+        return self._plan(t, est_objects, fast=False)
+
+    def _plan(self, t: float, est_objects: np.ndarray, fast: bool) -> np.ndarray:
         c = self.config
         est_objects = np.asarray(est_objects, float).reshape(self.f.n, 3)
         n = self.f.n
@@ -627,9 +771,16 @@ class AssemblySupervisor:
                 return nan
             self._assign(est_objects)
         est = est_objects[self.obj]  # by goal from here on
-        for i in range(n):
-            self.count_w[i] = self.count_w[i] + 1 if self._near(est[i], self.f.waiting[i], c.reach_waiting) else 0
-            self.count_g[i] = self.count_g[i] + 1 if self._near(est[i], self.f.goals[i], c.reach_position) else 0
+        if fast:
+            at_w, at_g = self._near_all(est, self.f.waiting, c.reach_waiting), self._near_all(
+                est, self.f.goals, c.reach_position)
+            self.count_w = np.where(at_w, self.count_w + 1, 0)
+            self.count_g = np.where(at_g, self.count_g + 1, 0)
+            stuck = self._attached_all(est) if (self.phase == self.WAITING).any() else None
+        else:
+            for i in range(n):
+                self.count_w[i] = self.count_w[i] + 1 if self._near(est[i], self.f.waiting[i], c.reach_waiting) else 0
+                self.count_g[i] = self.count_g[i] + 1 if self._near(est[i], self.f.goals[i], c.reach_position) else 0
         for i in range(n):
             if not self.released[i] and all(self.reached_goal(j) for j in self._waits_for[i]):
                 self.released[i] = True
@@ -639,7 +790,8 @@ class AssemblySupervisor:
                     self.reached_goal(j) for j in self._waits_for[i]):
                 self.phase[i] = self.GOAL
                 self.switched_at[i] = float(t)
-            elif self.phase[i] == self.WAITING and np.isfinite(est[i]).all() and self._attached(i, est):
+            elif self.phase[i] == self.WAITING and np.isfinite(est[i]).all() and (
+                    (stuck[i] & (self.phase == self.GOAL)).any() if fast else self._attached(i, est)):
                 self.phase[i] = self.GOAL  # stuck to its neighbour in the right place (an extension of rule 2)
                 self.switched_at[i] = float(t)
                 self.attached.append(i)
@@ -653,9 +805,14 @@ class AssemblySupervisor:
         spin = known & (err_th > c.turn_first) if c.turn_first > 0 else np.zeros(n, bool)
         self.spinning[:] = False
         self.anchor[~spin] = np.nan
+        if fast:
+            rep, clear_all = self._pair_terms(est, known, turning, targets)
         for i in np.flatnonzero(known):
             x = est[i, :2]
-            clear = self._clear_to_turn(i, est, known) if spin[i] or (c.turn_when_clear and turning[i]) else True
+            if spin[i] or (c.turn_when_clear and turning[i]):
+                clear = bool(clear_all[i]) if fast else self._clear_to_turn(i, est, known)
+            else:
+                clear = True
             self.spinning[i] = spin[i] and clear
             if self.spinning[i]:  # turning in place: attracted to where the turn began
                 if not np.isfinite(self.anchor[i]).all():
@@ -668,7 +825,10 @@ class AssemblySupervisor:
             if s > vmax:  # the cap acts on the attraction, so that repulsion still tells
                 v = v * (vmax / s)
             goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
-            if c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
+            if fast:
+                for j in np.flatnonzero(rep[i].any(axis=1)):  # in order: the same sums as below
+                    v = v + rep[i, j]
+            elif c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
                 rng = c.repulsion_range if self.phase[i] == self.WAITING else c.goal_repulsion
                 way = targets[i, :2] - x
                 for j in np.flatnonzero(known):

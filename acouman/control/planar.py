@@ -315,6 +315,7 @@ class TriangleControllerConfig:
     seed: int = 0
     qr_scale: float = 1.0
     mpc_backend: str = "auto"
+    geometry_backend: str = "auto"
     clearance: float = 0.004
     translation: AxisModel = TRIANGLE_TRANSLATION
     rotation: AxisModel = TRIANGLE_ROTATION
@@ -328,6 +329,8 @@ class TriangleControllerConfig:
             raise ConfigError("clearance must be non-negative")
         if self.mpc_backend not in ("auto", "numpy", "c"):
             raise ConfigError("mpc_backend must be auto, numpy or c")
+        if self.geometry_backend not in ("auto", "numpy", "c"):
+            raise ConfigError("geometry_backend must be auto, numpy or c")
         if not self.qr_scale > 0:
             raise ConfigError("qr_scale must be positive")
         if self.controller not in ("lqr", "mpc"):
@@ -376,6 +379,10 @@ class TriangleController:
                 if cfg.controller == "mpc":
                     _log.warning("the MPC runs in numpy: %s", exc)
         self.mpc_backend = backend
+        from .kernels import geometry_kernels
+
+        self._kernels, self.geometry_note = geometry_kernels(cfg.geometry_backend)
+        self.geometry_backend = "c" if self._kernels is not None else "numpy"
         self.planners = [MPCPlanner(self.table, weights, cfg.particles, cfg.iterations, cfg.agp_iterations,
                                     seed=cfg.seed + i, backend=backend, translation=mt, rotation=mr)
                          for i in range(n)]
@@ -401,7 +408,7 @@ class TriangleController:
         """World vertices (n, 3, 2) and unit outward edge normals (n, 3, 2) of every object at
         its estimate, at once (elementwise as ``world_vertices`` and ``outward_normals``)."""
         tri = self.table.triangle
-        V = np.stack([tri.world_vertices(*e) for e in est])  # n small products, bit for bit the same
+        V = tri.world_vertices_many(np.where(np.isfinite(est), est, 0.0))  # each as world_vertices, bit for bit
         d = np.roll(V, -1, axis=1) - V
         d /= np.linalg.norm(d, axis=2)[..., None]
         N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
@@ -420,8 +427,25 @@ class TriangleController:
 
     def _clear_many(self, rows: np.ndarray, est: np.ndarray, worlds: list) -> list[np.ndarray]:
         """:meth:`_clear` of every object in ``rows`` at once (their table points ``worlds[r][0]``,
-        the table's m points each): one pass over the (object, neighbour) pairs within 0.1 m,
-        the same arithmetic elementwise."""
+        the table's m points each): the generated kernel (``acouman_clearance``) where it is
+        built, else :meth:`_clear_many_numpy`; the two agree bit for bit."""
+        lib = self._kernels
+        if lib is None:
+            return self._clear_many_numpy(rows, est, worlds)
+        V, N = self._outlines(est)
+        P = np.ascontiguousarray(np.stack([w[0] for w in worlds]))  # (a, m, 2)
+        a, m = P.shape[0], P.shape[1]
+        rws = np.ascontiguousarray(rows, dtype=np.int64)
+        e = np.ascontiguousarray(est, dtype=float)
+        fin = np.isfinite(e).all(axis=1).astype(np.uint8)
+        ok = np.empty((a, m), np.uint8)
+        lib.clearance(a, m, self.n, rws.ctypes.data, P.ctypes.data, e.ctypes.data, fin.ctypes.data,
+                      V.ctypes.data, N.ctypes.data, float(self.config.clearance), 0.1, ok.ctypes.data)
+        return list(ok.view(bool))
+
+    def _clear_many_numpy(self, rows: np.ndarray, est: np.ndarray, worlds: list) -> list[np.ndarray]:
+        """The reference of :meth:`_clear_many`: one pass over the (object, neighbour) pairs
+        within 0.1 m, the arithmetic of :meth:`_clear` elementwise."""
         V, N = self._outlines(est)
         P = np.stack([w[0] for w in worlds])  # (a, m, 2)
         m = P.shape[1]
@@ -452,6 +476,7 @@ class TriangleController:
                 "Kt": self.Kt.tolist(),
                 "Kr": self.Kr.tolist(), "table": {"m": self.table.m, "offset": self.table.offset,
                                                   "model": self.table.model},
+                "geometry_backend": self.geometry_backend, "geometry_note": self.geometry_note,
                 "mpc": {"hp": MPC_WEIGHTS.hp, "hc": MPC_WEIGHTS.hc, "particles": c.particles, "qr_scale": c.qr_scale,
                         "backend": self.mpc_backend, "backend_note": self.mpc_note,
                         "iterations": c.iterations, "agp_iterations": c.agp_iterations}}
@@ -537,7 +562,8 @@ class TriangleController:
         check = self.n > 1 and cfg.clearance > 0
         rows = np.flatnonzero(active)
         # table points and values at each pose, once
-        world_of = [self.table.world(X0[i, 1], X0[i, 3], X0[i, 5]) for i in rows]
+        wp, wf = self.table.world_many(X0[rows][:, (1, 3, 5)])  # each as table.world, bit for bit
+        world_of = [(wp[r], wf[r]) for r in range(len(rows))]
         clear = self._clear_many(rows, est, world_of) if check and len(rows) else [None] * len(rows)
         for i, world, ok in zip(rows, world_of, clear):
             if ok is not None and not ok.any():

@@ -63,7 +63,21 @@ class Triangle:
         return 0.5 * self.base * self.height
 
     def world_vertices(self, x: float, y: float, theta: float) -> np.ndarray:
-        return self.vertices @ rotation(theta).T + [x, y]
+        """The vertices (3, 2) in the world for the triangle at (x, y, theta): one row of
+        :meth:`world_vertices_many`, bit for bit."""
+        return self.world_vertices_many(np.array([[x, y, theta]], float))[0]
+
+    def world_vertices_many(self, poses: np.ndarray) -> np.ndarray:
+        """The vertices (n, 3, 2) in the world for poses (n, 3), written out elementwise (a
+        matrix product may fuse multiplies and adds, which would make one pose's vertices
+        depend on how many are computed at once)."""
+        poses = np.asarray(poses, float).reshape(-1, 3)
+        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+        vx, vy = self.vertices[None, :, 0], self.vertices[None, :, 1]
+        V = np.empty((poses.shape[0], 3, 2))
+        V[..., 0] = vx * c - vy * s + poses[:, 0, None]
+        V[..., 1] = vx * s + vy * c + poses[:, 1, None]
+        return V
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         """Which points (n, 2), in the triangle's frame, lie inside."""
@@ -200,11 +214,27 @@ class LookupTable:
         return np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
 
     def world(self, x: float, y: float, theta: float) -> tuple[np.ndarray, np.ndarray]:
-        """Points (m, 2) and world-frame (fx, fy, tau) (m, 3) for a triangle at (x, y, theta)."""
-        R = rotation(theta)
-        pts = self.points @ R.T + [x, y]
-        f = self.values[:, :2] @ R.T
-        return pts, np.column_stack([f, self.values[:, 2]])
+        """Points (m, 2) and world-frame (fx, fy, tau) (m, 3) for a triangle at (x, y, theta):
+        one object of :meth:`world_many`, bit for bit."""
+        pts, f = self.world_many(np.array([[x, y, theta]], float))
+        return pts[0], f[0]
+
+    def world_many(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (n, m, 2) and world-frame (fx, fy, tau) (n, m, 3) for triangles at poses
+        (n, 3), written out elementwise (the same numbers whatever n)."""
+        poses = np.asarray(poses, float).reshape(-1, 3)
+        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+        px, py = self.points[None, :, 0], self.points[None, :, 1]
+        fx, fy = self.values[None, :, 0], self.values[None, :, 1]
+        n, m = poses.shape[0], self.points.shape[0]
+        pts = np.empty((n, m, 2))
+        pts[..., 0] = px * c - py * s + poses[:, 0, None]
+        pts[..., 1] = px * s + py * c + poses[:, 1, None]
+        f = np.empty((n, m, 3))
+        f[..., 0] = fx * c - fy * s
+        f[..., 1] = fx * s + fy * c
+        f[..., 2] = self.values[None, :, 2]
+        return pts, f
 
     def point(self, x: float, y: float, theta: float, k: int) -> np.ndarray:
         """Point ``k`` (2,) in the world for a triangle at (x, y, theta)."""

@@ -336,8 +336,9 @@ def _spheres(cfg: SphereRunConfig, array: TransducerArray, where: str) -> Task:
 
 
 def _mpc_backend(backend: str) -> str:
-    """The MPC's backend for a run's ``backend``: ``numpy`` forces the reference path, ``c``
-    insists on the compiled step, anything else takes it when a build of its structure exists."""
+    """The MPC's (and the controllers' pairwise geometry's) backend for a run's ``backend``:
+    ``numpy`` forces the reference path, ``c`` insists on the compiled code, anything else
+    takes it when a build exists."""
     return {"numpy": "numpy", "c": "c"}.get(backend, "auto")
 
 
@@ -362,7 +363,8 @@ def _triangles(cfg: TriangleRunConfig, array: TransducerArray, where: str) -> Ta
     qr = BEST_QR_SCALE[params] if cfg.qr_scale is None else cfg.qr_scale
     ctrl = TriangleController(n, config=TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
                                                                  qr_scale=qr, shaping=cfg.shaping,
-                                                                 mpc_backend=_mpc_backend(cfg.backend), **models),
+                                                                 mpc_backend=_mpc_backend(cfg.backend),
+                                                                 geometry_backend=_mpc_backend(cfg.backend), **models),
                               trajectory=traj)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
 
@@ -410,7 +412,8 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
     table = LookupTable(f.triangle)
     ctrl = AssemblyController(f, TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
                                                           qr_scale=cfg.qr_scale, shaping=cfg.shaping,
-                                                          mpc_backend=_mpc_backend(cfg.backend)),
+                                                          mpc_backend=_mpc_backend(cfg.backend),
+                                                          geometry_backend=_mpc_backend(cfg.backend)),
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning)
