@@ -724,3 +724,48 @@ def test_the_compiled_pair_terms_equal_the_numpy_reference(cfg):
                 assert np.array_equal(rep, rep0)
             repelled += int(rep.any(axis=2).sum())
     assert (repelled > 200) == (cfg.cr > 0)
+
+
+def test_the_worst_overlap_over_a_run_is_the_worst_of_its_periods():
+    """max_overlap_over_time (every period at once) equals the largest max_overlap period by
+    period, on poses with overlapping, touching, far apart and lost triangles."""
+    from acouman.experiments.summaries import max_overlap, max_overlap_over_time
+
+    tri = Triangle()
+    rng = np.random.default_rng(5)
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    poses = f.goals[None] + np.concatenate([rng.normal(0, 0.002, (60, f.n, 3)), rng.normal(0, 0.02, (60, f.n, 3))])
+    poses[rng.random((120, f.n)) < 0.1] = np.nan
+    per_period = [max_overlap(tri, p) for p in poses]
+    assert max(per_period) > 1e-3  # some periods overlap by more than a millimetre
+    assert max_overlap_over_time(tri, poses) == max(per_period)
+    for k in (0, 7, 70):
+        assert max_overlap_over_time(tri, poses[k:k + 1]) == per_period[k]
+    assert max_overlap_over_time(tri, poses[:0]) == 0.0
+
+
+def test_clearance_pairs_goal_keeps_the_clearance_between_docking_partners_only():
+    """PlannerConfig(clearance_pairs="goal"): every period the controller's clearance applies
+    between two objects heading for or at their goals and to no pair with a waiting object;
+    "all" leaves it on every pair; anything else is refused."""
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    cfg = TriangleControllerConfig(mpc_backend="numpy", particles=2, iterations=1)
+    est = f.staging(0.02).copy()
+    est[f.order[0]] = f.goals[f.order[0]]
+    for mode in ("goal", "all"):
+        ctrl = AssemblyController(f, cfg, PlannerConfig(clearance_pairs=mode), assign="file")
+        ctrl.step(est, 0.0)
+        pairs = ctrl.triangles.clearance_pairs
+        if mode == "all":
+            assert pairs is None
+            continue
+        heading = ctrl.supervisor.stage_of_objects() == ctrl.supervisor.GOAL
+        assert heading.sum() == 1 and np.array_equal(pairs, heading[:, None] & heading[None, :])
+        ctrl.supervisor.phase[:] = ctrl.supervisor.GOAL  # all heading for their goals
+        ctrl.step(est, 0.04)
+        assert ctrl.triangles.clearance_pairs.all()
+    with pytest.raises(ConfigError, match="clearance_pairs"):
+        PlannerConfig(clearance_pairs="none")

@@ -281,3 +281,19 @@ def test_the_clearance_of_every_object_at_once_is_each_objects_own():
                 assert np.array_equal(ok, ctl._allowed(i, est, w[0]))
                 differs += not ok.all()
     assert differs > 10  # neighbours did restrict the tables
+    # with the clearance kept only between some pairs (a supervisor's clearance_pairs)
+    masked = 0
+    for _ in range(12):
+        est = np.column_stack([rng.uniform(-0.02, 0.02, (5, 2)), rng.uniform(0, 2 * np.pi, 5)])
+        ctl.clearance_pairs = rng.random((5, 5)) < 0.5
+        rows = np.arange(5)
+        worlds = [ctl.table.world(*est[i]) for i in rows]
+        V, N = ctl._outlines(est)
+        many, ref = ctl._clear_many(rows, est, worlds), ctl._clear_many_numpy(rows, est, worlds)
+        for i, w, ok, ok0 in zip(rows, worlds, many, ref):
+            assert np.array_equal(ok, ok0) and np.array_equal(ok, ctl._clear(i, est, w[0], V, N))
+            assert np.array_equal(ok, ctl._allowed(i, est, w[0]))
+        ctl.clearance_pairs = None
+        unmasked = ctl._clear_many(rows, est, worlds)
+        masked += sum(int((b & ~a).sum()) for a, b in zip(unmasked, many))  # points freed by the mask
+    assert masked > 0

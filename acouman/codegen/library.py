@@ -361,7 +361,7 @@ def load(out: Path | None = None, precision: Precision = "double", target: Targe
         i, d = ctypes.c_int, ctypes.c_double
         clearance = lib.acouman_clearance
         clearance.restype = None
-        clearance.argtypes = [i, i, i, p, p, p, p, p, p, d, d, p]
+        clearance.argtypes = [i, i, i, p, p, p, p, p, p, p, d, d, p]
         pair_terms = lib.acouman_pair_terms
         pair_terms.restype = None
         pair_terms.argtypes = [i, p, p, p, p, p, p, p, d, d, i, d, d, i, d, d, p, p]

@@ -708,11 +708,12 @@ static double edge_distance(double px, double py, const double* V, const double*
 
 /* TriangleController._clear_many: for each of the a objects rows[r] and each of its m table
  * points P (a, m, 2), ok[r, q] = 1 when the point lies at least `clearance` outside the
- * outline (V, N: (n, 3, 2)) of every neighbour j != rows[r] that is known (fin[j]) and whose
- * centroid lies within `near` of the object's (est: (n, 3)). */
+ * outline (V, N: (n, 3, 2)) of every neighbour j != rows[r] that is known (fin[j]), whose
+ * centroid lies within `near` of the object's (est: (n, 3)) and, when `pairs` (n, n) is not
+ * NULL, with pairs[rows[r], j] set. */
 void acouman_clearance(int a, int m, int n, const long* rows, const double* P, const double* est,
-                       const unsigned char* fin, const double* V, const double* N, double clearance,
-                       double near, unsigned char* ok) {
+                       const unsigned char* fin, const unsigned char* pairs, const double* V, const double* N,
+                       double clearance, double near, unsigned char* ok) {
   int r, q, j;
   for (r = 0; r < a; ++r) {
     const long i = rows[r];
@@ -721,7 +722,7 @@ void acouman_clearance(int a, int m, int n, const long* rows, const double* P, c
     for (q = 0; q < m; ++q) okr[q] = 1;
     for (j = 0; j < n; ++j) {
       double gx, gy;
-      if (j == i || !fin[j]) continue;
+      if (j == i || !fin[j] || (pairs && !pairs[(long)n * i + j])) continue;
       gx = est[3L * j] - est[3L * i];
       gy = est[3L * j + 1] - est[3L * i + 1];
       if (!(sqrt(gx * gx + gy * gy) <= near)) continue;

@@ -74,6 +74,9 @@ class AssemblyController:
         tri = self.triangles
         est = tri.update(measured)
         self.supervisor.plan(t, est)
+        if self.supervisor.config.clearance_pairs == "goal":  # only docking partners keep the clearance
+            heading = self.supervisor.stage_of_objects() == self.supervisor.GOAL
+            tri.clearance_pairs = heading[:, None] & heading[None, :]
         if tri.config.controller == "mpc":
             factor = self.orientation_factors()
             for planner, fi in zip(tri.planners, factor):

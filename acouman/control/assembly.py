@@ -381,6 +381,14 @@ class PlannerConfig:
     on once within ``turn_first`` of the target orientation, turning the rest of the way as it
     goes. The MPC shares one focus between moving and turning: a triangle that moves while it
     turns turns at about a third of the rate the model allows.
+
+    ``clearance_pairs`` says between which objects the triangle controller's ``clearance``
+    applies (no focus within it of another object's outline): ``"all"`` (every pair) or
+    ``"goal"`` (only between two objects heading for or at their goals, which must dock).
+    With ``"all"`` a pair kept apart by the planner (one of them waiting) cannot be pushed
+    apart, since the focus that does it lies between them: two triangles that touch where the
+    formation does not put them stay together, and an object at its goal, pressed by a
+    waiting one, cannot be pushed back to it.
     """
 
     cv: float = 0.8
@@ -400,6 +408,7 @@ class PlannerConfig:
     staging_distance: float = 0.020
     swirl: float = 1.0
     turn_first: float = 0.0
+    clearance_pairs: Literal["all", "goal"] = "all"
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -420,6 +429,8 @@ class PlannerConfig:
             raise ConfigError(f"repulsion must be outlines or centroids, got {self.repulsion!r}")
         if not self.repulsion_range > 0 or not self.goal_repulsion >= 0:
             raise ConfigError("repulsion_range must be positive and goal_repulsion non-negative")
+        if self.clearance_pairs not in ("all", "goal"):
+            raise ConfigError(f"clearance_pairs must be all or goal, got {self.clearance_pairs!r}")
         if not (math.isfinite(self.turn_first) and 0 <= self.turn_first < math.pi):
             raise ConfigError(f"turn_first must be in [0, pi) rad, got {self.turn_first}")
 

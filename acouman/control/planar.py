@@ -388,6 +388,9 @@ class TriangleController:
                          for i in range(n)]
         self.estimate = np.full((n, 3), np.nan)
         self.reference = np.full((n, 3), np.nan)
+        #: (n, n) bool or None: the pairs (object, neighbour) the clearance test applies to
+        #: (None: every pair); a supervisor may set it every period
+        self.clearance_pairs: np.ndarray | None = None
         self.estimate_s = 0.0  # time of the last estimator step, s
         self._last_u = np.zeros((n, 3))
 
@@ -398,6 +401,8 @@ class TriangleController:
         tri = self.table.triangle
         for j in range(self.n):
             if j == i or not np.isfinite(est[j]).all():
+                continue
+            if self.clearance_pairs is not None and not self.clearance_pairs[i, j]:
                 continue
             if np.linalg.norm(est[j, :2] - est[i, :2]) > 0.1:
                 continue
@@ -419,6 +424,8 @@ class TriangleController:
     def _clear(self, i: int, est: np.ndarray, pts: np.ndarray, V: np.ndarray, N: np.ndarray) -> np.ndarray:
         """:meth:`_allowed` with every neighbour at once, from :meth:`_outlines`."""
         near = np.isfinite(est).all(axis=1) & (np.linalg.norm(est[:, :2] - est[i, :2], axis=1) <= 0.1)
+        if self.clearance_pairs is not None:
+            near &= self.clearance_pairs[i]
         near[i] = False
         if not near.any():
             return np.ones(len(pts), bool)
@@ -438,9 +445,11 @@ class TriangleController:
         rws = np.ascontiguousarray(rows, dtype=np.int64)
         e = np.ascontiguousarray(est, dtype=float)
         fin = np.isfinite(e).all(axis=1).astype(np.uint8)
+        pairs = None if self.clearance_pairs is None else np.ascontiguousarray(self.clearance_pairs, np.uint8)
         ok = np.empty((a, m), np.uint8)
         lib.clearance(a, m, self.n, rws.ctypes.data, P.ctypes.data, e.ctypes.data, fin.ctypes.data,
-                      V.ctypes.data, N.ctypes.data, float(self.config.clearance), 0.1, ok.ctypes.data)
+                      None if pairs is None else pairs.ctypes.data, V.ctypes.data, N.ctypes.data,
+                      float(self.config.clearance), 0.1, ok.ctypes.data)
         return list(ok.view(bool))
 
     def _clear_many_numpy(self, rows: np.ndarray, est: np.ndarray, worlds: list) -> list[np.ndarray]:
@@ -452,6 +461,8 @@ class TriangleController:
         fin = np.isfinite(est).all(axis=1)
         gap = est[None, :, :2] - est[rows, None, :2]
         near = fin[None, :] & (np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2) <= 0.1)  # (a, n)
+        if self.clearance_pairs is not None:
+            near &= self.clearance_pairs[rows]
         near[np.arange(len(rows)), rows] = False
         if not near.any():
             return [np.ones(m, bool) for _ in rows]

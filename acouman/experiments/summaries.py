@@ -21,7 +21,7 @@ from ..geometry import separation
 from ..runtime.log import load_log
 
 __all__ = ["summarise", "summarise_spheres", "summarise_triangles", "summarise_assembly", "achieved_amplitudes",
-           "at_goals", "max_overlap"]
+           "at_goals", "max_overlap", "max_overlap_over_time"]
 
 
 def _tracked(a: dict[str, np.ndarray]) -> tuple[np.ndarray, str]:
@@ -129,6 +129,40 @@ def at_goals(goals: np.ndarray, q: np.ndarray, position_tolerance: float, orient
     return (pe <= position_tolerance) & (oe <= orientation_tolerance)
 
 
+def max_overlap_over_time(triangle: Triangle, poses: np.ndarray) -> float:
+    """The deepest overlap of two triangles at poses ``poses`` (T, n, 3) over all T periods, m
+    (0 when none overlap): :func:`max_overlap` of every period at once, the same separations
+    elementwise (:func:`~acouman.geometry.separation`'s arithmetic)."""
+    q = np.asarray(poses, float)
+    T, n = q.shape[0], q.shape[1] if q.ndim == 3 else 0
+    if T == 0 or n < 2:
+        return 0.0
+    fin = np.isfinite(q).all(axis=2)  # (T, n)
+    V = triangle.world_vertices_many(np.where(fin[..., None], q, 0.0).reshape(-1, 3)).reshape(T, n, 3, 2)
+    d = V[:, :, (1, 2, 0)] - V
+    d /= np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)[..., None]
+    N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
+    if not triangle._ccw:
+        N = -N
+    worst = 0.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = q[:, i, 0] - q[:, j, 0], q[:, i, 1] - q[:, j, 1]
+            with np.errstate(invalid="ignore"):
+                near = fin[:, i] & fin[:, j] & (np.sqrt(dx * dx + dy * dy) < 0.05)
+            if not near.any():
+                continue
+            sep = np.full(int(near.sum()), -np.inf)
+            for a, b in ((i, j), (j, i)):
+                Va, Na, Vb = V[near, a], N[near, a], V[near, b]  # (t, 3, 2)
+                for k in range(3):  # each edge of a against every vertex of b
+                    t = ((Vb[:, :, 0] - Va[:, k, None, 0]) * Na[:, k, None, 0]
+                         + (Vb[:, :, 1] - Va[:, k, None, 1]) * Na[:, k, None, 1])
+                    sep = np.maximum(sep, t.min(axis=1))
+            worst = max(worst, float(-sep.min()))
+    return worst
+
+
 def max_overlap(triangle: Triangle, q: np.ndarray) -> float:
     """The deepest overlap of two triangles at poses ``q`` (n, 3), m (0 when none overlap)."""
     worst = 0.0
@@ -167,7 +201,7 @@ def summarise_assembly(log_path: str | Path, position_tolerance: float | None = 
         first = bad[-1] + 1 if len(bad) else 0
         time_s = float(t[first])
     tri = Triangle(fd["triangle"]["base"], fd["triangle"]["height"])
-    overlap = max((max_overlap(tri, p) for p in poses), default=0.0)
+    overlap = max_overlap_over_time(tri, poses)
     return {
         "task": "assembly", "formation": fd["name"], "objects": len(fd["names"]), "names": fd["names"],
         "order": fd["order"], "controller": run["controller"], "seed": run["seed"], "error_source": source,
