@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
-import control
 import numpy as np
 
 from .errors import ConfigError
@@ -73,9 +72,17 @@ class AxisModel:
 
     @cached_property
     def discrete(self) -> tuple[np.ndarray, np.ndarray]:
-        """(Ad, Bd) by zero-order hold at ``Ts`` (python-control ``sample_system``)."""
-        sysd = control.sample_system(control.ss(self.A, self.B, self.C, 0.0), self.Ts, method="zoh")
-        return np.asarray(sysd.A), np.asarray(sysd.B)
+        """(Ad, Bd) by zero-order hold at ``Ts``: the exponential of ``[[A, B], [0, 0]] Ts``,
+        what python-control's ``sample_system(..., method="zoh")`` computes (the tests compare
+        the two); without importing python-control, whose import (SciPy's signal and stats
+        modules, Matplotlib) took about 2.5 s of every process's start."""
+        from scipy.linalg import expm
+
+        M = np.zeros((3, 3))
+        M[:2, :2] = self.A * self.Ts
+        M[:2, 2:] = self.B * self.Ts
+        E = expm(M)
+        return E[:2, :2].copy(), E[:2, 2:].copy()
 
     def with_params(self, d: float | None = None, g: float | None = None) -> "AxisModel":
         return AxisModel(self.d if d is None else d, self.g if g is None else g, self.Ts, self.name)

@@ -51,6 +51,25 @@ def test_dlqr_agrees_with_the_riccati_equation():
     assert np.allclose(K, Kref, rtol=TOL_CONTROL["dlqr_vs_riccati"])
 
 
+def test_zoh_and_dlqr_equal_python_controls():
+    """AxisModel.discrete and dlqr_gain (SciPy, without python-control's import cost) against
+    python-control's sample_system and dlqr, for every shipped model and a few weights."""
+    import control
+
+    from acouman import models
+
+    shipped = [v for v in vars(models).values() if isinstance(v, models.AxisModel)]
+    assert len(shipped) >= 4
+    for m in shipped:
+        sysd = control.sample_system(control.ss(m.A, m.B, m.C, 0.0), m.Ts, method="zoh")
+        Ad, Bd = m.discrete
+        assert np.allclose(Ad, sysd.A, rtol=1e-12, atol=0) and np.allclose(Bd, sysd.B, rtol=1e-12, atol=0)
+        for Q, R in ((np.diag([1e6, 1e7]), 1.0), (np.diag([1.0, 10.0]), 1e-3), (np.eye(2), 1e-9)):
+            K = dlqr_gain(m, Q, R)
+            Kref, _, _ = control.dlqr(Ad, Bd, Q, R)
+            assert np.allclose(K, Kref, rtol=1e-12, atol=0), (m.name, Q, R)  # measured: equal
+
+
 @pytest.mark.parametrize("model, u_max", [(SPHERE_AMPLITUDE, 1700.0), (SPHERE_GRADIENT, 1e9)])
 def test_r_rule_no_saturation_below_10_mm(model, u_max):
     R = r_for_no_saturation(model, u_max, 0.010)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import control
 import numpy as np
 
 from ..errors import ConfigError
@@ -15,11 +14,17 @@ THESIS_Q = np.diag([1.0, 10.0]) * 1e6
 
 
 def dlqr_gain(model: AxisModel, Q: np.ndarray = THESIS_Q, R: float = 1.0) -> np.ndarray:
-    """Discrete LQR gain K (1 x 2) for ``u = -K (x - x_ref)`` (python-control ``dlqr``)."""
+    """Discrete LQR gain K (1 x 2) for ``u = -K (x - x_ref)``: ``(B'XB + R)^-1 B'XA`` with X
+    the discrete Riccati solution (SciPy's ``solve_discrete_are``), python-control's ``dlqr``
+    to about 1e-12 (tested) without its import's cost."""
+    from scipy.linalg import solve, solve_discrete_are
+
     if not (np.isfinite(R) and R > 0):
         raise ConfigError(f"LQR weight R must be positive, got {R}")
     Ad, Bd = model.discrete
-    K, _, _ = control.dlqr(Ad, Bd, Q, R)
+    Rm = np.array([[float(R)]])
+    X = solve_discrete_are(Ad, Bd, np.asarray(Q, float), Rm)
+    K = solve(Bd.T @ X @ Bd + Rm, Bd.T @ X @ Ad)
     return np.asarray(K).reshape(1, 2)
 
 
