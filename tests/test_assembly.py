@@ -629,9 +629,10 @@ def _crowded_poses(f, rng, spread=0.012):
     PlannerConfig(cr=0.0),
 ], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion"])
 def test_the_planners_pair_terms_at_once_match_the_pair_by_pair_reference(name, cfg):
-    """plan (every pair's repulsion and clearance at once) and plan_reference (pair by pair)
-    give the same references, phases and turns, period after period, through crowded and
-    overlapping poses that move as the references say."""
+    """plan (every pair's repulsion and clearance at once, every object moved at once) and
+    plan_reference (pair by pair, object by object) give the same references, bit for bit,
+    and the same phases and turns, period after period, through crowded and overlapping poses
+    that move as the references say."""
     f = load_formation(FORMATIONS / f"{name}.toml")
     rng = np.random.default_rng(31)
     fast, ref = AssemblySupervisor(f, cfg), AssemblySupervisor(f, cfg)
@@ -640,9 +641,7 @@ def test_the_planners_pair_terms_at_once_match_the_pair_by_pair_reference(name, 
     repelled = 0
     for k in range(160):
         a, b = fast.plan(0.04 * k, est), ref.plan_reference(0.04 * k, est)
-        assert np.array_equal(np.isnan(a), np.isnan(b))
-        ok = np.isfinite(a)
-        assert np.abs(a[ok] - b[ok]).max(initial=0.0) <= 1e-15
+        assert np.array_equal(a, b, equal_nan=True)  # bit for bit
         assert np.array_equal(fast.phase, ref.phase) and np.array_equal(fast.spinning, ref.spinning)
         assert fast.switched_at == ref.switched_at and fast.attached == ref.attached
         assert np.array_equal(fast.count_w, ref.count_w) and np.array_equal(fast.count_g, ref.count_g)

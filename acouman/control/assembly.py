@@ -818,7 +818,9 @@ class AssemblySupervisor:
         self.anchor[~spin] = np.nan
         if fast:
             rep, clear_all = self._pair_terms(est, known, turning, targets)
-        for i in np.flatnonzero(known):
+        if fast:
+            self._move_all(est, known, targets, spin, turning, clear_all, rep, pose, vel)
+        for i in np.flatnonzero(known) if not fast else ():
             x = est[i, :2]
             if spin[i] or (c.turn_when_clear and turning[i]):
                 clear = bool(clear_all[i]) if fast else self._clear_to_turn(i, est, known)
@@ -832,14 +834,11 @@ class AssemblySupervisor:
             else:
                 self.anchor[i] = np.nan
                 v = c.cv * self.v[i] + c.ca * (targets[i, :2] - x)  # (6.1) / (6.3), attraction
-            s = float(np.linalg.norm(v))
+            s = math.sqrt(v[0] * v[0] + v[1] * v[1])  # elementwise, as in _move_all
             if s > vmax:  # the cap acts on the attraction, so that repulsion still tells
                 v = v * (vmax / s)
             goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
-            if fast:
-                for j in np.flatnonzero(rep[i].any(axis=1)):  # in order: the same sums as below
-                    v = v + rep[i, j]
-            elif c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
+            if c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
                 rng = c.repulsion_range if self.phase[i] == self.WAITING else c.goal_repulsion
                 way = targets[i, :2] - x
                 for j in np.flatnonzero(known):
@@ -849,7 +848,7 @@ class AssemblySupervisor:
                             across = np.array([-r[1], r[0]])
                             r = r + c.swirl * (across if float(across @ way) >= 0 else -across)
                         v = v + r
-            s = float(np.linalg.norm(v))
+            s = math.sqrt(v[0] * v[0] + v[1] * v[1])
             if s > 2 * vmax:
                 v = v * (2 * vmax / s)
             self.v[i] = v
@@ -861,6 +860,42 @@ class AssemblySupervisor:
         s = self.slot
         self.reference.update(t, pose[s], vel[s], targets[s])
         return pose[s]
+
+    def _move_all(self, est: np.ndarray, known: np.ndarray, targets: np.ndarray, spin: np.ndarray,
+                  turning: np.ndarray, clear_all: np.ndarray, rep: np.ndarray, pose: np.ndarray,
+                  vel: np.ndarray) -> None:
+        """(6.1)-(6.3) for every known object at once, from :meth:`_pair_terms`: the
+        attraction (to the target, or to where a turn in place began) capped at ``max_speed``,
+        the repulsions added in the order of the objects, the sum capped at twice it; into
+        ``pose`` and ``vel`` (and the planner's velocities, turns and anchors), the arithmetic
+        of :meth:`plan_reference`'s loop elementwise."""
+        c = self.config
+        vmax = c.max_speed * self.period
+        need = spin | (turning & c.turn_when_clear)
+        clear = np.where(need, clear_all, True)
+        self.spinning[:] = spin & clear
+        sp = self.spinning
+        fresh = sp & ~np.isfinite(self.anchor).all(axis=1)
+        self.anchor[fresh] = est[fresh, :2]
+        self.anchor[known & ~sp] = np.nan
+        aim = np.where(sp[:, None], self.anchor, targets[:, :2])
+        with np.errstate(invalid="ignore"):  # the rows of objects not seen are not used
+            v = c.cv * self.v + c.ca * (aim - est[:, :2])
+            s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+            cap = s > vmax
+            v[cap] = v[cap] * (vmax / s[cap])[:, None]
+            for j in range(self.f.n):  # in the order of the objects: the loop's sums (adding zeros changes nothing)
+                v = v + rep[:, j]
+            s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+            cap = s > 2 * vmax
+            v[cap] = v[cap] * (2 * vmax / s[cap])[:, None]
+        k = known
+        self.v[k] = v[k]
+        pose[k, :2] = est[k, :2] + v[k]  # (6.2)
+        pose[k, 2] = targets[k, 2]
+        hold = k & turning & ~clear & c.turn_when_clear
+        pose[hold, 2] = est[hold, 2]
+        vel[k, :2] = v[k] / self.period
 
     def spinning_objects(self) -> np.ndarray:
         """Per object (n,) bool: turning in place this period (``PlannerConfig.turn_first``);
