@@ -297,3 +297,32 @@ def test_the_clearance_of_every_object_at_once_is_each_objects_own():
         unmasked = ctl._clear_many(rows, est, worlds)
         masked += sum(int((b & ~a).sum()) for a, b in zip(unmasked, many))  # points freed by the mask
     assert masked > 0
+
+
+def test_the_mpc_choices_become_points_amplitudes_and_inputs_for_every_object_at_once():
+    """_inputs_mpc against the per-object formulas (5.17): the chosen entry's point in the
+    world, amplitude capped at DP_MAX above the dead zone, input = the entry's pseudo-force
+    rotated into the world times the amplitude above the dead zone."""
+    from acouman.control.planar import DEAD_ZONE, DP_MAX, TriangleController
+    from acouman.control.triangles import rotation
+
+    rng = np.random.default_rng(3)
+    c = TriangleController(5)
+    poses = np.column_stack([rng.uniform(-0.04, 0.04, (5, 2)), rng.uniform(-4, 4, 5)])
+    idx = np.array([0, 2, 3])
+    wp, wf = c.table.world_many(poses[idx])
+    worlds = [(wp[r], wf[r]) for r in range(len(idx))]
+    ks = rng.integers(0, c.table.m, len(idx))
+    Ps = np.array([900.0, 2400.0, DP_MAX + DEAD_ZONE + 50.0])
+    u = np.zeros((5, 3))
+    got_idx, pts, amps, u = c._inputs_mpc(idx, ks, Ps, worlds, u)
+    assert np.array_equal(got_idx, idx) and np.all(u[[1, 4]] == 0)
+    for r, i in enumerate(idx):
+        th, k, dp = poses[i, 2], ks[r], Ps[r] - DEAD_ZONE
+        assert np.allclose(pts[r], poses[i, :2] + rotation(th) @ c.table.points[k], rtol=0, atol=1e-15)
+        f = c.table.values[k]
+        want = np.r_[rotation(th) @ f[:2] * dp, f[2] * dp]
+        assert np.allclose(u[i], want, rtol=1e-14, atol=0)
+        assert amps[r] == min(Ps[r], DP_MAX + DEAD_ZONE)
+    _, pts0, amps0, _ = c._inputs_mpc(np.zeros(0, int), None, None, [], np.zeros((5, 3)))
+    assert pts0.shape == (0, 2) and amps0.shape == (0,)

@@ -589,6 +589,8 @@ class TriangleController:
             th = x0[:, 5:6]
             Xr[:, :, 5] = th + (Xr[:, :, 5] - th + np.pi) % (2 * np.pi) - np.pi
             ks, Ps = self._plan(idx, x0, Xr, allowed, worlds)
+        if cfg.controller == "mpc":
+            return self._inputs_mpc(idx, ks if len(idx) else None, Ps if len(idx) else None, worlds, u)
         pts, amps = [], []
         for r, i in enumerate(idx):
             x0 = X0[i]
@@ -620,6 +622,24 @@ class TriangleController:
             amps.append(min(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE))
         self._push(u)
         return idx, np.array(pts).reshape(-1, 2), np.array(amps), u
+
+    def _inputs_mpc(self, idx: np.ndarray, ks: np.ndarray | None, Ps: np.ndarray | None, worlds: list, u: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The MPC's chosen table entries ``ks`` and amplitudes ``Ps`` (Pa) of objects ``idx``
+        as points, amplitudes and inputs, every object at once: the entry's point and
+        world-frame (fx, fy, tau) from the objects' tables (``worlds``, as
+        :meth:`LookupTable.world`), times the amplitude above the dead zone."""
+        if not len(idx):
+            self._push(u)
+            return idx, np.zeros((0, 2)), np.zeros(0), u
+        rr = np.arange(len(idx))
+        k = np.asarray(ks, int)
+        WP = np.stack([w[0] for w in worlds])
+        WF = np.stack([w[1] for w in worlds])
+        dp = np.asarray(Ps, float) - DEAD_ZONE
+        u[idx] = WF[rr, k] * dp[:, None]
+        self._push(u)
+        return idx, WP[rr, k], np.minimum(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE), u
 
     def _plan(self, idx: np.ndarray, x0: np.ndarray, Xr: np.ndarray, allowed: list[np.ndarray | None],
               worlds: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
