@@ -109,8 +109,8 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..experiments.tasks import AssemblyRunConfig
 
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
-    planner = {k: getattr(args, k) for k in ("cv", "ca", "cr", "wait_for", "staging_distance", "swirl")
-               if getattr(args, k) is not None}
+    planner = {k: getattr(args, k) for k in ("cv", "ca", "cr", "wait_for", "staging_distance", "swirl",
+                                             "clearance_pairs") if getattr(args, k) is not None}
     if args.turn_first is not None:
         planner["turn_first"] = math.radians(args.turn_first)
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
@@ -301,8 +301,11 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
-    p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=10.0,
-                   help="the factor while every triangle is at its goal (default 10)")
+    p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=None,
+                   help="the factor while every triangle is at its goal (default: --qr-scale's)")
+    p.add_argument("--clearance-pairs", dest="clearance_pairs", choices=("goal", "all"), default=None,
+                   help="between which triangles the controller keeps its clearance: goal (the default: "
+                   "only between two heading for or at their goals) or all")
     p.add_argument("--qr-scale-turning", dest="qr_scale_turning", type=float, default=100.0,
                    help="the factor for a triangle turning in place (default 100)")
     p.add_argument("--turn-first", dest="turn_first", type=float, default=None,

@@ -383,12 +383,12 @@ class PlannerConfig:
     turns turns at about a third of the rate the model allows.
 
     ``clearance_pairs`` says between which objects the triangle controller's ``clearance``
-    applies (no focus within it of another object's outline): ``"all"`` (every pair) or
-    ``"goal"`` (only between two objects heading for or at their goals, which must dock).
-    With ``"all"`` a pair kept apart by the planner (one of them waiting) cannot be pushed
-    apart, since the focus that does it lies between them: two triangles that touch where the
-    formation does not put them stay together, and an object at its goal, pressed by a
-    waiting one, cannot be pushed back to it.
+    applies (no focus within it of another object's outline): ``"goal"`` (the default: only
+    between two objects heading for or at their goals, which must dock) or ``"all"`` (every
+    pair, as before 2026-12-15). With ``"all"`` a pair kept apart by the planner (one of them
+    waiting) cannot be pushed apart, since the focus that does it lies between them: two
+    triangles that touch where the formation does not put them stay together, and an object
+    at its goal, pressed by a waiting one, cannot be pushed back to it.
     """
 
     cv: float = 0.8
@@ -408,7 +408,7 @@ class PlannerConfig:
     staging_distance: float = 0.020
     swirl: float = 1.0
     turn_first: float = 0.0
-    clearance_pairs: Literal["all", "goal"] = "all"
+    clearance_pairs: Literal["all", "goal"] = "goal"
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:

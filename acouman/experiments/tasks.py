@@ -225,10 +225,12 @@ class AssemblyRunConfig:
     """An assembly run. ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) decide
     when a triangle counts as at its goal. ``qr_scale`` multiplies the MPC's orientation
     weight (33 by default: with the thesis's weights the MPC turns the triangles too slowly
-    for assembly, docs/triangles.md). ``qr_scale_assembled`` (None: keep ``qr_scale``)
-    replaces it while every triangle is at its goal: the bonded formation turns as one body,
-    far slower than one triangle, and the weight tuned for one triangle makes it wobble by a
-    few degrees and up to 1.5 mm. ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
+    for assembly, docs/triangles.md). ``qr_scale_assembled`` (None, the default since
+    2026-12-15: keep ``qr_scale``) replaces it while every triangle is at its goal (10 was the
+    default before: with the controller's clearance kept between every pair, the weight
+    tuned for one triangle made the bonded formation wobble by a few degrees and up to
+    1.5 mm; with it kept only between docking partners, x 33 throughout assembled more,
+    docs/assembly.md). ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
     for a triangle turning in place (``PlannerConfig.turn_first``). The controller uses the thesis's models (5.36), on which the
     planner was tuned."""
 
@@ -247,7 +249,7 @@ class AssemblyRunConfig:
     contact: ContactConfig = field(default_factory=ContactConfig)
     generators: str = "emulated"
     shaping: str = "lm"
-    qr_scale_assembled: float | None = 10.0
+    qr_scale_assembled: float | None = None
     qr_scale_turning: float | None = 100.0
 
     def __post_init__(self) -> None:
