@@ -627,7 +627,8 @@ def _crowded_poses(f, rng, spread=0.012):
     PlannerConfig(turn_first=math.radians(45.0), goal_repulsion=0.0),
     PlannerConfig(swirl=0.0, turn_when_clear=False),
     PlannerConfig(cr=0.0),
-], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion"])
+    PlannerConfig(turn_priority=True, rotational_symmetry=True, wait_for="first"),
+], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion", "priority-symmetry-first"])
 def test_the_planners_pair_terms_at_once_match_the_pair_by_pair_reference(name, cfg):
     """plan (every pair's repulsion and clearance at once) and plan_reference (pair by pair)
     give the same references, phases and turns, period after period, through crowded and
@@ -698,7 +699,8 @@ def test_the_planners_reach_and_attachment_tests_at_once_match_the_per_object_on
     PlannerConfig(turn_first=math.radians(45.0), goal_repulsion=0.0),
     PlannerConfig(swirl=0.0),
     PlannerConfig(cr=0.0),
-], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion"])
+    PlannerConfig(turn_priority=True, rotational_symmetry=True, wait_for="first"),
+], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion", "priority-symmetry-first"])
 def test_the_compiled_pair_terms_equal_the_numpy_reference(cfg):
     """acouman_pair_terms (planner.c) against _pair_terms_numpy, bit for bit (the centroids'
     d^3 to the last bit or so: C's pow and numpy's power), on crowded poses with every mix of
@@ -769,3 +771,137 @@ def test_clearance_pairs_goal_keeps_the_clearance_between_docking_partners_only(
         assert ctrl.triangles.clearance_pairs.all()
     with pytest.raises(ConfigError, match="clearance_pairs"):
         PlannerConfig(clearance_pairs="none")
+
+
+def test_wait_for_first_docks_a_ring_at_once():
+    """wait_for="first": in the hexagon (a ring, each object touching the one before it) every
+    object waits for the first only, so all five switch to their goals once it is placed; with
+    "neighbours" only the second does."""
+    f = load_formation(FORMATIONS / "hexagon.toml")
+    first = f.order[0]
+    for wait_for, switched in (("first", 6), ("neighbours", 2)):
+        sup = AssemblySupervisor(f, PlannerConfig(wait_for=wait_for), assign="file")
+        assert all(sup.predecessors(i) == [first] for i in f.order[1:]) == (wait_for == "first")
+        est = f.waiting.copy()
+        est[first] = f.goals[first]
+        for k in range(5):
+            sup.plan(0.04 * k, est)
+        assert sup.phase.sum() == switched
+
+
+def test_turn_priority_breaks_the_deadlock_of_two_turning_objects():
+    """turn_priority: the object heading for its goal turns although a waiting one lies
+    inside the disc it sweeps; the waiting one keeps holding its orientation. Without it both
+    hold theirs. A placed group turned as one body turns back only with it."""
+    f = load_formation(FORMATIONS / "hexagon.toml")
+    first, second = f.order[0], f.order[1]
+    est = f.waiting.copy()
+    est[:, :2] *= 2.5  # the others well away
+    est[first] = f.goals[first] + [0.004, 0.0, math.radians(100.0)]
+    est[second] = est[first] + [0.0, 0.016, 0.0]  # 16 mm apart: each inside the other's disc
+    est[second, 2] = f.goals[second, 2] + math.radians(100.0)
+    for priority in (False, True):
+        sup = AssemblySupervisor(f, PlannerConfig(turn_priority=priority, staging_distance=0.0), assign="file")
+        ref = sup.plan(0.0, est)
+        assert np.isclose(ref[first, 2], f.goals[first, 2]) == priority  # turns towards its goal
+        assert np.isclose(ref[first, 2], est[first, 2]) != priority  # or holds
+        assert np.isclose(ref[second, 2], est[second, 2])  # the waiting one gives way either way
+    # the closed hexagon turned 30 degrees as one body about its centre: the pieces are in
+    # place relative to one another, so with turn_priority each turns back; without, each holds
+    a = math.radians(30.0)
+    body = f.goals.copy()
+    body[:, 0] = math.cos(a) * f.goals[:, 0] - math.sin(a) * f.goals[:, 1]
+    body[:, 1] = math.sin(a) * f.goals[:, 0] + math.cos(a) * f.goals[:, 1]
+    body[:, 2] += a
+    for priority in (False, True):
+        sup = AssemblySupervisor(f, PlannerConfig(turn_priority=priority, wait_for="first"), assign="file")
+        sup.phase[:] = sup.GOAL
+        ref = sup.plan(0.0, body)
+        assert np.allclose(ref[:, 2], f.goals[:, 2] if priority else body[:, 2])
+    with pytest.raises(ConfigError, match="turn_priority"):
+        PlannerConfig(turn_priority="yes")
+
+
+def test_rotational_symmetry_turns_an_equilateral_triangle_at_most_60_degrees():
+    """rotational_symmetry: an equilateral triangle's goal orientation repeats every 120
+    degrees, so the target is the equivalent nearest the estimate; at 125 degrees from its
+    goal an object counts as 5 degrees off, reaches it and turns back 5 degrees. Off: it turns
+    the 125 degrees. Triangles without the symmetry keep the full turn, and the run's summary
+    takes the orientation error modulo the same period (turn_when_clear off: the neighbours
+    at their goals lie inside every disc)."""
+    from acouman.control.assembly import symmetry_period
+    from acouman.experiments.summaries import at_goals
+
+    f = load_formation(FORMATIONS / "hexagon.toml")
+    assert math.isclose(symmetry_period(f.triangle), 2 * math.pi / 3)
+    assert symmetry_period(load_formation(FORMATIONS / "square.toml").triangle) == 2 * math.pi
+    est = f.goals.copy()
+    est[:, 2] += math.radians(125.0)
+    for on in (True, False):
+        sup = AssemblySupervisor(f, PlannerConfig(rotational_symmetry=on, turn_when_clear=False), assign="file")
+        for k in range(4):
+            ref = sup.plan(0.04 * k, est)
+        turn = np.degrees(ref[:, 2] - est[:, 2])
+        assert np.allclose(turn, -5.0 if on else -125.0)
+        assert sup.closed() == on
+    period = symmetry_period(f.triangle)
+    assert at_goals(f.goals, est, 0.0015, math.radians(6.0), period).all()
+    assert not at_goals(f.goals, est, 0.0015, math.radians(6.0)).any()
+    sq = load_formation(FORMATIONS / "square.toml")
+    sup = AssemblySupervisor(sq, PlannerConfig(rotational_symmetry=True, turn_when_clear=False), assign="file")
+    e = sq.goals.copy()
+    e[:, 2] += math.radians(125.0)
+    assert np.allclose(np.degrees(sup.plan(0.0, e)[:, 2] - e[:, 2]), -125.0)
+    with pytest.raises(ConfigError, match="rotational_symmetry"):
+        PlannerConfig(rotational_symmetry=1)
+
+
+def test_bottleneck_assignment_keeps_the_largest_turn_small():
+    """assignment="bottleneck": the goals go by the assignment whose largest cost is least
+    (of least sum among those); "sum" may leave one object a far larger cost. On square
+    start poses (every goal with its own orientation) its largest cost is never above the
+    sum's, and below it in some."""
+    assert np.array_equal(AssemblySupervisor._bottleneck(np.array([[0.0, 3.0], [3.0, 5.0]])) < 1e5,
+                          [[True, True], [True, False]])  # 5 goes, so the 0 + 5 pair cannot be chosen
+    f = load_formation(FORMATIONS / "square.toml")
+    rng = np.random.default_rng(5)
+    lower = 0
+    for _ in range(30):
+        est = np.column_stack([rng.uniform(-0.04, 0.04, (f.n, 2)), rng.uniform(-np.pi, np.pi, f.n)])
+        worst = {}
+        for how in ("sum", "bottleneck"):
+            sup = AssemblySupervisor(f, PlannerConfig(assignment=how))
+            sup.plan(0.0, est)
+            g = sup.staging.copy()
+            g[f.order[0]] = f.goals[f.order[0]]
+            e = est[sup.obj]
+            cost = np.linalg.norm(e[:, :2] - g[:, :2], axis=1) + sup.rotation_cost * np.abs(
+                (e[:, 2] - g[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+            worst[how] = cost.max()
+        assert worst["bottleneck"] <= worst["sum"] + 1e-12
+        lower += worst["bottleneck"] < worst["sum"] - 1e-9
+    assert lower >= 3
+    with pytest.raises(ConfigError, match="assignment"):
+        PlannerConfig(assignment="max")
+
+
+def test_release_leaves_a_closed_formation_alone_until_it_is_off():
+    """release_position: with every estimate within 1 mm and 3 degrees of its goal the
+    references are NaN (no focus); they come back once one is 1.5 times as far off, and stay
+    while it lies between the two. Off (0): always references."""
+    f = load_formation(FORMATIONS / "hexagon.toml")
+    sup = AssemblySupervisor(f, PlannerConfig(release_position=0.001), assign="file")
+    est = f.goals.copy()
+    est[:, 0] += 0.0008
+    assert np.isnan(sup.plan(0.0, est)).all() and sup.let_go
+    est[2, 1] += 0.0008  # 1.13 mm off: still left alone (below 1.5 mm)
+    assert np.isnan(sup.plan(0.04, est)).all()
+    est[2, 2] += math.radians(5.0)  # 5 degrees, 1.67 times 3: control resumes
+    assert np.isfinite(sup.plan(0.08, est)).all() and not sup.let_go
+    est[2, 2] -= math.radians(5.0)  # back to 1.13 mm: above 1 mm, so control stays on
+    assert np.isfinite(sup.plan(0.12, est)).all()
+    off = AssemblySupervisor(f, PlannerConfig(), assign="file")
+    assert np.isfinite(off.plan(0.0, f.goals)).all()
+    for bad in ({"release_position": -0.001}, {"release_position": 0.002}, {"release_orientation": 0.0}):
+        with pytest.raises(ConfigError, match="release_"):
+            PlannerConfig(**bad)

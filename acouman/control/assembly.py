@@ -47,6 +47,21 @@ def _wrap(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def symmetry_period(triangle: Triangle) -> float:
+    """The smallest turn (rad) that takes ``triangle``'s outline onto itself about its
+    centroid: 120 degrees for an equilateral triangle (within 1e-4 of its base), else a full
+    turn."""
+    equilateral = abs(triangle.height - triangle.base * math.sqrt(3.0) / 2) <= 1e-4 * triangle.base
+    return 2 * math.pi / 3 if equilateral else 2 * math.pi
+
+
+def _wrap_period(a: np.ndarray | float, period: float) -> np.ndarray | float:
+    """``a`` into [-period / 2, period / 2); :func:`_wrap` for a full turn."""
+    if period == 2 * math.pi:
+        return _wrap(a)
+    return (np.asarray(a) + period / 2) % period - period / 2
+
+
 def _relative(base: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """``pose`` in the frame of ``base`` ([x, y, theta] each)."""
     c, s = math.cos(base[2]), math.sin(base[2])
@@ -358,6 +373,12 @@ class PlannerConfig:
     formation the three outer triangles touch only the centre, so they no longer queue
     behind the slowest to turn.
 
+    ``"first"`` waits only for the first object in the order, whatever an object touches:
+    every other object docks as soon as it is at its waiting position and the first is at
+    its goal. In a ring (the square, the hexagon) each object touches only the one before it,
+    so ``"neighbours"`` docks them one at a time round the ring; the wedge an object slides
+    into opens outwards, so it can dock beside a neighbour that is still on its way.
+
     ``staging_distance`` (m; 0 disables): until every object that an object waits for has
     reached its goal, the object waits this far from its goal instead of ``waiting_distance``
     (less where the manipulation area ends, :meth:`Formation.staging`), then moves in. The
@@ -382,6 +403,39 @@ class PlannerConfig:
     goes. The MPC shares one focus between moving and turning: a triangle that moves while it
     turns turns at about a third of the rate the model allows.
 
+    ``turn_priority`` (with ``turn_when_clear``) breaks the deadlock of two turning objects
+    each inside the other's swept disc, neither clear, both holding their orientation: an
+    outline inside the disc of a turning object does not hold it back when its object
+    gives way to it, i.e. when it is waiting and the turning object heads for its goal, or
+    when both wait and it comes later in the order, or when it sits where the formation puts
+    it relative to the turning object (bonded to it in place: the two turn as one body). The
+    object that gives way keeps holding its orientation, and the repulsion from the turning
+    object's disc pushes it off. Without it, a placed group that the camera's noise has
+    turned beyond ``turning_angle`` holds whatever orientation it has and is never turned
+    back.
+
+    ``rotational_symmetry``: goal orientations count up to the triangle's rotational
+    symmetry (:func:`symmetry_period`; an equilateral triangle, as in the hexagon, is the
+    same outline every 120 degrees). The target orientation is then the goal's turned by the
+    multiple of that period nearest the estimate, the reach and attachment tests and the
+    assignment's rotation cost take the turn modulo the period, so no object turns more
+    than half of it (60 degrees) instead of up to 180. No effect on triangles without
+    rotational symmetry.
+
+    ``assignment`` (with the supervisor's ``assign="nearest"``): ``"sum"`` gives the goals
+    the assignment of least summed cost (distance plus ``rotation_cost`` times the turn);
+    ``"bottleneck"`` the one whose largest cost is least (then of least summed cost among
+    those). In the square every goal has its own orientation, 90 degrees apart, and the
+    least sum often leaves one triangle a turn of 120-170 degrees, which at 3-4 degrees per
+    second alone takes longer than the deadline.
+
+    ``release_position`` (m; 0, the default, disables) and ``release_orientation`` (rad):
+    while every object's estimate lies within these of its goal, the supervisor gives no
+    reference (NaN), so the controller gives no focus and the bonded formation is left
+    alone; control resumes once an estimate is 1.5 times as far off. The camera's noise
+    keeps every MPC of a closed formation at full amplitude, and the closed hexagon turned
+    as one body, steadily and the same way, by 3 degrees per second or more.
+
     ``clearance_pairs`` says between which objects the triangle controller's ``clearance``
     applies (no focus within it of another object's outline): ``"all"`` (every pair) or
     ``"goal"`` (only between two objects heading for or at their goals, which must dock).
@@ -404,11 +458,16 @@ class PlannerConfig:
     reach_waiting: float = 0.003
     reach_orientation: float = math.radians(6.0)
     dwell: int = 3
-    wait_for: Literal["neighbours", "all"] = "neighbours"
+    wait_for: Literal["neighbours", "all", "first"] = "neighbours"
     staging_distance: float = 0.020
     swirl: float = 1.0
     turn_first: float = 0.0
     clearance_pairs: Literal["all", "goal"] = "all"
+    turn_priority: bool = False
+    rotational_symmetry: bool = False
+    assignment: Literal["sum", "bottleneck"] = "sum"
+    release_position: float = 0.0
+    release_orientation: float = math.radians(3.0)
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -423,8 +482,18 @@ class PlannerConfig:
             raise ConfigError(f"swirl must be non-negative, got {self.swirl}")
         if not 0 <= self.staging_distance < 0.05:
             raise ConfigError(f"staging_distance must be in [0, 50 mm), got {self.staging_distance} m")
-        if self.wait_for not in ("neighbours", "all"):
-            raise ConfigError(f"wait_for must be neighbours or all, got {self.wait_for!r}")
+        if self.wait_for not in ("neighbours", "all", "first"):
+            raise ConfigError(f"wait_for must be neighbours, all or first, got {self.wait_for!r}")
+        if not (math.isfinite(self.release_position) and 0 <= self.release_position < self.reach_position):
+            raise ConfigError(f"release_position must be in [0, reach_position), got {self.release_position} m")
+        if not (math.isfinite(self.release_orientation) and 0 < self.release_orientation < self.reach_orientation):
+            raise ConfigError(f"release_orientation must be in (0, reach_orientation), got {self.release_orientation}")
+        if self.assignment not in ("sum", "bottleneck"):
+            raise ConfigError(f"assignment must be sum or bottleneck, got {self.assignment!r}")
+        if not isinstance(self.rotational_symmetry, bool):
+            raise ConfigError(f"rotational_symmetry must be true or false, got {self.rotational_symmetry!r}")
+        if not isinstance(self.turn_priority, bool):
+            raise ConfigError(f"turn_priority must be true or false, got {self.turn_priority!r}")
         if self.repulsion not in ("outlines", "centroids"):
             raise ConfigError(f"repulsion must be outlines or centroids, got {self.repulsion!r}")
         if not self.repulsion_range > 0 or not self.goal_repulsion >= 0:
@@ -530,10 +599,13 @@ class AssemblySupervisor:
         self.switched_at: dict[int, float] = {formation.order[0]: 0.0}
         self.attached: list[int] = []
         self.staging = formation.staging(self.config.staging_distance)
+        #: the turn (rad) after which a goal orientation repeats (PlannerConfig.rotational_symmetry)
+        self.theta_period = symmetry_period(formation.triangle) if self.config.rotational_symmetry else 2 * math.pi
         self._waits_for = [self._predecessors(i) for i in range(n)]  # static: from the formation
         self.released = np.zeros(n, bool)  # past staging: heading for the waiting position
         self.spinning = np.zeros(n, bool)  # turning in place this period (PlannerConfig.turn_first), by goal
         self.anchor = np.full((n, 2), np.nan)  # where each object's turn in place began, by goal
+        self.let_go = False  # the closed formation is left alone (PlannerConfig.release_position)
         self._rel_goal: np.ndarray | None = None  # each goal in the frame of each other (_attached_all)
 
     def __getstate__(self) -> dict:
@@ -556,7 +628,7 @@ class AssemblySupervisor:
     def _near(self, est: np.ndarray, pose: np.ndarray, radius: float) -> bool:
         c = self.config
         return bool(np.isfinite(est).all() and np.linalg.norm(est[:2] - pose[:2]) <= radius
-                    and abs(_wrap(est[2] - pose[2])) <= c.reach_orientation)
+                    and abs(_wrap_period(est[2] - pose[2], self.theta_period)) <= c.reach_orientation)
 
     def _repulsion(self, pi: np.ndarray, pj: np.ndarray, rng: float, turning_i: bool = False,
                    turning_j: bool = False) -> np.ndarray:
@@ -673,16 +745,41 @@ class AssemblySupervisor:
                 rep = np.where(against[..., None], rep + c.swirl * (side[..., None] * across), rep)
         return rep, clear
 
-    def _clear_to_turn(self, i: int, est: np.ndarray, known: np.ndarray) -> bool:
+    def _clear_to_turn(self, i: int, est: np.ndarray, known: np.ndarray, ignore: np.ndarray | None = None) -> bool:
+        """No other known object's outline (but those in ``ignore``) lies inside the disc that
+        object i's vertices sweep."""
         R = self.radius
         for j in np.flatnonzero(known):
             dx, dy = est[i, 0] - est[j, 0], est[i, 1] - est[j, 1]
-            if j == i or math.sqrt(dx * dx + dy * dy) > 2 * R:
+            if j == i or math.sqrt(dx * dx + dy * dy) > 2 * R or (ignore is not None and ignore[j]):
                 continue
             V = self.f.triangle.world_vertices(*est[j])
             if float(signed_distance(est[i, :2], V)[0]) < R:
                 return False
         return True
+
+    def _reduced(self, est: np.ndarray) -> np.ndarray:
+        """``est`` (by goal) with each orientation taken to the one equivalent under the
+        triangle's symmetry nearest its goal's (``rotational_symmetry``; else ``est``), so that
+        poses relative to one another compare with the goals'."""
+        if self.theta_period == 2 * math.pi:
+            return est
+        r = est.copy()
+        g = self.f.goals[:, 2]
+        r[:, 2] = g + _wrap_period(est[:, 2] - g, self.theta_period)
+        return r
+
+    def _gives_way(self, i: int, placed: np.ndarray) -> np.ndarray:
+        """(n,) by goal: the objects that give way to object i's turn (``turn_priority``):
+        if i heads for its goal, the waiting ones and those placed as the formation puts them
+        relative to i (``placed``, :meth:`_attached_all`: they turn with it as one body);
+        if i waits too, the waiting ones later in the order."""
+        waiting = self.phase == self.WAITING
+        if self.phase[i] == self.GOAL:
+            return waiting | placed[:, i] | placed[i, :]
+        rank = np.empty(self.f.n, int)
+        rank[self.f.order] = np.arange(self.f.n)
+        return waiting & (rank > rank[i])
 
     def _attached(self, i: int, est: np.ndarray) -> bool:
         """Object i sits where the formation puts it relative to an object already heading for
@@ -694,7 +791,7 @@ class AssemblySupervisor:
             rel_goal = _relative(self.f.goals[j], self.f.goals[i])
             rel = _relative(est[j], est[i])
             if np.linalg.norm(rel[:2] - rel_goal[:2]) <= c.reach_position and abs(
-                    _wrap(rel[2] - rel_goal[2])) <= c.reach_orientation:
+                    _wrap_period(rel[2] - rel_goal[2], self.theta_period)) <= c.reach_orientation:
                 return True
         return False
 
@@ -703,7 +800,8 @@ class AssemblySupervisor:
         d = est[:, :2] - poses[:, :2]
         with np.errstate(invalid="ignore"):
             return (np.isfinite(est).all(axis=1) & (np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2) <= radius)
-                    & (np.abs(_wrap(est[:, 2] - poses[:, 2])) <= self.config.reach_orientation))
+                    & (np.abs(_wrap_period(est[:, 2] - poses[:, 2], self.theta_period))
+                       <= self.config.reach_orientation))
 
     def _attached_all(self, est: np.ndarray) -> np.ndarray:
         """``stuck[i, j]`` (n, n): object i sits where the formation puts it relative to object
@@ -722,7 +820,8 @@ class AssemblySupervisor:
         rt = _wrap(e[:, None, 2] - e[None, :, 2])
         G = self._rel_goal
         ex, ey = rx - G[..., 0], ry - G[..., 1]
-        ok = (np.sqrt(ex**2 + ey**2) <= c.reach_position) & (np.abs(_wrap(rt - G[..., 2])) <= c.reach_orientation)
+        ok = (np.sqrt(ex**2 + ey**2) <= c.reach_position) & (
+            np.abs(_wrap_period(rt - G[..., 2], self.theta_period)) <= c.reach_orientation)
         return ok & fin[:, None] & fin[None, :] & ~np.eye(self.f.n, dtype=bool)
 
     def predecessors(self, i: int) -> list[int]:
@@ -733,6 +832,8 @@ class AssemblySupervisor:
         before = self.f.order[:self.f.order.index(i)]
         if self.config.wait_for == "all":
             return list(before)
+        if self.config.wait_for == "first":
+            return list(before[:1])
         touching = {j for _, j in self.f.touching(i)}
         near = [j for j in before if j in touching]
         return near if near else list(before)
@@ -754,11 +855,32 @@ class AssemblySupervisor:
             g = self.staging.copy()  # where each will head first: its staging (or waiting) position,
             g[self.f.order[0]] = self.f.goals[self.f.order[0]]  # or, for the first, its goal
             cost = np.linalg.norm(est[:, None, :2] - g[None, :, :2], axis=2) + self.rotation_cost * np.abs(
-                _wrap(est[:, None, 2] - g[None, :, 2]))
+                _wrap_period(est[:, None, 2] - g[None, :, 2], self.theta_period))
+            if self.config.assignment == "bottleneck":  # the largest cost as small as it can be
+                cost = self._bottleneck(cost)
             rows, cols = linear_sum_assignment(cost)
             self.obj = np.empty(n, int)
             self.obj[cols] = rows
         self.slot = np.argsort(self.obj)
+
+    @staticmethod
+    def _bottleneck(cost: np.ndarray) -> np.ndarray:
+        """``cost`` with every entry above the smallest threshold that still admits a full
+        assignment made prohibitive, so that the summed cost is minimised among the
+        assignments whose largest cost is least."""
+        from scipy.optimize import linear_sum_assignment
+
+        levels = np.unique(cost)
+        big = 1e6 * (1.0 + float(levels[-1]))
+        lo, hi = 0, len(levels) - 1
+        while lo < hi:  # the smallest level that admits an assignment within it
+            mid = (lo + hi) // 2
+            r, k = linear_sum_assignment(np.where(cost <= levels[mid], 0.0, 1.0))
+            if np.where(cost <= levels[mid], 0.0, 1.0)[r, k].sum() == 0:
+                hi = mid
+            else:
+                lo = mid + 1
+        return np.where(cost <= levels[lo], cost, big)
 
     def plan(self, t: float, est_objects: np.ndarray) -> np.ndarray:
         """Reference poses (n, 3), per object, for the estimated poses (per object) at time ``t``.
@@ -787,7 +909,7 @@ class AssemblySupervisor:
                 est, self.f.goals, c.reach_position)
             self.count_w = np.where(at_w, self.count_w + 1, 0)
             self.count_g = np.where(at_g, self.count_g + 1, 0)
-            stuck = self._attached_all(est) if (self.phase == self.WAITING).any() else None
+            stuck = self._attached_all(self._reduced(est)) if (self.phase == self.WAITING).any() else None
         else:
             for i in range(n):
                 self.count_w[i] = self.count_w[i] + 1 if self._near(est[i], self.f.waiting[i], c.reach_waiting) else 0
@@ -802,7 +924,7 @@ class AssemblySupervisor:
                 self.phase[i] = self.GOAL
                 self.switched_at[i] = float(t)
             elif self.phase[i] == self.WAITING and np.isfinite(est[i]).all() and (
-                    (stuck[i] & (self.phase == self.GOAL)).any() if fast else self._attached(i, est)):
+                    (stuck[i] & (self.phase == self.GOAL)).any() if fast else self._attached(i, self._reduced(est))):
                 self.phase[i] = self.GOAL  # stuck to its neighbour in the right place (an extension of rule 2)
                 self.switched_at[i] = float(t)
                 self.attached.append(i)
@@ -811,6 +933,8 @@ class AssemblySupervisor:
         targets = np.array([self.target(i) for i in range(n)])
         vmax = c.max_speed * self.period
         known = np.isfinite(est).all(axis=1)
+        if self.theta_period != 2 * math.pi:  # the equivalent goal orientation nearest the estimate
+            targets[known, 2] = est[known, 2] - _wrap_period(est[known, 2] - targets[known, 2], self.theta_period)
         err_th = np.abs(_wrap(est[:, 2] - targets[:, 2]))
         turning = err_th > c.turning_angle
         spin = known & (err_th > c.turn_first) if c.turn_first > 0 else np.zeros(n, bool)
@@ -818,10 +942,15 @@ class AssemblySupervisor:
         self.anchor[~spin] = np.nan
         if fast:
             rep, clear_all = self._pair_terms(est, known, turning, targets)
+        placed = None  # _attached_all, when turn_priority needs it
         for i in np.flatnonzero(known):
             x = est[i, :2]
             if spin[i] or (c.turn_when_clear and turning[i]):
                 clear = bool(clear_all[i]) if fast else self._clear_to_turn(i, est, known)
+                if not clear and c.turn_priority:  # those that give way to i do not hold it back
+                    if placed is None:
+                        placed = self._attached_all(self._reduced(est))
+                    clear = self._clear_to_turn(i, est, known, self._gives_way(i, placed))
             else:
                 clear = True
             self.spinning[i] = spin[i] and clear
@@ -858,6 +987,16 @@ class AssemblySupervisor:
             if c.turn_when_clear and turning[i] and not clear:
                 pose[i, 2] = est[i, 2]
             vel[i, :2] = v / self.period
+        if c.release_position > 0:
+            d = est[:, :2] - self.f.goals[:, :2]
+            with np.errstate(invalid="ignore"):
+                off = np.maximum(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2) / c.release_position, np.abs(
+                    _wrap_period(est[:, 2] - self.f.goals[:, 2], self.theta_period)) / c.release_orientation)
+            worst = float(off.max()) if known.all() else math.inf
+            self.let_go = worst <= (1.5 if self.let_go else 1.0)
+            if self.let_go:
+                pose[:] = np.nan
+                vel[:] = 0.0
         s = self.slot
         self.reference.update(t, pose[s], vel[s], targets[s])
         return pose[s]

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..array import AMPLITUDE_CAP, TransducerArray
-from ..control.assembly import _wrap
+from ..control.assembly import _wrap_period, symmetry_period
 from ..control.triangles import Triangle
 from ..field import propagators
 from ..geometry import separation
@@ -122,10 +122,13 @@ def summarise_triangles(log_path: str | Path, settle: float = 5.0) -> dict[str, 
     }
 
 
-def at_goals(goals: np.ndarray, q: np.ndarray, position_tolerance: float, orientation_tolerance: float) -> np.ndarray:
-    """Which objects (poses ``q`` (n, 3)) are within the tolerances of their ``goals`` (n, 3)."""
+def at_goals(goals: np.ndarray, q: np.ndarray, position_tolerance: float, orientation_tolerance: float,
+             period: float = 2 * math.pi) -> np.ndarray:
+    """Which objects (poses ``q`` (n, 3)) are within the tolerances of their ``goals`` (n, 3);
+    orientations compare modulo ``period`` (the triangle's rotational symmetry,
+    :func:`~acouman.control.assembly.symmetry_period`)."""
     pe = np.linalg.norm(q[:, :2] - goals[:, :2], axis=1)
-    oe = np.abs(_wrap(q[:, 2] - goals[:, 2]))
+    oe = np.abs(_wrap_period(q[:, 2] - goals[:, 2], period))
     return (pe <= position_tolerance) & (oe <= orientation_tolerance)
 
 
@@ -192,7 +195,9 @@ def summarise_assembly(log_path: str | Path, position_tolerance: float | None = 
     q = poses[:, obj]  # by goal
     goals = np.asarray(a["goals"])
     pe = np.linalg.norm(q[:, :, :2] - goals[None, :, :2], axis=2)
-    oe = np.abs(_wrap(q[:, :, 2] - goals[None, :, 2]))
+    tri = Triangle(fd["triangle"]["base"], fd["triangle"]["height"])
+    # an equilateral triangle turned by 120 degrees about its centroid is the same outline
+    oe = np.abs(_wrap_period(q[:, :, 2] - goals[None, :, 2], symmetry_period(tri)))
     ok = ((pe <= position_tolerance) & (oe <= orientation_tolerance)).all(axis=1) & np.all(a["slot"] >= 0, axis=1)
     assembled = bool(ok[-1]) if len(ok) else False
     time_s = None
@@ -200,7 +205,6 @@ def summarise_assembly(log_path: str | Path, position_tolerance: float | None = 
         bad = np.flatnonzero(~ok)
         first = bad[-1] + 1 if len(bad) else 0
         time_s = float(t[first])
-    tri = Triangle(fd["triangle"]["base"], fd["triangle"]["height"])
     overlap = max_overlap_over_time(tri, poses)
     return {
         "task": "assembly", "formation": fd["name"], "objects": len(fd["names"]), "names": fd["names"],

@@ -406,6 +406,7 @@ def start_poses(formation: Formation, rng: np.random.Generator, clearance: float
 
 
 def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArray, where: str) -> Task:
+    from ..control.assembly import symmetry_period
     from .summaries import at_goals
 
     f = formation
@@ -435,7 +436,7 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
 
             def done() -> bool:
                 ok = sup.slot is not None and at_goals(f.goals[sup.slot], plant.q, cfg.position_tolerance,
-                                                       cfg.orientation_tolerance).all()
+                                                       cfg.orientation_tolerance, symmetry_period(f.triangle)).all()
                 together[0] = together[0] + 1 if ok else 0
                 return together[0] >= hold_periods
 
