@@ -902,6 +902,42 @@ def test_release_leaves_a_closed_formation_alone_until_it_is_off():
     assert np.isfinite(sup.plan(0.12, est)).all()
     off = AssemblySupervisor(f, PlannerConfig(), assign="file")
     assert np.isfinite(off.plan(0.0, f.goals)).all()
+    # release_by="mean": one object 2.5 mm off among five at their goals is 0.42 mm on average
+    est = f.goals.copy()
+    est[0, 0] += 0.0025
+    for how, alone in (("each", False), ("mean", True)):
+        sup = AssemblySupervisor(f, PlannerConfig(release_position=0.001, release_by=how), assign="file")
+        assert np.isnan(sup.plan(0.0, est)).all() == alone
+    with pytest.raises(ConfigError, match="release_by"):
+        PlannerConfig(release_by="max")
     for bad in ({"release_position": -0.001}, {"release_position": 0.002}, {"release_orientation": 0.0}):
         with pytest.raises(ConfigError, match="release_"):
             PlannerConfig(**bad)
+
+
+def test_reassign_takes_a_formation_turned_by_its_symmetry_as_closed():
+    """reassign: the closed hexagon turned 60 degrees as one body lies on its goals again,
+    each piece on its neighbour's; with reassign the goals go anew and it counts as closed,
+    without it every piece is sent back 11.5 mm. Not while some object still waits."""
+    f = load_formation(FORMATIONS / "hexagon.toml")
+    a = math.radians(60.0)
+    body = f.goals.copy()
+    body[:, 0] = math.cos(a) * f.goals[:, 0] - math.sin(a) * f.goals[:, 1]
+    body[:, 1] = math.sin(a) * f.goals[:, 0] + math.cos(a) * f.goals[:, 1]
+    body[:, 2] += a
+    for on in (False, True):
+        sup = AssemblySupervisor(f, PlannerConfig(reassign=on, turn_when_clear=False), assign="file")
+        sup.plan(0.0, f.goals)  # assigned object i to goal i
+        sup.phase[:] = sup.GOAL
+        for k in range(1, 5):
+            ref = sup.plan(0.04 * k, body)
+        assert sup.closed() == on and (sup.reassigned == 1) == on
+        step = np.linalg.norm(ref[:, :2] - body[:, :2], axis=1)
+        assert (step < 1e-3).all() if on else (step > 1e-3).all()
+        assert (sup.slot != np.arange(f.n)).all() == on  # every piece on another's goal
+    sup = AssemblySupervisor(f, PlannerConfig(reassign=True), assign="file")
+    sup.plan(0.0, f.waiting)
+    sup.plan(0.04, body)  # the others still wait: no new assignment
+    assert sup.reassigned == 0
+    with pytest.raises(ConfigError, match="reassign"):
+        PlannerConfig(reassign=1)

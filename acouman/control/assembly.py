@@ -434,7 +434,17 @@ class PlannerConfig:
     reference (NaN), so the controller gives no focus and the bonded formation is left
     alone; control resumes once an estimate is 1.5 times as far off. The camera's noise
     keeps every MPC of a closed formation at full amplitude, and the closed hexagon turned
-    as one body, steadily and the same way, by 3 degrees per second or more.
+    as one body, steadily and the same way, by 3 degrees per second or more. With
+    ``release_by="each"`` every object's errors must lie within the thresholds; with
+    ``"mean"`` the errors averaged over the objects (the camera's noise, 1-3 mm and 2-3
+    degrees on one estimate of a closed hexagon, averages down).
+
+    ``reassign``: once every object heads for (or is at) its goal, the goals are given anew
+    each period by the nearest assignment (as at the start, with the turn modulo the symmetry
+    under ``rotational_symmetry``) whenever that costs over 1 mm less than the present one.
+    The triangles are identical: a closed hexagon turned 60 degrees (a square 90) as one body
+    covers its goals again with the pieces permuted, and was driven back (or counted as not
+    assembled) piece by piece.
 
     ``clearance_pairs`` says between which objects the triangle controller's ``clearance``
     applies (no focus within it of another object's outline): ``"all"`` (every pair) or
@@ -468,6 +478,8 @@ class PlannerConfig:
     assignment: Literal["sum", "bottleneck"] = "sum"
     release_position: float = 0.0
     release_orientation: float = math.radians(3.0)
+    release_by: Literal["each", "mean"] = "each"
+    reassign: bool = False
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -488,6 +500,10 @@ class PlannerConfig:
             raise ConfigError(f"release_position must be in [0, reach_position), got {self.release_position} m")
         if not (math.isfinite(self.release_orientation) and 0 < self.release_orientation < self.reach_orientation):
             raise ConfigError(f"release_orientation must be in (0, reach_orientation), got {self.release_orientation}")
+        if not isinstance(self.reassign, bool):
+            raise ConfigError(f"reassign must be true or false, got {self.reassign!r}")
+        if self.release_by not in ("each", "mean"):
+            raise ConfigError(f"release_by must be each or mean, got {self.release_by!r}")
         if self.assignment not in ("sum", "bottleneck"):
             raise ConfigError(f"assignment must be sum or bottleneck, got {self.assignment!r}")
         if not isinstance(self.rotational_symmetry, bool):
@@ -606,6 +622,7 @@ class AssemblySupervisor:
         self.spinning = np.zeros(n, bool)  # turning in place this period (PlannerConfig.turn_first), by goal
         self.anchor = np.full((n, 2), np.nan)  # where each object's turn in place began, by goal
         self.let_go = False  # the closed formation is left alone (PlannerConfig.release_position)
+        self.reassigned = 0  # how often the goals were given anew (PlannerConfig.reassign)
         self._rel_goal: np.ndarray | None = None  # each goal in the frame of each other (_attached_all)
 
     def __getstate__(self) -> dict:
@@ -863,6 +880,31 @@ class AssemblySupervisor:
             self.obj[cols] = rows
         self.slot = np.argsort(self.obj)
 
+    def _reassign(self, est_objects: np.ndarray) -> None:
+        """``PlannerConfig.reassign``: the goals go to the objects by the least summed cost
+        (distance plus ``rotation_cost`` times the turn, modulo the symmetry) when that is
+        cheaper than the present assignment by more than 1 mm; the planner's state follows
+        the objects."""
+        from scipy.optimize import linear_sum_assignment
+
+        g = self.f.goals
+        cost = np.linalg.norm(est_objects[:, None, :2] - g[None, :, :2], axis=2) + self.rotation_cost * np.abs(
+            _wrap_period(est_objects[:, None, 2] - g[None, :, 2], self.theta_period))
+        rows, cols = linear_sum_assignment(cost)
+        now = cost[self.obj, np.arange(self.f.n)].sum()
+        if cost[rows, cols].sum() < now - 0.001:
+            obj = np.empty(self.f.n, int)
+            obj[cols] = rows
+            moved = obj != self.obj
+            v_of = np.empty((self.f.n, 2))
+            v_of[self.obj] = self.v  # by object
+            self.obj = obj
+            self.slot = np.argsort(obj)
+            self.v = v_of[obj]
+            self.count_g[moved] = 0
+            self.count_w[moved] = 0
+            self.reassigned += 1
+
     @staticmethod
     def _bottleneck(cost: np.ndarray) -> np.ndarray:
         """``cost`` with every entry above the smallest threshold that still admits a full
@@ -903,6 +945,8 @@ class AssemblySupervisor:
                 self.reference.update(t, nan, np.zeros((n, 3)), nan)
                 return nan
             self._assign(est_objects)
+        elif c.reassign and (self.phase == self.GOAL).all() and np.isfinite(est_objects).all():
+            self._reassign(est_objects)
         est = est_objects[self.obj]  # by goal from here on
         if fast:
             at_w, at_g = self._near_all(est, self.f.waiting, c.reach_waiting), self._near_all(
@@ -992,7 +1036,13 @@ class AssemblySupervisor:
             with np.errstate(invalid="ignore"):
                 off = np.maximum(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2) / c.release_position, np.abs(
                     _wrap_period(est[:, 2] - self.f.goals[:, 2], self.theta_period)) / c.release_orientation)
-            worst = float(off.max()) if known.all() else math.inf
+            if not known.all():
+                worst = math.inf
+            elif c.release_by == "mean":
+                worst = max(float(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean()) / c.release_position, float(np.abs(
+                    _wrap_period(est[:, 2] - self.f.goals[:, 2], self.theta_period)).mean()) / c.release_orientation)
+            else:
+                worst = float(off.max())
             self.let_go = worst <= (1.5 if self.let_go else 1.0)
             if self.let_go:
                 pose[:] = np.nan
