@@ -426,15 +426,16 @@ class PlannerConfig:
     the assignment of least summed cost (distance plus ``rotation_cost`` times the turn);
     ``"bottleneck"`` the one whose largest cost is least (then of least summed cost among
     those). In the square every goal has its own orientation, 90 degrees apart, and the
-    least sum often leaves one triangle a turn of 120-170 degrees, which at 3-4 degrees per
-    second alone takes longer than the deadline.
+    least sum often leaves one triangle a turn of 90-160 degrees, which at 3-4 degrees per
+    second alone takes most of the 40 s deadline (it did not help, docs/assembly.md).
 
     ``release_position`` (m; 0, the default, disables) and ``release_orientation`` (rad):
     while every object's estimate lies within these of its goal, the supervisor gives no
     reference (NaN), so the controller gives no focus and the bonded formation is left
     alone; control resumes once an estimate is 1.5 times as far off. The camera's noise
     keeps every MPC of a closed formation at full amplitude, and the closed hexagon turned
-    as one body, steadily and the same way, by 3 degrees per second or more. With
+    as one body, steadily and clockwise, by 2.5-10 degrees per second (docs/assembly.md; this
+    did not stop it). With
     ``release_by="each"`` every object's errors must lie within the thresholds; with
     ``"mean"`` the errors averaged over the objects (the camera's noise, 1-3 mm and 2-3
     degrees on one estimate of a closed hexagon, averages down).
