@@ -252,9 +252,9 @@ def test_read_toml_errors(tmp_path):
 def test_planner_and_contact_configs_from_tables():
     assert from_table(PlannerConfig, {"cv": 0.5, "dwell": 4}, "[planner]") == PlannerConfig(cv=0.5, dwell=4)
     assert _message(PlannerConfig, {"cvv": 0.5}, "run.toml: [planner]").startswith(
-        "run.toml: [planner] unknown key(s) cvv; known: ca, cr, cv,")
+        "run.toml: [planner] unknown key(s) cvv; known: assignment, ca, clearance_pairs, cr, cv,")
     assert _message(PlannerConfig, {"wait_for": "some"}, "[planner]") == (
-        "[planner] wait_for must be one of neighbours, all, got 'some' (str)")
+        "[planner] wait_for must be one of neighbours, all, first, got 'some' (str)")
     assert _message(PlannerConfig, {"cv": 2}, "[planner]") == "[planner] cv must be in (0, 1), got 2.0"
     assert _message(ContactConfig, {"samples": 2.5}, "[contact]") == (
         "[contact] samples must be an integer, got 2.5 (float)")

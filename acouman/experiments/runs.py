@@ -186,9 +186,14 @@ def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = N
 
     if on_start is not None:
         on_start(task, plant, edges)
-    return run_task(task, edges, out, where=where, array=array, extra_config={"plant": plant.describe()},
-                    ticker=_ticker(operator) if paced else None, progress=progress,
-                    until=task.until(plant) if task.until else None, outcome=outcome, operator=operator)
+    try:
+        return run_task(task, edges, out, where=where, array=array, extra_config={"plant": plant.describe()},
+                        ticker=_ticker(operator) if paced else None, progress=progress,
+                        until=task.until(plant) if task.until else None, outcome=outcome, operator=operator)
+    finally:
+        from ..runtime.emulator import await_stopped
+
+        await_stopped()  # the board process has exited (after the loop's timing) before the caller goes on
 
 
 def _ticker(operator: OperatorPort | None) -> Ticker:

@@ -518,6 +518,18 @@ def exit_with_parent(sig: int | None = None) -> None:
         os.kill(os.getpid(), sig)
 
 
+#: the threads awaiting the exit of board processes stopped without waiting (stop(wait=False)):
+#: a new board process starts only once they are done, so that no exiting child competes with
+#: the next run's boards for the cores
+_REAPERS: list[threading.Thread] = []
+
+
+def await_stopped(timeout: float = 10.0) -> None:
+    """Wait for every board process stopped without waiting to have exited."""
+    while _REAPERS:
+        _REAPERS.pop().join(timeout)
+
+
 class EmulatorProcess:
     """Emulated boards served by a separate interpreter (``python -m acouman.runtime.emulator``),
     so that their threads do not compete with the control loop for the interpreter.
@@ -545,6 +557,7 @@ class EmulatorProcess:
         if record:
             args.append(str(record))
         self._record = record
+        await_stopped(timeout)
         self._p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.pid = self._p.pid
         sel = selectors.DefaultSelector()
@@ -587,7 +600,9 @@ class EmulatorProcess:
         if outs is None:
             self._kill()
             return None
-        threading.Thread(target=self._reap, args=(timeout,), daemon=True).start()
+        reaper = threading.Thread(target=self._reap, args=(timeout,), daemon=True)
+        reaper.start()
+        _REAPERS.append(reaper)
         return outs
 
     def _reap(self, timeout: float) -> None:
