@@ -690,8 +690,7 @@ class AssemblySupervisor:
         c = self.config
         n = self.f.n
         e = np.where(known[:, None], est, 0.0)
-        V = self.f.triangle.world_vertices_many(e)
-        N = self._normals(V)
+        V, N = self.f.triangle.outlines_many(e)
         tg = np.ascontiguousarray(targets, dtype=float)
         flags = np.empty((3, n), np.uint8)
         flags[0], flags[1], flags[2] = known, turning, self.phase == self.WAITING
@@ -703,14 +702,6 @@ class AssemblySupervisor:
                        int(c.repulsion == "centroids"), c.repulsion_range, c.goal_repulsion, int(goal_rep),
                        c.max_speed * self.period, c.swirl, rep.ctypes.data, clear.ctypes.data)
         return rep, clear.view(bool)
-
-    def _normals(self, V: np.ndarray) -> np.ndarray:
-        """Unit outward edge normals (n, 3, 2) of outlines V (n, 3, 2), elementwise as
-        :func:`~acouman.geometry.outward_normals`."""
-        d = V[:, (1, 2, 0)] - V
-        d /= np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)[..., None]
-        N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
-        return N if self.f.triangle._ccw else -N  # a rotation keeps the outline's orientation
 
     def _pair_terms_numpy(self, est: np.ndarray, known: np.ndarray, turning: np.ndarray, targets: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray]:
@@ -724,8 +715,7 @@ class AssemblySupervisor:
         D = np.sqrt(dvec[..., 0] ** 2 + dvec[..., 1] ** 2)
         pair = known[:, None] & known[None, :] & ~np.eye(n, dtype=bool)
         tri = self.f.triangle
-        V = tri.world_vertices_many(e)  # (n, 3, 2), each as world_vertices
-        N = self._normals(V)
+        V, N = tri.outlines_many(e)  # (n, 3, 2) each, as world_vertices and outward_normals
         # sd[i, j]: signed distance of centre i to outline j (signed_distance)
         cv = e[:, None, None, :2] - V[None, :, :, :]  # (i, j, edge, 2)
         sd = np.max(cv[..., 0] * N[None, :, :, 0] + cv[..., 1] * N[None, :, :, 1], axis=2)
@@ -1014,7 +1004,10 @@ class AssemblySupervisor:
             if s > vmax:  # the cap acts on the attraction, so that repulsion still tells
                 v = v * (vmax / s)
             goal_rep = c.goal_repulsion > 0 and c.repulsion == "outlines"
-            if c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
+            if fast:  # turn_priority's loop: the pair terms made above, in the same order
+                for j in range(n):
+                    v = v + rep[i, j]
+            elif c.cr > 0 and (self.phase[i] == self.WAITING or goal_rep):
                 rng = c.repulsion_range if self.phase[i] == self.WAITING else c.goal_repulsion
                 way = targets[i, :2] - x
                 for j in np.flatnonzero(known):

@@ -412,14 +412,7 @@ class TriangleController:
     def _outlines(self, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World vertices (n, 3, 2) and unit outward edge normals (n, 3, 2) of every object at
         its estimate, at once (elementwise as ``world_vertices`` and ``outward_normals``)."""
-        tri = self.table.triangle
-        V = tri.world_vertices_many(np.where(np.isfinite(est), est, 0.0))  # each as world_vertices, bit for bit
-        d = np.roll(V, -1, axis=1) - V
-        d /= np.linalg.norm(d, axis=2)[..., None]
-        N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
-        if not self.table.triangle._ccw:  # a rotation keeps the orientation of the outline
-            N = -N
-        return V, N
+        return self.table.triangle.outlines_many(np.where(np.isfinite(est), est, 0.0))
 
     def _clear(self, i: int, est: np.ndarray, pts: np.ndarray, V: np.ndarray, N: np.ndarray) -> np.ndarray:
         """:meth:`_allowed` with every neighbour at once, from :meth:`_outlines`."""

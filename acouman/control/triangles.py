@@ -67,6 +67,16 @@ class Triangle:
         :meth:`world_vertices_many`, bit for bit."""
         return self.world_vertices_many(np.array([[x, y, theta]], float))[0]
 
+    def outlines_many(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World vertices (n, 3, 2) and unit outward edge normals (n, 3, 2), edge k from vertex k
+        to k + 1, for poses (n, 3): elementwise as :meth:`world_vertices` and
+        :func:`~acouman.geometry.outward_normals`."""
+        V = self.world_vertices_many(poses)
+        d = V[:, (1, 2, 0)] - V
+        d /= np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)[..., None]
+        N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
+        return V, (N if self._ccw else -N)  # a rotation keeps the outline's orientation
+
     def world_vertices_many(self, poses: np.ndarray) -> np.ndarray:
         """The vertices (n, 3, 2) in the world for poses (n, 3), written out elementwise (a
         matrix product may fuse multiplies and adds, which would make one pose's vertices

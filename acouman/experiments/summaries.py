@@ -141,12 +141,8 @@ def max_overlap_over_time(triangle: Triangle, poses: np.ndarray) -> float:
     if T == 0 or n < 2:
         return 0.0
     fin = np.isfinite(q).all(axis=2)  # (T, n)
-    V = triangle.world_vertices_many(np.where(fin[..., None], q, 0.0).reshape(-1, 3)).reshape(T, n, 3, 2)
-    d = V[:, :, (1, 2, 0)] - V
-    d /= np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)[..., None]
-    N = np.stack([d[..., 1], -d[..., 0]], axis=-1)
-    if not triangle._ccw:
-        N = -N
+    V, N = triangle.outlines_many(np.where(fin[..., None], q, 0.0).reshape(-1, 3))
+    V, N = V.reshape(T, n, 3, 2), N.reshape(T, n, 3, 2)
     worst = 0.0
     for i in range(n):
         for j in range(i + 1, n):
