@@ -74,16 +74,21 @@ class FieldTargets:
 
     def per_object(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Points (n, 3), amplitudes (n,) and gradients (n, 2) by object, NaN where an object
-        has no point or the mode has no such target: the rows of the run log."""
+        has no point or the mode has no such target: the rows of the run log. An object with
+        several points (a triangle's second focus) gives its first."""
         points = np.full((n, 3), np.nan)
         amps = np.full(n, np.nan)
         grads = np.full((n, 2), np.nan)
         if len(self.objects):
-            points[self.objects] = self.points
+            obj, first = self.objects, slice(None)
+            if len(obj) > 1 and np.unique(obj).size < len(obj):
+                first = np.unique(obj, return_index=True)[1]
+                obj = obj[first]
+            points[obj] = self.points[first]
             if self.mode == "amplitude":
-                amps[self.objects] = self.values
+                amps[obj] = self.values[first]
             else:
-                grads[self.objects] = self.values
+                grads[obj] = self.values[first]
         return points, amps, grads
 
 

@@ -326,3 +326,121 @@ def test_the_mpc_choices_become_points_amplitudes_and_inputs_for_every_object_at
         assert amps[r] == min(Ps[r], DP_MAX + DEAD_ZONE)
     _, pts0, amps0, _ = c._inputs_mpc(np.zeros(0, int), None, None, [], np.zeros((5, 3)))
     assert pts0.shape == (0, 2) and amps0.shape == (0,)
+
+
+def _second_case(rng, n=5, masked=True):
+    """A controller with second foci, and random MPC choices, masks and references for it."""
+    from acouman.control.planar import DEAD_ZONE, TriangleController, TriangleControllerConfig
+
+    c = TriangleController(n, config=TriangleControllerConfig(second_focus=0.3, second_max=2))
+    poses = np.column_stack([rng.uniform(-0.04, 0.04, (n, 2)), rng.uniform(-4, 4, n)])
+    idx = np.sort(rng.choice(n, n - 1, replace=False))
+    wp, wf = c.table.world_many(poses[idx])
+    worlds = [(wp[r], wf[r]) for r in range(len(idx))]
+    ks = rng.integers(0, c.table.m, len(idx))
+    Ps = rng.choice([DEAD_ZONE, 1500.0, 2500.0], len(idx))
+    allowed = [None if (not masked or r % 2) else rng.random(c.table.m) < 0.6 for r in range(len(idx))]
+    x0 = np.zeros((len(idx), 6))
+    x0[:, 1], x0[:, 3], x0[:, 5] = poses[idx, 0], poses[idx, 1], poses[idx, 2]
+    ref = poses[idx] + np.column_stack([np.zeros((len(idx), 2)), rng.uniform(-3, 3, len(idx))])
+    return c, idx, ks, Ps, worlds, allowed, x0, ref
+
+
+def test_second_foci_for_every_object_at_once_equal_their_reference():
+    """The vectorised choice of second points equals the object-by-object reference, for
+    several settings, masks and MPC choices (including ones that do not push)."""
+    rng = np.random.default_rng(11)
+    chosen = 0
+    for trial in range(40):
+        c, *case = _second_case(rng, masked=trial % 3 > 0)
+        c.config.second_max = 1 + trial % 4
+        c.config.second_force_weight = (0.0, 0.5, 2.0)[trial % 3]
+        rows, j = c._second_foci(*case)
+        rows_ref, j_ref = c._second_foci_reference(*case)
+        assert np.array_equal(rows, rows_ref) and np.array_equal(j, j_ref)
+        assert len(rows) <= c.config.second_max
+        chosen += len(rows)
+    assert chosen > 20
+
+
+def test_second_foci_turn_the_right_way_away_from_the_first_and_where_allowed():
+    """Each second point's pseudo-torque has the sign of the orientation error, lies at least
+    second_spacing from the MPC's point, is allowed by the clearance mask, and is the table's
+    best by the score; the objects chosen are those farthest from their reference orientation."""
+    from acouman.control.planar import DEAD_ZONE
+
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        c, idx, ks, Ps, worlds, allowed, x0, ref = _second_case(rng)
+        cfg = c.config
+        rows, j = c._second_foci(idx, ks, Ps, worlds, allowed, x0, ref)
+        e = (ref[:, 2] - x0[:, 5] + np.pi) % (2 * np.pi) - np.pi
+        far = np.flatnonzero(np.abs(e) > cfg.second_focus)
+        assert set(rows) <= set(far[np.argsort(-np.abs(e[far]))[:cfg.second_max]])
+        for r, jj in zip(rows, j):
+            assert np.sign(c.table.values[jj, 2]) == np.sign(e[r])
+            assert np.linalg.norm(c.table.points[jj] - c.table.points[ks[r]]) >= cfg.second_spacing
+            assert allowed[r] is None or allowed[r][jj]
+            F, P = c.table.values, c.table.points
+            fk = F[ks[r], :2] * (Ps[r] > DEAD_ZONE) / np.linalg.norm(F[ks[r], :2])
+            score = (np.sign(e[r]) * F[:, 2] / np.abs(F[:, 2]).max()
+                     + cfg.second_force_weight * F[:, :2] @ fk / np.linalg.norm(F[:, :2], axis=1).max())
+            cand = ((np.sign(e[r]) * F[:, 2] > 0) & (np.linalg.norm(P - P[ks[r]], axis=1) >= cfg.second_spacing)
+                    & (True if allowed[r] is None else allowed[r]))
+            assert score[jj] >= score[cand].max() - 1e-12
+    c, idx, ks, Ps, worlds, allowed, x0, ref = _second_case(rng)
+    ref[:, 2] = x0[:, 5] + 0.1  # every object within second_focus of its reference orientation
+    assert len(c._second_foci(idx, ks, Ps, worlds, allowed, x0, ref)[0]) == 0
+
+
+def test_second_foci_reach_the_field_targets_the_inputs_and_the_log():
+    """Through TriangleController.control: an object far from its reference orientation has two
+    points (the MPC's first), the second at second_amplitude; its input is the sum of the two
+    entries' inputs; record() has the second points; per_object logs the first."""
+    from acouman.control.planar import DEAD_ZONE, TriangleController, TriangleControllerConfig
+    from acouman.control.trajectories import Trajectory
+
+    ref = np.array([[0.0, 0.0, 2.0], [0.03, 0.0, 0.0], [-0.03, 0.02, 0.0]])
+    traj = Trajectory("fixed", 3, lambda t: ref.copy())
+    c = TriangleController(3, config=TriangleControllerConfig(second_focus=0.5, mpc_backend="numpy",
+                                                              geometry_backend="numpy"), trajectory=traj)
+    measured = np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.1], [-0.03, 0.02, -1.5]])
+    for k in range(4):
+        targets = c.step(measured, 0.04 * k)
+    objs = targets.objects
+    assert sorted(objs.tolist()) == [0, 0, 1, 2, 2]  # objects 0 and 2 are > 0.5 rad off
+    assert np.isfinite(c.record()["second_point"][[0, 2]]).all() and np.isnan(c.record()["second_point"][1]).all()
+    first = {int(o): r for r, o in reversed(list(enumerate(objs)))}
+    for i in (0, 2):
+        r1, r2 = np.flatnonzero(objs == i)
+        assert targets.amplitudes[r2] == c.config.second_amplitude
+        assert np.allclose(targets.points[r2, :2], c.record()["second_point"][i], atol=0)
+        assert np.linalg.norm(targets.points[r1, :2] - targets.points[r2, :2]) >= c.config.second_spacing - 1e-12
+        pts, f = c.table.world(*c.estimate[i])
+        k1 = int(np.argmin(np.linalg.norm(pts - targets.points[r1, :2], axis=1)))
+        k2 = int(np.argmin(np.linalg.norm(pts - targets.points[r2, :2], axis=1)))
+        want = f[k1] * (targets.amplitudes[r1] - DEAD_ZONE) + f[k2] * (targets.amplitudes[r2] - DEAD_ZONE)
+        assert np.allclose(targets.u[i], want, rtol=1e-12, atol=1e-18)
+        assert np.allclose(c.trans.u_hist[-1][i], targets.u[i][:2]) and c.rot.u_hist[-1][i, 0] == targets.u[i][2]
+        assert first[i] == r1
+    points, amps, _ = targets.per_object(3)
+    for i in range(3):
+        assert np.allclose(points[i], targets.points[first[i]]) and amps[i] == targets.amplitudes[first[i]]
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"second_focus": -0.1}, "second_focus"), ({"second_focus": float("nan")}, "second_focus"),
+    ({"second_amplitude": 2600.0}, "second_amplitude"), ({"second_amplitude": 700.0}, "second_amplitude"),
+    ({"second_max": 0}, "second_max"), ({"second_spacing": 0.0}, "second_spacing"),
+    ({"second_force_weight": -1.0}, "second_force_weight"),
+])
+def test_second_focus_settings_are_checked(bad, match):
+    from acouman.control.planar import TriangleControllerConfig
+    from acouman.errors import ConfigError
+    from acouman.experiments.tasks import AssemblyRunConfig
+
+    with pytest.raises(ConfigError, match=match):
+        TriangleControllerConfig(**bad)
+    if match in ("second_focus", "second_amplitude", "second_max"):
+        with pytest.raises(ConfigError, match=match):
+            AssemblyRunConfig(**bad)

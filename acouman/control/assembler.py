@@ -101,10 +101,12 @@ class AssemblyController:
         self.triangles.coast(periods)
 
     def record(self) -> dict[str, np.ndarray]:
-        """The goal (n, 3), goal index (n,; -1 before the assignment) and stage (n,) of each object."""
+        """The goal (n, 3), goal index (n,; -1 before the assignment) and stage (n,) of each
+        object, and the triangle controller's values (its second points, if it makes them)."""
         sup = self.supervisor
         slot = sup.slot if sup.slot is not None else np.full(self.n, -1)
-        return {"goal": sup.goals_of_objects(), "slot": slot.copy(), "stage": sup.stage_of_objects()}
+        return {**self.triangles.record(), "goal": sup.goals_of_objects(), "slot": slot.copy(),
+                "stage": sup.stage_of_objects()}
 
     def describe(self) -> dict[str, Any]:
         return {**self.triangles.describe(), "qr_scale_assembled": self.qr_scale_assembled,

@@ -5,12 +5,13 @@ orbit trajectory (5.41), and seeded QP instances for the cross-validation suite.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..array import DEFAULT_OBJECT_PLANE_Z
+from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z
 from ..config import SHAPING
 from ..errors import ConfigError
 from ..geometry import signed_distance
@@ -303,6 +304,19 @@ class TriangleControllerConfig:
     ``shaping`` says how the field for the high-pressure points is made (``subaperture``:
     each point from its own transducers; ``lm``: one field-shaping solve), and ``z`` (m) is
     the height of the object plane.
+
+    ``second_focus`` (rad; 0, the default, disables; MPC only) gives an object more than
+    this far from its reference orientation a second high-pressure point for torque, beside
+    the MPC's: one focus serves moving and turning at once, and where the two conflict the
+    MPC turns a triangle at a fraction of the rate it could. The second point is the table
+    point, at least ``second_spacing`` (m) from the MPC's and allowed by ``clearance``,
+    whose pseudo-torque turns the object the right way, best by the score
+    ``sign(e) tau / tau_max + second_force_weight (f . f_mpc) / (|f|_max |f_mpc|)``: as much
+    torque as the table has, with a force along the one the MPC chose rather than against
+    it. Its amplitude is ``second_amplitude`` (Pa); at most ``second_max`` objects get one in
+    a period (those farthest from their reference orientations), since the 16 x 16 array
+    makes six high-pressure points of 2500 Pa in one field but not eight. The MPC's
+    estimator is given the sum of the two inputs.
     """
 
     controller: str = "mpc"
@@ -321,6 +335,11 @@ class TriangleControllerConfig:
     rotation: AxisModel = TRIANGLE_ROTATION
     shaping: str = "subaperture"
     z: float = DEFAULT_OBJECT_PLANE_Z
+    second_focus: float = 0.0
+    second_amplitude: float = 2000.0
+    second_max: int = 2
+    second_spacing: float = 0.012
+    second_force_weight: float = 0.5
 
     def __post_init__(self) -> None:
         if self.shaping not in SHAPING:
@@ -337,6 +356,17 @@ class TriangleControllerConfig:
             raise ConfigError(f"controller must be lqr or mpc, got {self.controller!r}")
         if self.w_tau <= 0:
             raise ConfigError("w_tau must be positive")
+        if not (math.isfinite(self.second_focus) and 0 <= self.second_focus < math.pi):
+            raise ConfigError(f"second_focus must be in [0, pi) rad, got {self.second_focus}")
+        if not (math.isfinite(self.second_amplitude) and DEAD_ZONE < self.second_amplitude <= AMPLITUDE_CAP):
+            raise ConfigError(f"second_amplitude must be in ({DEAD_ZONE:.0f}, {AMPLITUDE_CAP:.0f}] Pa, "
+                              f"got {self.second_amplitude}")
+        if not (isinstance(self.second_max, int) and self.second_max >= 1):
+            raise ConfigError(f"second_max must be a positive whole number, got {self.second_max!r}")
+        if not (math.isfinite(self.second_spacing) and self.second_spacing > 0):
+            raise ConfigError(f"second_spacing must be positive, got {self.second_spacing}")
+        if not (math.isfinite(self.second_force_weight) and self.second_force_weight >= 0):
+            raise ConfigError(f"second_force_weight must be non-negative, got {self.second_force_weight}")
 
 
 class TriangleController:
@@ -391,6 +421,7 @@ class TriangleController:
         #: (n, n) bool or None: the pairs (object, neighbour) the clearance test applies to
         #: (None: every pair); a supervisor may set it every period
         self.clearance_pairs: np.ndarray | None = None
+        self.second_point = np.full((n, 2), np.nan)  # this period's second points (second_focus)
         self.estimate_s = 0.0  # time of the last estimator step, s
         self._last_u = np.zeros((n, 3))
 
@@ -492,7 +523,10 @@ class TriangleController:
         return self.targets(*self.control(t))
 
     def record(self) -> dict[str, np.ndarray]:
-        """No task-specific log values."""
+        """With ``second_focus``: each object's second high-pressure point this period
+        (``second_point``, (n, 2), NaN where it has none); else no task-specific values."""
+        if self.config.second_focus > 0 and self.config.controller == "mpc":
+            return {"second_point": self.second_point.copy()}
         return {}
 
     def coast(self, periods: int) -> None:
@@ -583,7 +617,13 @@ class TriangleController:
             Xr[:, :, 5] = th + (Xr[:, :, 5] - th + np.pi) % (2 * np.pi) - np.pi
             ks, Ps = self._plan(idx, x0, Xr, allowed, worlds)
         if cfg.controller == "mpc":
-            return self._inputs_mpc(idx, ks if len(idx) else None, Ps if len(idx) else None, worlds, u)
+            out = self._inputs_mpc(idx, ks if len(idx) else None, Ps if len(idx) else None, worlds, u)
+            self.second_point = np.full((self.n, 2), np.nan)
+            if cfg.second_focus > 0 and len(idx):
+                sec = self._second_foci(idx, ks, Ps, worlds, allowed, X0[idx], self.reference[idx])
+                out = self._with_second(out, sec, worlds)
+            self._push(u)
+            return out
         pts, amps = [], []
         for r, i in enumerate(idx):
             x0 = X0[i]
@@ -623,7 +663,6 @@ class TriangleController:
         world-frame (fx, fy, tau) from the objects' tables (``worlds``, as
         :meth:`LookupTable.world`), times the amplitude above the dead zone."""
         if not len(idx):
-            self._push(u)
             return idx, np.zeros((0, 2)), np.zeros(0), u
         rr = np.arange(len(idx))
         k = np.asarray(ks, int)
@@ -631,8 +670,90 @@ class TriangleController:
         WF = np.stack([w[1] for w in worlds])
         dp = np.asarray(Ps, float) - DEAD_ZONE
         u[idx] = WF[rr, k] * dp[:, None]
-        self._push(u)
         return idx, WP[rr, k], np.minimum(dp + DEAD_ZONE, DP_MAX + DEAD_ZONE), u
+
+    def _second_foci(self, idx: np.ndarray, ks: np.ndarray, Ps: np.ndarray, worlds: list,
+                     allowed: list[np.ndarray | None], x0: np.ndarray, ref: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The second high-pressure points of ``second_focus`` (the configuration's docstring):
+        which of the rows of ``idx`` get one, and the table index of each; every object at once
+        (:meth:`_second_foci_reference` is the same object by object)."""
+        cfg = self.config
+        e = (ref[:, 2] - x0[:, 5] + np.pi) % (2 * np.pi) - np.pi
+        rows = np.flatnonzero(np.abs(e) > cfg.second_focus)
+        if len(rows) > cfg.second_max:  # the farthest from their reference orientations
+            rows = np.sort(rows[np.argsort(-np.abs(e[rows]), kind="stable")[:cfg.second_max]])
+        if not len(rows):
+            return rows, rows
+        F, P = self.table.values, self.table.points
+        tmax = np.abs(F[:, 2]).max()
+        fmax = np.sqrt(F[:, 0] ** 2 + F[:, 1] ** 2).max()
+        k = np.asarray(ks, int)[rows]
+        sgn = np.sign(e[rows])[:, None]
+        fk = F[k, :2]
+        nk = np.sqrt(fk[:, 0] ** 2 + fk[:, 1] ** 2)
+        along = (np.asarray(Ps, float)[rows] - DEAD_ZONE > 0) & (nk > 0)  # a direction only if it pushes
+        dk = np.where(along[:, None], fk / np.where(nk > 0, nk, 1.0)[:, None], 0.0)
+        score = sgn * F[None, :, 2] / tmax + cfg.second_force_weight * (
+            dk[:, 0:1] * F[None, :, 0] + dk[:, 1:2] * F[None, :, 1]) / fmax
+        dx, dy = P[None, :, 0] - P[k, 0:1], P[None, :, 1] - P[k, 1:2]
+        ok = (dx * dx + dy * dy >= cfg.second_spacing ** 2) & (sgn * F[None, :, 2] > 0)
+        for r, rr in enumerate(rows):
+            if allowed[rr] is not None:
+                ok[r] &= allowed[rr]
+        score = np.where(ok, score, -np.inf)
+        j = np.argmax(score, axis=1)
+        good = ok[np.arange(len(rows)), j]
+        return rows[good], j[good]
+
+    def _second_foci_reference(self, idx: np.ndarray, ks: np.ndarray, Ps: np.ndarray, worlds: list,
+                               allowed: list[np.ndarray | None], x0: np.ndarray, ref: np.ndarray
+                               ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_second_foci` object by object and table point by table point (the tests'
+        reference)."""
+        cfg = self.config
+        F, P = self.table.values, self.table.points
+        tmax = max(abs(v) for v in F[:, 2])
+        fmax = max(math.hypot(a, b) for a, b in F[:, :2])
+        errors = [(ref[r, 2] - x0[r, 5] + math.pi) % (2 * math.pi) - math.pi for r in range(len(idx))]
+        cand = [r for r in range(len(idx)) if abs(errors[r]) > cfg.second_focus]
+        cand = sorted(sorted(cand, key=lambda r: -abs(errors[r]))[:cfg.second_max])
+        rows, picks = [], []
+        for r in cand:
+            k = int(ks[r])
+            sgn = math.copysign(1.0, errors[r])
+            fk = F[k, :2]
+            nk = math.hypot(*fk)
+            d = fk / nk if (Ps[r] - DEAD_ZONE > 0 and nk > 0) else np.zeros(2)
+            best, bj = -math.inf, None
+            for j in range(len(P)):
+                if sgn * F[j, 2] <= 0 or math.dist(P[j], P[k]) < cfg.second_spacing:
+                    continue
+                if allowed[r] is not None and not allowed[r][j]:
+                    continue
+                sc = sgn * F[j, 2] / tmax + cfg.second_force_weight * (d[0] * F[j, 0] + d[1] * F[j, 1]) / fmax
+                if sc > best:
+                    best, bj = sc, j
+            if bj is not None:
+                rows.append(r)
+                picks.append(bj)
+        return np.array(rows, int), np.array(picks, int)
+
+    def _with_second(self, out: tuple, sec: tuple[np.ndarray, np.ndarray], worlds: list) -> tuple:
+        """The MPC's points, amplitudes and inputs with the second points ``sec`` added: their
+        world points after the first ones (the field targets list an object twice), their
+        inputs added to the objects' inputs."""
+        idx, pts, amps, u = out
+        rows, j = sec
+        if not len(rows):
+            return out
+        WP = np.stack([worlds[r][0][jj] for r, jj in zip(rows, j)])
+        WF = np.stack([worlds[r][1][jj] for r, jj in zip(rows, j)])
+        a = self.config.second_amplitude
+        u[idx[rows]] += WF * (a - DEAD_ZONE)
+        self.second_point[idx[rows]] = WP
+        return (np.concatenate([idx, idx[rows]]), np.vstack([pts, WP]),
+                np.concatenate([amps, np.full(len(rows), a)]), u)
 
     def _plan(self, idx: np.ndarray, x0: np.ndarray, Xr: np.ndarray, allowed: list[np.ndarray | None],
               worlds: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
