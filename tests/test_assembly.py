@@ -942,3 +942,4 @@ def test_reassign_takes_a_formation_turned_by_its_symmetry_as_closed():
     assert sup.reassigned == 0
     with pytest.raises(ConfigError, match="reassign"):
         PlannerConfig(reassign=1)
+

@@ -142,6 +142,8 @@ IN_PROCESS = [
     ("simulate spheres --seed -1 --duration 1 --generators direct", "seed"),
     ("simulate assembly --formation {formation} --seed -1 --duration 1", "seed"),
     ("simulate assembly --formation {formation} --duration inf", "duration"),
+    ("simulate assembly --formation {formation} --duration 1 --second-focus 200", "--second-focus"),
+    ("simulate assembly --formation {formation} --duration 1 --second-focus nan", "--second-focus"),
     ("demo --duration 0.01 --out {d}/demo", "duration"),
     ("demo --seed -1 --out {d}/demo", "seed"),
     ("emulate-generators --duration inf", "--duration"),

@@ -164,6 +164,10 @@ def test_every_task_runs_paced_on_the_rig_path(tmp_path, task, poses, extra):
     wrong = {**a, "phases_deg": (a["phases_deg"] + 1) % 360}  # the check itself can fail
     with pytest.raises(AssertionError):
         _check_applied(applied, wrong)
+    if task == "assembly":  # triangles far from their orientations get a second focus (the default)
+        second = np.isfinite(a["second_point"][:, :, 0])
+        assert second.any() and second.sum(axis=1).max() <= 2
+        assert (a["solve_ok"][second.any(axis=1)]).mean() > 0.9  # the field with the second points is made
     if task == "spheres":
         assert any("thesis" in n for n in s["notes"])  # no parameters of the rig's own: said so
     assert any("standalone" in n for n in s["notes"])  # trigger none: the boards must run standalone

@@ -18,7 +18,7 @@ from ..config import (
     SPHERE_TRAJECTORIES,
     TRIANGLE_TRAJECTORIES,
 )
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..runtime.log import json_text
 from .common import _Parser, output_file, periods_in, progress_bar
 
@@ -113,10 +113,13 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
                                              "clearance_pairs") if getattr(args, k) is not None}
     if args.turn_first is not None:
         planner["turn_first"] = math.radians(args.turn_first)
+    if args.second_focus is not None and not 0 <= args.second_focus < 180:
+        raise ConfigError(f"--second-focus must be in [0, 180) degrees, got {args.second_focus}")
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
                             generators=args.generators,
                             backend=args.backend, qr_scale=args.qr_scale, qr_scale_assembled=args.qr_scale_assembled,
                             qr_scale_turning=args.qr_scale_turning,
+                            **({} if args.second_focus is None else {"second_focus": math.radians(args.second_focus)}),
                             planner=from_table(PlannerConfig, planner),
                             assign=args.assign)
     out = Path(args.out) if args.out else default_run_dir(f"assembly-{formation.name}")
@@ -308,6 +311,9 @@ def _register_simulate(sub: Subparsers) -> None:
                    "only between two heading for or at their goals) or all")
     p.add_argument("--qr-scale-turning", dest="qr_scale_turning", type=float, default=100.0,
                    help="the factor for a triangle turning in place (default 100)")
+    p.add_argument("--second-focus", dest="second_focus", type=float, default=None,
+                   help="degrees: a triangle further than this from its reference orientation gets a second "
+                   "high-pressure point for torque (0: one point per triangle)")
     p.add_argument("--turn-first", dest="turn_first", type=float, default=None,
                    help="degrees: a triangle further than this from its target orientation turns in place "
                    "before it moves on (default 0: turn while moving; 45 was tried, docs/assembly.md)")

@@ -232,7 +232,12 @@ class AssemblyRunConfig:
     1.5 mm; with it kept only between docking partners, x 33 throughout assembled more,
     docs/assembly.md). ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
     for a triangle turning in place (``PlannerConfig.turn_first``). The controller uses the thesis's models (5.36), on which the
-    planner was tuned."""
+    planner was tuned. ``second_focus`` (rad; 0 disables), ``second_amplitude`` (Pa),
+    ``second_max`` and ``second_force_weight`` give triangles far from their reference
+    orientations a second high-pressure point for torque
+    (:class:`~acouman.control.planar.TriangleControllerConfig`; on by default since
+    2026-12-15: 20 degrees, 2000 Pa, at most two triangles a period, force weight 1,
+    docs/assembly.md)."""
 
     controller: str = "mpc"
     duration: float = 35.0
@@ -251,6 +256,10 @@ class AssemblyRunConfig:
     shaping: str = "lm"
     qr_scale_assembled: float | None = None
     qr_scale_turning: float | None = 100.0
+    second_focus: float = math.radians(20.0)
+    second_amplitude: float = 2000.0
+    second_max: int = 2
+    second_force_weight: float = 1.0
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
@@ -270,6 +279,13 @@ class AssemblyRunConfig:
             raise ConfigError("qr_scale_turning must be positive")
         if self.seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed}")
+        TriangleControllerConfig(**self.second_foci())  # the controller's checks, once, here
+
+    def second_foci(self) -> dict[str, Any]:
+        """The triangle controller's second-focus settings
+        (:class:`~acouman.control.planar.TriangleControllerConfig`)."""
+        return {"second_focus": self.second_focus, "second_amplitude": self.second_amplitude,
+                "second_max": self.second_max, "second_force_weight": self.second_force_weight}
 
 
 @dataclass
@@ -416,7 +432,8 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
     ctrl = AssemblyController(f, TriangleControllerConfig(controller=cfg.controller, seed=cfg.seed,
                                                           qr_scale=cfg.qr_scale, shaping=cfg.shaping,
                                                           mpc_backend=_mpc_backend(cfg.backend),
-                                                          geometry_backend=_mpc_backend(cfg.backend)),
+                                                          geometry_backend=_mpc_backend(cfg.backend),
+                                                          **cfg.second_foci()),
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning)

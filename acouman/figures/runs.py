@@ -264,7 +264,8 @@ def _tri_vertices(d: dict) -> np.ndarray:
 
 def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArray | None = None,
                      every: int = 10, fps: int = 10, grid: int = 80, half_width: float = 0.065) -> int:
-    """A GIF of |P| in the object plane with the triangles, their goals (shaded) and foci."""
+    """A GIF of |P| in the object plane with the triangles, their goals (shaded) and foci (the
+    MPC's as dots, the second foci for torque, where the log has them, as rings)."""
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -284,6 +285,8 @@ def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArr
     colour = [_COLORS[int(slot[i]) % len(_COLORS)] if slot[i] >= 0 else "white" for i in range(K)]
     lines = [ax.plot([], [], "-", color=colour[i], lw=1.6)[0] for i in range(K)]
     hp, = ax.plot([], [], ".", color="#7fdbff", ms=6)
+    second = a.get("second_point")
+    hs, = ax.plot([], [], "o", mfc="none", mec="#7fdbff", ms=6, mew=1.2)
     label = ax.text(0.02, 0.96, "", transform=ax.transAxes, color="white", va="top", fontsize=9)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
@@ -297,8 +300,12 @@ def animate_assembly(log_path: str | Path, out: str | Path, array: TransducerArr
         p = a["points"][k]
         ok = np.isfinite(p[:, 0])
         hp.set_data(p[ok, 0] * mm, p[ok, 1] * mm)
+        if second is not None:
+            q = second[k]
+            on = np.isfinite(q[:, 0])
+            hs.set_data(q[on, 0] * mm, q[on, 1] * mm)
         label.set_text(f"t = {a['t'][k]:5.1f} s")
-        return [im, hp, label, *lines]
+        return [im, hp, hs, label, *lines]
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     anim.save(str(out), writer=PillowWriter(fps=fps))
