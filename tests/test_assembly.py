@@ -943,3 +943,36 @@ def test_reassign_takes_a_formation_turned_by_its_symmetry_as_closed():
     with pytest.raises(ConfigError, match="reassign"):
         PlannerConfig(reassign=1)
 
+
+
+def test_a_placed_triangle_gets_its_second_focus_at_a_smaller_turn():
+    """AssemblyController with second_focus_placed: a triangle heading for its goal and within
+    3 mm of it has the placed threshold, the others the controller's second_focus; a placed
+    triangle 12 degrees off gets its second point (beyond 8, below 20 degrees), a waiting one
+    as far off does not."""
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1,
+                                   second_focus=math.radians(20.0))
+    centre = f.order[0]
+    measured = f.goals.copy()
+    measured[centre, 2] += math.radians(12.0)
+    for i in f.order[1:]:
+        measured[i] = f.staging(0.020)[i]
+        measured[i, 2] += math.radians(12.0)
+    for placed, want in ((math.radians(8.0), True), (None, False)):
+        ctrl = AssemblyController(f, cfg, PlannerConfig(), assign="file", second_focus_placed=placed)
+        for k in range(6):
+            targets = ctrl.step(measured, 0.04 * k)
+        thr = ctrl.triangles.second_thresholds
+        if placed is None:
+            assert thr is None
+        else:
+            assert thr[centre] == placed and np.allclose(np.delete(thr, centre), math.radians(20.0))
+        second = np.isfinite(ctrl.record()["second_point"][:, 0])
+        assert second[centre] == want and not np.delete(second, centre).any()
+        assert (np.count_nonzero(targets.objects == centre) == 2) == want
+    with pytest.raises(ConfigError, match="second_focus_placed"):
+        AssemblyController(f, cfg, PlannerConfig(), second_focus_placed=-0.1)

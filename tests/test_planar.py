@@ -348,13 +348,16 @@ def _second_case(rng, n=5, masked=True):
 
 def test_second_foci_for_every_object_at_once_equal_their_reference():
     """The vectorised choice of second points equals the object-by-object reference, for
-    several settings, masks and MPC choices (including ones that do not push)."""
+    several settings, masks, per-object thresholds and MPC choices (including ones that do
+    not push)."""
     rng = np.random.default_rng(11)
     chosen = 0
     for trial in range(40):
         c, *case = _second_case(rng, masked=trial % 3 > 0)
         c.config.second_max = 1 + trial % 4
         c.config.second_force_weight = (0.0, 0.5, 2.0)[trial % 3]
+        if trial % 2:  # per-object thresholds, as a supervisor sets them
+            c.second_thresholds = rng.uniform(0.0, 1.5, c.n)
         rows, j = c._second_foci(*case)
         rows_ref, j_ref = c._second_foci_reference(*case)
         assert np.array_equal(rows, rows_ref) and np.array_equal(j, j_ref)

@@ -3,6 +3,7 @@ poses into references, and the triangle controller turns those into field target
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -38,16 +39,26 @@ class AssemblyController:
         place (``PlannerConfig.turn_first``) while the formation is open (None: keep
         ``config.qr_scale``). With its position held, the larger weight costs no tracking,
         and the MPC turns it faster.
+    second_focus_placed : float or None
+        rad: the threshold of the triangle controller's second focus
+        (``TriangleControllerConfig.second_focus``) for a triangle heading for its goal and
+        within 3 mm of it, instead of ``config.second_focus`` (None: the same for all). A
+        placed triangle turned with its bonded neighbours needs torque that its one focus,
+        busy holding the position, does not give.
     """
 
     pose_dims = 3
 
     def __init__(self, formation: Formation, config: TriangleControllerConfig, planner: PlannerConfig,
                  assign: str = "nearest", rotation_cost: float = 0.03, qr_scale_assembled: float | None = None,
-                 table: LookupTable | None = None, qr_scale_turning: float | None = None) -> None:
+                 table: LookupTable | None = None, qr_scale_turning: float | None = None,
+                 second_focus_placed: float | None = None) -> None:
         for name, value in (("qr_scale_assembled", qr_scale_assembled), ("qr_scale_turning", qr_scale_turning)):
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be positive, got {value}")
+        if second_focus_placed is not None and not (math.isfinite(second_focus_placed)
+                                                    and 0 < second_focus_placed < math.pi):
+            raise ConfigError(f"second_focus_placed must be in (0, pi) rad, got {second_focus_placed}")
         self.formation = formation
         self.supervisor = AssemblySupervisor(formation, planner, assign=assign, rotation_cost=rotation_cost,
                                              geometry_backend=config.geometry_backend)
@@ -56,6 +67,7 @@ class AssemblyController:
         self.n = formation.n
         self.qr_scale_assembled = qr_scale_assembled
         self.qr_scale_turning = qr_scale_turning
+        self.second_focus_placed = second_focus_placed
 
     @property
     def estimate(self) -> np.ndarray:
@@ -77,6 +89,12 @@ class AssemblyController:
         if self.supervisor.config.clearance_pairs == "goal":  # only docking partners keep the clearance
             heading = self.supervisor.stage_of_objects() == self.supervisor.GOAL
             tri.clearance_pairs = heading[:, None] & heading[None, :]
+        if self.second_focus_placed is not None and tri.config.second_focus > 0:
+            goal = self.supervisor.goals_of_objects()
+            with np.errstate(invalid="ignore"):
+                near = np.hypot(*(est[:, :2] - goal[:, :2]).T) <= 0.003
+            placed = (self.supervisor.stage_of_objects() == self.supervisor.GOAL) & near
+            tri.second_thresholds = np.where(placed, self.second_focus_placed, tri.config.second_focus)
         if tri.config.controller == "mpc":
             factor = self.orientation_factors()
             for planner, fi in zip(tri.planners, factor):

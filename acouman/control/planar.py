@@ -422,6 +422,9 @@ class TriangleController:
         #: (None: every pair); a supervisor may set it every period
         self.clearance_pairs: np.ndarray | None = None
         self.second_point = np.full((n, 2), np.nan)  # this period's second points (second_focus)
+        #: (n,) rad or None: per-object thresholds of the second focus instead of
+        #: ``config.second_focus`` (a supervisor may set them every period)
+        self.second_thresholds: np.ndarray | None = None
         self.estimate_s = 0.0  # time of the last estimator step, s
         self._last_u = np.zeros((n, 3))
 
@@ -680,7 +683,8 @@ class TriangleController:
         (:meth:`_second_foci_reference` is the same object by object)."""
         cfg = self.config
         e = (ref[:, 2] - x0[:, 5] + np.pi) % (2 * np.pi) - np.pi
-        rows = np.flatnonzero(np.abs(e) > cfg.second_focus)
+        thr = cfg.second_focus if self.second_thresholds is None else self.second_thresholds[idx]
+        rows = np.flatnonzero(np.abs(e) > thr)
         if len(rows) > cfg.second_max:  # the farthest from their reference orientations
             rows = np.sort(rows[np.argsort(-np.abs(e[rows]), kind="stable")[:cfg.second_max]])
         if not len(rows):
@@ -716,7 +720,8 @@ class TriangleController:
         tmax = max(abs(v) for v in F[:, 2])
         fmax = max(math.hypot(a, b) for a, b in F[:, :2])
         errors = [(ref[r, 2] - x0[r, 5] + math.pi) % (2 * math.pi) - math.pi for r in range(len(idx))]
-        cand = [r for r in range(len(idx)) if abs(errors[r]) > cfg.second_focus]
+        thr = [cfg.second_focus if self.second_thresholds is None else self.second_thresholds[i] for i in idx]
+        cand = [r for r in range(len(idx)) if abs(errors[r]) > thr[r]]
         cand = sorted(sorted(cand, key=lambda r: -abs(errors[r]))[:cfg.second_max])
         rows, picks = [], []
         for r in cand:

@@ -260,6 +260,7 @@ class AssemblyRunConfig:
     second_amplitude: float = 2000.0
     second_max: int = 2
     second_force_weight: float = 1.0
+    second_focus_placed: float | None = None
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
@@ -436,7 +437,7 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                                                           **cfg.second_foci()),
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
-                              qr_scale_turning=cfg.qr_scale_turning)
+                              qr_scale_turning=cfg.qr_scale_turning, second_focus_placed=cfg.second_focus_placed)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     def simulated_rig(rng: np.random.Generator) -> tuple[TrianglePlant, TriangleCamera]:
         q0 = start_poses(f, rng, cfg.start_clearance)
