@@ -81,9 +81,10 @@ class FieldTargets:
         grads = np.full((n, 2), np.nan)
         if len(self.objects):
             obj, first = self.objects, slice(None)
-            if len(obj) > 1 and np.unique(obj).size < len(obj):
-                first = np.unique(obj, return_index=True)[1]
-                obj = obj[first]
+            if len(obj) > 1:
+                once = np.unique(obj, return_index=True)[1]
+                if len(once) < len(obj):
+                    obj, first = obj[once], once
             points[obj] = self.points[first]
             if self.mode == "amplitude":
                 amps[obj] = self.values[first]

@@ -422,6 +422,8 @@ class TriangleController:
         #: (None: every pair); a supervisor may set it every period
         self.clearance_pairs: np.ndarray | None = None
         self.second_point = np.full((n, 2), np.nan)  # this period's second points (second_focus)
+        F = self.table.values  # the second focus's score scales: the table's largest torque and force
+        self._second_scales = (np.abs(F[:, 2]).max(), np.sqrt(F[:, 0] ** 2 + F[:, 1] ** 2).max())
         #: (n,) rad or None: per-object thresholds of the second focus instead of
         #: ``config.second_focus`` (a supervisor may set them every period)
         self.second_thresholds: np.ndarray | None = None
@@ -621,7 +623,7 @@ class TriangleController:
             ks, Ps = self._plan(idx, x0, Xr, allowed, worlds)
         if cfg.controller == "mpc":
             out = self._inputs_mpc(idx, ks if len(idx) else None, Ps if len(idx) else None, worlds, u)
-            self.second_point = np.full((self.n, 2), np.nan)
+            self.second_point[:] = np.nan
             if cfg.second_focus > 0 and len(idx):
                 sec = self._second_foci(idx, ks, Ps, worlds, allowed, X0[idx], self.reference[idx])
                 out = self._with_second(out, sec, worlds)
@@ -690,8 +692,7 @@ class TriangleController:
         if not len(rows):
             return rows, rows
         F, P = self.table.values, self.table.points
-        tmax = np.abs(F[:, 2]).max()
-        fmax = np.sqrt(F[:, 0] ** 2 + F[:, 1] ** 2).max()
+        tmax, fmax = self._second_scales
         k = np.asarray(ks, int)[rows]
         sgn = np.sign(e[rows])[:, None]
         fk = F[k, :2]
