@@ -976,3 +976,44 @@ def test_a_placed_triangle_gets_its_second_focus_at_a_smaller_turn():
         assert (np.count_nonzero(targets.objects == centre) == 2) == want
     with pytest.raises(ConfigError, match="second_focus_placed"):
         AssemblyController(f, cfg, PlannerConfig(), second_focus_placed=-0.1)
+
+
+def test_rigid_groups_give_the_estimators_of_a_placed_group_one_bodys_inputs():
+    """AssemblyController with rigid_groups: the triangles heading for their goals and near
+    them, connected through the formation's contacts, form one group; one off its goal (or
+    turned beyond 10 degrees) is alone; the estimators get group_inputs of the controller's
+    inputs, and without the option the controller's own."""
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig, group_inputs
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1)
+    ctrl = AssemblyController(f, cfg, PlannerConfig(wait_for="first"), assign="file", rigid_groups=True)
+    rng = np.random.default_rng(3)
+    measured = f.goals + rng.normal(0.0, [0.0003, 0.0003, 0.005], f.goals.shape)
+    for k in range(12):
+        targets = ctrl.step(measured, 0.04 * k)
+    tri = ctrl.triangles
+    assert np.array_equal(tri.input_groups, np.zeros(f.n, int))
+    pushed = tri._last_u
+    want = group_inputs(targets.u, tri.estimate[:, :2], tri.input_groups, cfg.translation.g, cfg.rotation.g,
+                        tri._gyration2)
+    assert np.allclose(pushed, want) and not np.allclose(pushed, targets.u)
+    est = tri.estimate.copy()
+    outer = f.order[1]
+    est[outer, 0] += 0.005
+    groups = ctrl.groups(est)
+    assert groups[outer] == -1 and (np.delete(groups, outer) == 0).all()
+    est = tri.estimate.copy()
+    est[f.order[0], 2] += math.radians(15.0)  # the centre turned: the outer ones touch only it
+    assert (ctrl.groups(est) == -1).all()
+    plain = AssemblyController(f, cfg, PlannerConfig(wait_for="first"), assign="file")
+    for k in range(12):
+        targets = plain.step(measured, 0.04 * k)
+    assert plain.triangles.input_groups is None and np.array_equal(plain.triangles._last_u, targets.u)
+    with pytest.raises(ConfigError, match="group_radius"):
+        AssemblyController(f, cfg, PlannerConfig(), group_radius=0.0)
+    from acouman.experiments.tasks import AssemblyRunConfig
+
+    with pytest.raises(ConfigError, match="rigid_groups"):
+        AssemblyRunConfig(rigid_groups=1)

@@ -447,3 +447,71 @@ def test_second_focus_settings_are_checked(bad, match):
     if match in ("second_focus", "second_amplitude", "second_max"):
         with pytest.raises(ConfigError, match=match):
             AssemblyRunConfig(**bad)
+
+
+def test_rigid_group_inputs_equal_their_reference_and_keep_the_groups_force_and_torque(rng):
+    """group_inputs for every group at once equals the group-by-group reference; each group's
+    members get inputs whose summed force is the members' summed force and whose torque
+    about the group's centroid (own torques times I/m, moments of the forces) is theirs;
+    members of groups of one, without a position or with -1 keep their inputs."""
+    from acouman.control.planar import group_inputs, group_inputs_reference
+
+    g_t, g_r, k2 = 5.99e-6, 0.0243, 6.8e-5
+    for _ in range(40):
+        n = 7
+        u = rng.normal(size=(n, 3)) * [2000.0, 2000.0, 5.0]
+        p = rng.normal(size=(n, 2)) * 0.01
+        groups = rng.integers(-1, 3, n)
+        p[rng.integers(n)] = np.nan
+        got = group_inputs(u, p, groups, g_t, g_r, k2)
+        assert np.allclose(got, group_inputs_reference(u, p, groups, g_t, g_r, k2), rtol=1e-12, atol=1e-12)
+        finite = np.isfinite(p).all(axis=1)
+        for label in set(groups[groups >= 0]):
+            m = (groups == label) & finite
+            if m.sum() < 2:
+                assert np.array_equal(got[m], u[m])
+                continue
+            assert np.allclose(got[m, :2].sum(0), u[m, :2].sum(0))
+            r = p[m] - p[m].mean(0)
+
+            def torque(v):  # about the centroid, per unit mass: I/m times the own turn, and the moments
+                return (k2 * g_r * v[:, 2] + g_t * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])).sum()
+
+            assert np.isclose(torque(got[m]), torque(u[m]), rtol=1e-9, atol=1e-15)
+            assert np.allclose(got[m, 2], got[m, 2][0])  # one body: one angular acceleration
+        alone = (groups < 0) | ~finite
+        assert np.array_equal(got[alone], u[alone])
+
+
+def test_a_rigid_groups_members_pushed_alike_move_alike():
+    """Equal forces and no torque on members placed symmetrically: the inputs are unchanged
+    in force and the group does not turn; a force on one member of a pair is shared, half
+    each, plus the turn its moment gives."""
+    from acouman.control.planar import group_inputs
+
+    g_t, g_r, k2 = 5.99e-6, 0.0243, 6.8e-5
+    p = np.array([[-0.01, 0.0], [0.01, 0.0]])
+    u = np.array([[100.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
+    got = group_inputs(u, p, np.array([0, 0]), g_t, g_r, k2)
+    assert np.allclose(got, u)
+    u = np.array([[0.0, 100.0, 0.0], [0.0, 0.0, 0.0]])  # +y on the left member: the pair turns clockwise
+    got = group_inputs(u, p, np.array([0, 0]), g_t, g_r, k2)
+    assert got[0, 2] < 0 and np.isclose(got[0, 2], got[1, 2])
+    assert np.isclose(got[:, 1].sum(), 100.0) and got[0, 1] > 50.0 > got[1, 1]
+
+
+def test_the_estimators_may_predict_with_models_of_their_own():
+    """estimator_translation / estimator_rotation replace the models the estimators predict
+    with and leave the MPC's; a wrong type is refused."""
+    from acouman.control.planar import TRIANGLE_PARAMETERS, TriangleController, TriangleControllerConfig
+    from acouman.errors import ConfigError
+
+    mt, mr = TRIANGLE_PARAMETERS["simulated-rig"]
+    ctrl = TriangleController(2, config=TriangleControllerConfig(mpc_backend="numpy", estimator_translation=mt,
+                                                                 estimator_rotation=mr))
+    assert ctrl.trans.model is mt and ctrl.rot.model is mr
+    assert ctrl.planners[0].translation is TRIANGLE_PARAMETERS["thesis"][0]
+    plain = TriangleController(2, config=TriangleControllerConfig(mpc_backend="numpy"))
+    assert plain.trans.model is TRIANGLE_PARAMETERS["thesis"][0]
+    with pytest.raises(ConfigError, match="estimator_translation"):
+        TriangleControllerConfig(estimator_translation="simulated-rig")

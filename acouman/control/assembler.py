@@ -10,11 +10,14 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..shaping import FieldTargets
-from .assembly import AssemblySupervisor, Formation, PlannerConfig
+from .assembly import AssemblySupervisor, Formation, PlannerConfig, _wrap_period
 from .planar import TriangleController, TriangleControllerConfig
 from .triangles import LookupTable
 
 __all__ = ["AssemblyController"]
+
+#: rad: the largest turn from its goal of a triangle counted in a rigid group
+GROUP_ANGLE = math.radians(10.0)
 
 
 class AssemblyController:
@@ -45,6 +48,15 @@ class AssemblyController:
         within 3 mm of it, instead of ``config.second_focus`` (None: the same for all). A
         placed triangle turned with its bonded neighbours needs torque that its one focus,
         busy holding the position, does not give.
+    rigid_groups : bool
+        Give the estimators of triangles that lie in formation the inputs of one rigid body
+        (:func:`~acouman.control.planar.group_inputs`): the triangles heading for their goals
+        and within ``group_radius`` of them, connected through the formation's contacts. A
+        triangle bonded to others does not move as its own input alone would move it, and an
+        estimator told that it does believes its pushes worked: in closed formations the
+        estimates sat 0.3-0.7 mm off the true poses, on the side the pushes went.
+    group_radius : float
+        m, see ``rigid_groups``.
     """
 
     pose_dims = 3
@@ -52,14 +64,22 @@ class AssemblyController:
     def __init__(self, formation: Formation, config: TriangleControllerConfig, planner: PlannerConfig,
                  assign: str = "nearest", rotation_cost: float = 0.03, qr_scale_assembled: float | None = None,
                  table: LookupTable | None = None, qr_scale_turning: float | None = None,
-                 second_focus_placed: float | None = None) -> None:
+                 second_focus_placed: float | None = None, rigid_groups: bool = False,
+                 group_radius: float = 0.003) -> None:
         for name, value in (("qr_scale_assembled", qr_scale_assembled), ("qr_scale_turning", qr_scale_turning)):
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be positive, got {value}")
         if second_focus_placed is not None and not (math.isfinite(second_focus_placed)
                                                     and 0 < second_focus_placed < math.pi):
             raise ConfigError(f"second_focus_placed must be in (0, pi) rad, got {second_focus_placed}")
+        if not (math.isfinite(group_radius) and group_radius > 0):
+            raise ConfigError(f"group_radius must be positive, got {group_radius} m")
         self.formation = formation
+        self.rigid_groups = bool(rigid_groups)
+        self.group_radius = float(group_radius)
+        self._touch = np.eye(formation.n, dtype=bool)  # goals that touch in the formation (and each itself)
+        for c in formation.contacts:
+            self._touch[c.a, c.b] = self._touch[c.b, c.a] = True
         self.supervisor = AssemblySupervisor(formation, planner, assign=assign, rotation_cost=rotation_cost,
                                              geometry_backend=config.geometry_backend)
         self.triangles = TriangleController(formation.n, table=table or LookupTable(formation.triangle),
@@ -95,12 +115,35 @@ class AssemblyController:
                 near = np.hypot(*(est[:, :2] - goal[:, :2]).T) <= 0.003
             placed = (self.supervisor.stage_of_objects() == self.supervisor.GOAL) & near
             tri.second_thresholds = np.where(placed, self.second_focus_placed, tri.config.second_focus)
+        if self.rigid_groups:
+            tri.input_groups = self.groups(est)
         if tri.config.controller == "mpc":
             factor = self.orientation_factors()
             for planner, fi in zip(tri.planners, factor):
                 if planner.qr_scale != fi:
                     planner.scale_orientation_weight(float(fi))
         return tri.targets(*tri.control(t))
+
+    def groups(self, est: np.ndarray) -> np.ndarray:
+        """Per object (n,): the rigid group it lies in (the smallest object index of the
+        group), -1 alone: objects heading for their goals and within ``group_radius`` of them,
+        connected through the formation's contacts between their goals."""
+        sup = self.supervisor
+        n = self.n
+        if sup.slot is None:
+            return np.full(n, -1)
+        goal = sup.goals_of_objects()
+        with np.errstate(invalid="ignore"):
+            near = ((np.hypot(*(est[:, :2] - goal[:, :2]).T) <= self.group_radius)
+                    & (np.abs(_wrap_period(est[:, 2] - goal[:, 2], sup.theta_period)) <= GROUP_ANGLE)
+                    & (sup.stage_of_objects() == sup.GOAL))
+        slot = sup.slot
+        reach = self._touch[np.ix_(slot, slot)] & near[:, None] & near[None, :]
+        for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))))):  # the transitive closure
+            reach = (reach.astype(np.int64) @ reach.astype(np.int64)) > 0
+        first = np.argmax(reach, axis=1)
+        size = reach.sum(axis=1)
+        return np.where(near & (size >= 2), first, -1)
 
     def orientation_factors(self) -> np.ndarray:
         """Per object (n,): the factor on its MPC's orientation weight this period, relative

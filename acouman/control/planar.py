@@ -38,7 +38,8 @@ from .triangles import LookupTable, rotation
 _log = logging.getLogger("acouman.control")
 
 __all__ = ["TRIANGLE_PARAMETERS", "LQR_WEIGHTS", "select_lqr", "steps", "select_lqr_reference", "orbit",
-           "qp_instances", "MPCPlanner", "TriangleController", "TriangleControllerConfig"]
+           "qp_instances", "MPCPlanner", "TriangleController", "TriangleControllerConfig", "group_inputs",
+           "group_inputs_reference"]
 
 #: parameter sets for the triangle controller: name -> (translation, rotation)
 TRIANGLE_PARAMETERS = {"thesis": (TRIANGLE_TRANSLATION, TRIANGLE_ROTATION),
@@ -317,6 +318,10 @@ class TriangleControllerConfig:
     a period (those farthest from their reference orientations), since the 16 x 16 array
     makes six high-pressure points of 2500 Pa in one field but not eight. The MPC's
     estimator is given the sum of the two inputs.
+
+    ``estimator_translation`` and ``estimator_rotation`` (None: ``translation`` and
+    ``rotation``, the MPC's) are the models the estimators predict with, for a plant
+    identified apart from the models the MPC was tuned with.
     """
 
     controller: str = "mpc"
@@ -340,8 +345,13 @@ class TriangleControllerConfig:
     second_max: int = 2
     second_spacing: float = 0.012
     second_force_weight: float = 0.5
+    estimator_translation: AxisModel | None = None
+    estimator_rotation: AxisModel | None = None
 
     def __post_init__(self) -> None:
+        for name in ("estimator_translation", "estimator_rotation"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), AxisModel):
+                raise ConfigError(f"{name} must be an axis model or None, got {getattr(self, name)!r}")
         if self.shaping not in SHAPING:
             raise ConfigError(f"shaping must be one of {', '.join(SHAPING)}, got {self.shaping!r}")
         if not self.clearance >= 0:
@@ -384,8 +394,11 @@ class TriangleController:
         self.table = table or LookupTable()
         self.trajectory = trajectory
         mt, mr = cfg.translation, cfg.rotation
-        self.trans = DelayedKalmanPredictor(mt, TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n, cfg.delay)
-        self.rot = DelayedKalmanPredictor(mr, TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay, axes=1)
+        self._et_models = (cfg.estimator_translation or mt, cfg.estimator_rotation or mr)
+        self.trans = DelayedKalmanPredictor(self._et_models[0], TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n,
+                                            cfg.delay)
+        self.rot = DelayedKalmanPredictor(self._et_models[1], TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay,
+                                          axes=1)
         u_t = float(np.abs(self.table.values[:, :2]).max() * DP_MAX)
         u_r = float(np.abs(self.table.values[:, 2]).max() * DP_MAX)
         self.Rt = r_for_no_saturation(mt, u_t, 0.010, LQR_WEIGHTS["Qt"])
@@ -429,6 +442,12 @@ class TriangleController:
         self.second_thresholds: np.ndarray | None = None
         self.estimate_s = 0.0  # time of the last estimator step, s
         self._last_u = np.zeros((n, 3))
+        #: (n,) int or None: rigid groups for the estimators' inputs (objects with the same
+        #: label >= 0 move as one body, -1 alone; a supervisor may set them every period)
+        self.input_groups: np.ndarray | None = None
+        v = self.table.triangle.vertices
+        # I / m of a uniform triangle about its centroid: the sum of its squared sides / 36
+        self._gyration2 = float(((v - v[(1, 2, 0), :]) ** 2).sum() / 36.0)
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
@@ -790,6 +809,87 @@ class TriangleController:
         return best[:, 0], P[:, 0] + DEAD_ZONE
 
     def _push(self, u: np.ndarray) -> None:
+        if self.input_groups is not None:
+            u = group_inputs(u, self.estimate[:, :2], self.input_groups, self._et_models[0].g,
+                             self._et_models[1].g, self._gyration2)
         self.trans.push_input(u[:, :2])
         self.rot.push_input(u[:, 2:3])
         self._last_u = u
+
+
+def group_inputs(u: np.ndarray, positions: np.ndarray, groups: np.ndarray, g_t: float, g_r: float,
+                 gyration2: float) -> np.ndarray:
+    """The inputs (n, 3) that give each object of a rigid group the motion the group makes.
+
+    An object's estimator predicts its motion from its own input, ``g_t u_f`` and ``g_r u_tau``
+    (the axis models' gains), as if it were free. Bonded to others, it moves with them: the
+    group's centroid accelerates with the mean of the members' accelerations, and the group
+    turns with the members' torques and the moments of their forces about its centroid over
+    the group's inertia (``gyration2`` = I / m of one member, m^2; equal members). Each member
+    gets the input its own model needs to make that motion (the centripetal part, at the
+    turning rates of a formation, is left out). A member without a finite position, or in
+    a group of one, keeps its input.
+
+    Parameters
+    ----------
+    u : (n, 3) inputs [fx, fy, tau] in the world frame, as pushed to the estimators
+    positions : (n, 2) m, the objects' estimated centroids
+    groups : (n,) int, the group of each object, -1 alone
+    g_t, g_r : float, the translation and rotation models' input gains
+    gyration2 : float, m^2
+    """
+    u = np.asarray(u, float)
+    out = u.copy()
+    p = np.asarray(positions, float)
+    g = np.where(np.isfinite(p).all(axis=1), np.asarray(groups, int), -1)
+    rows = np.flatnonzero(g >= 0)
+    if not len(rows):
+        return out
+    labels, inv = np.unique(g[rows], return_inverse=True)
+    count = np.bincount(inv).astype(float)
+    many = count[inv] >= 2
+    rows, inv = rows[many], inv[many]
+    if not len(rows):
+        return out
+    k = len(labels)
+    count = np.bincount(inv, minlength=k).astype(float)
+    uf, ut, pr = u[rows, :2], u[rows, 2], p[rows]
+    cx = np.bincount(inv, pr[:, 0], k) / np.maximum(count, 1)
+    cy = np.bincount(inv, pr[:, 1], k) / np.maximum(count, 1)
+    rx, ry = pr[:, 0] - cx[inv], pr[:, 1] - cy[inv]
+    fx = np.bincount(inv, uf[:, 0], k) / np.maximum(count, 1)
+    fy = np.bincount(inv, uf[:, 1], k) / np.maximum(count, 1)
+    torque = np.bincount(inv, ut, k)
+    moment = np.bincount(inv, rx * uf[:, 1] - ry * uf[:, 0], k)
+    spread = np.bincount(inv, rx * rx + ry * ry, k)
+    den = count + spread / gyration2  # 0 only for labels left without members
+    alpha = np.divide(g_r * torque + g_t * moment / gyration2, den, out=np.zeros(k), where=den > 0)  # rad/s^2
+    a = alpha[inv]
+    out[rows, 0] = fx[inv] - a * ry / g_t
+    out[rows, 1] = fy[inv] + a * rx / g_t
+    out[rows, 2] = a / g_r
+    return out
+
+
+def group_inputs_reference(u: np.ndarray, positions: np.ndarray, groups: np.ndarray, g_t: float, g_r: float,
+                           gyration2: float) -> np.ndarray:
+    """:func:`group_inputs` group by group and member by member (the reference of the tests)."""
+    u = np.asarray(u, float)
+    out = u.copy()
+    for label in sorted(set(int(x) for x in groups if x >= 0)):
+        members = [i for i in range(len(u)) if groups[i] == label and np.isfinite(positions[i]).all()]
+        if len(members) < 2:
+            continue
+        c = np.mean([positions[i] for i in members], axis=0)
+        f = np.mean([u[i, :2] for i in members], axis=0)
+        num, den = 0.0, 0.0
+        for i in members:
+            r = positions[i] - c
+            num += g_r * u[i, 2] + g_t * (r[0] * u[i, 1] - r[1] * u[i, 0]) / gyration2
+            den += 1.0 + (r @ r) / gyration2
+        alpha = num / den
+        for i in members:
+            r = positions[i] - c
+            acc = g_t * f + alpha * np.array([-r[1], r[0]])
+            out[i] = [acc[0] / g_t, acc[1] / g_t, alpha / g_r]
+    return out
