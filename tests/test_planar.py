@@ -499,19 +499,3 @@ def test_a_rigid_groups_members_pushed_alike_move_alike():
     assert got[0, 2] < 0 and np.isclose(got[0, 2], got[1, 2])
     assert np.isclose(got[:, 1].sum(), 100.0) and got[0, 1] > 50.0 > got[1, 1]
 
-
-def test_the_estimators_may_predict_with_models_of_their_own():
-    """estimator_translation / estimator_rotation replace the models the estimators predict
-    with and leave the MPC's; a wrong type is refused."""
-    from acouman.control.planar import TRIANGLE_PARAMETERS, TriangleController, TriangleControllerConfig
-    from acouman.errors import ConfigError
-
-    mt, mr = TRIANGLE_PARAMETERS["simulated-rig"]
-    ctrl = TriangleController(2, config=TriangleControllerConfig(mpc_backend="numpy", estimator_translation=mt,
-                                                                 estimator_rotation=mr))
-    assert ctrl.trans.model is mt and ctrl.rot.model is mr
-    assert ctrl.planners[0].translation is TRIANGLE_PARAMETERS["thesis"][0]
-    plain = TriangleController(2, config=TriangleControllerConfig(mpc_backend="numpy"))
-    assert plain.trans.model is TRIANGLE_PARAMETERS["thesis"][0]
-    with pytest.raises(ConfigError, match="estimator_translation"):
-        TriangleControllerConfig(estimator_translation="simulated-rig")

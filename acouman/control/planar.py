@@ -318,10 +318,6 @@ class TriangleControllerConfig:
     a period (those farthest from their reference orientations), since the 16 x 16 array
     makes six high-pressure points of 2500 Pa in one field but not eight. The MPC's
     estimator is given the sum of the two inputs.
-
-    ``estimator_translation`` and ``estimator_rotation`` (None: ``translation`` and
-    ``rotation``, the MPC's) are the models the estimators predict with, for a plant
-    identified apart from the models the MPC was tuned with.
     """
 
     controller: str = "mpc"
@@ -345,13 +341,8 @@ class TriangleControllerConfig:
     second_max: int = 2
     second_spacing: float = 0.012
     second_force_weight: float = 0.5
-    estimator_translation: AxisModel | None = None
-    estimator_rotation: AxisModel | None = None
 
     def __post_init__(self) -> None:
-        for name in ("estimator_translation", "estimator_rotation"):
-            if getattr(self, name) is not None and not isinstance(getattr(self, name), AxisModel):
-                raise ConfigError(f"{name} must be an axis model or None, got {getattr(self, name)!r}")
         if self.shaping not in SHAPING:
             raise ConfigError(f"shaping must be one of {', '.join(SHAPING)}, got {self.shaping!r}")
         if not self.clearance >= 0:
@@ -394,11 +385,8 @@ class TriangleController:
         self.table = table or LookupTable()
         self.trajectory = trajectory
         mt, mr = cfg.translation, cfg.rotation
-        self._et_models = (cfg.estimator_translation or mt, cfg.estimator_rotation or mr)
-        self.trans = DelayedKalmanPredictor(self._et_models[0], TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n,
-                                            cfg.delay)
-        self.rot = DelayedKalmanPredictor(self._et_models[1], TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay,
-                                          axes=1)
+        self.trans = DelayedKalmanPredictor(mt, TRIANGLE_W_TRANSLATION, TRIANGLE_V_TRANSLATION, n, cfg.delay)
+        self.rot = DelayedKalmanPredictor(mr, TRIANGLE_W_ROTATION, TRIANGLE_V_ROTATION, n, cfg.delay, axes=1)
         u_t = float(np.abs(self.table.values[:, :2]).max() * DP_MAX)
         u_r = float(np.abs(self.table.values[:, 2]).max() * DP_MAX)
         self.Rt = r_for_no_saturation(mt, u_t, 0.010, LQR_WEIGHTS["Qt"])
@@ -810,8 +798,8 @@ class TriangleController:
 
     def _push(self, u: np.ndarray) -> None:
         if self.input_groups is not None:
-            u = group_inputs(u, self.estimate[:, :2], self.input_groups, self._et_models[0].g,
-                             self._et_models[1].g, self._gyration2)
+            u = group_inputs(u, self.estimate[:, :2], self.input_groups, self.trans.model.g, self.rot.model.g,
+                             self._gyration2)
         self.trans.push_input(u[:, :2])
         self.rot.push_input(u[:, 2:3])
         self._last_u = u

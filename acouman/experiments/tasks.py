@@ -262,13 +262,9 @@ class AssemblyRunConfig:
     second_force_weight: float = 1.0
     second_focus_placed: float | None = None
     rigid_groups: bool = False
-    estimator_parameters: str | None = None
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
-        if self.estimator_parameters is not None and self.estimator_parameters not in TRIANGLE_PARAMETERS:
-            raise ConfigError(f"estimator_parameters must be one of {', '.join(TRIANGLE_PARAMETERS)}, "
-                              f"got {self.estimator_parameters!r}")
         if not isinstance(self.rigid_groups, bool):
             raise ConfigError(f"rigid_groups must be true or false, got {self.rigid_groups!r}")
         if self.controller not in ("lqr", "mpc"):
@@ -431,13 +427,6 @@ def start_poses(formation: Formation, rng: np.random.Generator, clearance: float
     return np.array(poses)
 
 
-def _estimator_models(cfg: AssemblyRunConfig) -> dict[str, Any]:
-    if cfg.estimator_parameters is None:
-        return {}
-    mt, mr = TRIANGLE_PARAMETERS[cfg.estimator_parameters]
-    return {"estimator_translation": mt, "estimator_rotation": mr}
-
-
 def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArray, where: str) -> Task:
     from ..control.assembly import symmetry_period
     from .summaries import at_goals
@@ -448,7 +437,7 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                                                           qr_scale=cfg.qr_scale, shaping=cfg.shaping,
                                                           mpc_backend=_mpc_backend(cfg.backend),
                                                           geometry_backend=_mpc_backend(cfg.backend),
-                                                          **cfg.second_foci(), **_estimator_models(cfg)),
+                                                          **cfg.second_foci()),
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning, second_focus_placed=cfg.second_focus_placed,
