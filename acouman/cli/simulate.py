@@ -117,8 +117,9 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
         raise ConfigError(f"--second-focus must be in [0, 180) degrees, got {args.second_focus}")
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
                             generators=args.generators,
-                            backend=args.backend, qr_scale=args.qr_scale, qr_scale_assembled=args.qr_scale_assembled,
-                            qr_scale_turning=args.qr_scale_turning,
+                            backend=args.backend, qr_scale=args.qr_scale,
+                            **({} if args.qr_scale_assembled is None else {"qr_scale_assembled": args.qr_scale_assembled}),
+                            rigid_groups=args.rigid_groups, qr_scale_turning=args.qr_scale_turning,
                             **({} if args.second_focus is None else {"second_focus": math.radians(args.second_focus)}),
                             planner=from_table(PlannerConfig, planner),
                             assign=args.assign)
@@ -305,7 +306,9 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
     p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=None,
-                   help="the factor while every triangle is at its goal (default: --qr-scale's)")
+                   help="the factor while every triangle is at its goal (default 3)")
+    p.add_argument("--rigid-groups", dest="rigid_groups", action=argparse.BooleanOptionalAction, default=True,
+                   help="give the estimators of triangles in formation one rigid body's inputs (default: on)")
     p.add_argument("--clearance-pairs", dest="clearance_pairs", choices=("goal", "all"), default=None,
                    help="between which triangles the controller keeps its clearance: goal (the default: "
                    "only between two heading for or at their goals) or all")

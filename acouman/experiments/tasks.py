@@ -225,12 +225,13 @@ class AssemblyRunConfig:
     """An assembly run. ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) decide
     when a triangle counts as at its goal. ``qr_scale`` multiplies the MPC's orientation
     weight (33 by default: with the thesis's weights the MPC turns the triangles too slowly
-    for assembly, docs/triangles.md). ``qr_scale_assembled`` (None, the default since
-    2026-12-15: keep ``qr_scale``) replaces it while every triangle is at its goal (10 was the
-    default before: with the controller's clearance kept between every pair, the weight
-    tuned for one triangle made the bonded formation wobble by a few degrees and up to
-    1.5 mm; with it kept only between docking partners, x 33 throughout assembled more,
-    docs/assembly.md). ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
+    for assembly, docs/triangles.md). ``qr_scale_assembled`` (3 by default since the fourth
+    pass of 2026-12-15; None keeps ``qr_scale``) replaces it while every triangle is at its
+    goal: the camera's 1.8 degrees of noise a frame under x 33 kept every MPC of a closed
+    formation near full amplitude (docs/assembly.md). ``rigid_groups`` (on by default since
+    then) gives the estimators of triangles in formation one rigid body's inputs
+    (:class:`~acouman.control.assembler.AssemblyController`): told that its pushes move a
+    bonded triangle alone, an estimator believed they worked. ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
     for a triangle turning in place (``PlannerConfig.turn_first``). The controller uses the thesis's models (5.36), on which the
     planner was tuned. ``second_focus`` (rad; 0 disables), ``second_amplitude`` (Pa),
     ``second_max`` and ``second_force_weight`` give triangles far from their reference
@@ -254,14 +255,14 @@ class AssemblyRunConfig:
     contact: ContactConfig = field(default_factory=ContactConfig)
     generators: str = "emulated"
     shaping: str = "lm"
-    qr_scale_assembled: float | None = None
+    qr_scale_assembled: float | None = 3.0
     qr_scale_turning: float | None = 100.0
     second_focus: float = math.radians(20.0)
     second_amplitude: float = 2000.0
     second_max: int = 2
     second_force_weight: float = 1.0
     second_focus_placed: float | None = None
-    rigid_groups: bool = False
+    rigid_groups: bool = True
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
