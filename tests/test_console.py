@@ -268,6 +268,16 @@ def test_a_run_started_by_the_session_assembles_from_a_formation_file(tmp_path):
     arrays, config = load_log(session.last_log)
     assert config["task"] == "assembly" and config["formation"]["name"] == "two-triangles"
     assert 5 <= len(arrays["t"]) < 30 / CONTROL_PERIOD and session.summary["outputs_off_at_exit"]
+    # the second foci reach the live view and the replay, as logged
+    from acouman.console.replay import Replay
+    from acouman.console.state import finite_rows
+
+    snap = session.run.port.latest()
+    assert snap.second is not None and snap.second.shape == (2, 2)
+    k = len(arrays["t"]) - 1
+    assert np.array_equal(np.isnan(snap.second), np.isnan(arrays["second_point"][k]))
+    frame = Replay(arrays, config, str(session.last_log)).frame(k)
+    assert frame["second"] == finite_rows(arrays["second_point"][k])
 
 
 def test_lock_one_operator_and_the_token():

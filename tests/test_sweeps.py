@@ -82,3 +82,34 @@ def test_cli_bench_assembly_with_direct_edges_on_two_workers_matches_one(tmp_pat
     keys = ("seed", "assembled", "pose_errors_mm", "orientation_errors_deg", "max_overlap_mm")
     assert [[r[k] for k in keys] for r in res[1]["runs"]] == [[r[k] for k in keys] for r in res[2]["runs"]]
     assert res[1]["runs"][0]["pose_errors_mm"] != res[1]["runs"][1]["pose_errors_mm"]  # two different seeds
+
+
+def test_cli_bench_assembly_takes_run_settings_checked_once(tmp_path, capsys):
+    """`bench assembly --set NAME=VALUE`: the settings reach every seed's run (its saved
+    config) and the results; a wrong name, type or form fails once, in one line, before any
+    run."""
+    import json
+
+    from acouman.cli import main
+    from acouman.runtime.log import load_log
+
+    js = tmp_path / "a.json"
+    assert main(["bench", "assembly", "--formation", "examples/formations/two-triangles.toml", "--seeds", "3-3",
+                 "--duration", "1", "--generators", "direct", "--jobs", "1", "--json", str(js), "--out",
+                 str(tmp_path / "runs"), "--set", "rigid_groups=false", "--set", "planner.turn_priority=true",
+                 "--set", "qr_scale_assembled=33"]) == 0
+    res = json.loads(js.read_text())
+    assert res["settings"]["overrides"] == {"rigid_groups": False, "planner": {"turn_priority": True},
+                                            "qr_scale_assembled": 33, "generators": "direct"}
+    _, config = load_log(tmp_path / "runs" / "seed-3" / "log.npz")
+    assert config["run"]["rigid_groups"] is False and config["run"]["qr_scale_assembled"] == 33
+    assert config["run"]["planner"]["turn_priority"] is True
+    capsys.readouterr()
+    for bad, said in ((["nope=1"], "unknown key"), (["rigid_groups=3"], "rigid_groups must be true or false"),
+                      (["planner.nope=1"], "[planner] unknown key"), (["seed=4"], "--seeds"),
+                      (["rigid_groups"], "expected NAME=VALUE")):
+        assert main(["bench", "assembly", "--seeds", "1", "--out", str(tmp_path / "bad"),
+                     *[x for b in bad for x in ("--set", b)]]) == 2
+        err = capsys.readouterr().err.strip()
+        assert said in err and len(err.splitlines()) == 1 and "Traceback" not in err
+        assert not (tmp_path / "bad").exists()

@@ -81,14 +81,44 @@ def cmd_bench_spheres(args: argparse.Namespace) -> int:
     return 0
 
 
+def assembly_settings(items: list[str]) -> dict:
+    """``--set NAME=VALUE`` items as a table of :class:`~acouman.experiments.tasks.AssemblyRunConfig`
+    settings (``planner.NAME`` and ``contact.NAME`` in their sub-tables), each VALUE read as a
+    TOML value (``true``, ``3.0``, ``"first"``; a bare word is a string), checked once here."""
+    import tomllib
+
+    from ..config import from_table
+    from ..experiments.tasks import AssemblyRunConfig
+
+    table: dict = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise InputError(f"--set {item!r}: expected NAME=VALUE, e.g. rigid_groups=false or planner.turn_priority=true")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        *parents, key = name.strip().split(".")
+        if not parents and key in ("seed", "duration"):
+            raise InputError(f"--set {item!r}: give the seeds and the duration with --seeds and --duration")
+        if len(parents) > 1 or (parents and parents[0] not in ("planner", "contact")):
+            raise InputError(f"--set {item!r}: a setting of the run, or planner.NAME or contact.NAME")
+        (table.setdefault(parents[0], {}) if parents else table)[key] = value
+    from_table(AssemblyRunConfig, table, "--set")  # a wrong name, type or value fails here, once
+    return table
+
+
 def cmd_bench_assembly(args: argparse.Namespace) -> int:
     from ..control.assembly import load_formation
     from ..experiments.bench import bench_assembly
 
     load_formation(args.formation)  # a bad file fails here, once
+    overrides = assembly_settings(args.set or [])
+    if args.generators != "emulated":
+        overrides["generators"] = args.generators
     res = bench_assembly(args.formation, seeds=parse_seeds(args.seeds), duration=args.duration,
-                         deadline=args.deadline, jobs=args.jobs, out_root=args.out,
-                         overrides={"generators": args.generators} if args.generators != "emulated" else None,
+                         deadline=args.deadline, jobs=args.jobs, out_root=args.out, overrides=overrides or None,
                          backend=parallel_backend(args.parallel_backend, args.scheduler))
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
@@ -340,6 +370,9 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--generators", choices=["emulated", "direct"], default="emulated",
                    help="emulated boards on pseudo-terminals (default) or direct (the plant takes the phases as "
                    "sent: faster, and a run's outcome does not depend on the machine's load)")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="a run setting for every seed (AssemblyRunConfig), e.g. rigid_groups=false, "
+                   "qr_scale_assembled=33 or planner.turn_priority=true; repeat for more")
     _sweep_options(p)
     p.add_argument("--out", help="folder for the runs (default a temporary one)")
     p.add_argument("--json", help="write the results to this file")

@@ -52,4 +52,5 @@ class Replay:
                 "truth": finite_rows(true), "points": finite_rows(a["points"][i][:, :2]),
                 "amplitudes": [None if not np.isfinite(v) else round(float(v)) for v in a["amplitudes"][i]],
                 "compute_ms": round(float(a["compute_s"][i]) * 1e3, 3),
-                "duties_on": int(np.count_nonzero(a["duties"][i])), "acked": bool(a["generator_ok"][i])}
+                "duties_on": int(np.count_nonzero(a["duties"][i])), "acked": bool(a["generator_ok"][i]),
+                "second": finite_rows(a["second_point"][i]) if "second_point" in a else None}

@@ -297,7 +297,8 @@ class ConsoleServer:
               "amplitudes": [None if not np.isfinite(a) else round(float(a)) for a in snap.amplitudes],
               "compute_ms": round(snap.compute_s * 1e3, 3), "acked": snap.acked, "boards": snap.boards_failed,
               "duties_on": snap.duties_on, "estopped": snap.estopped, "overruns": snap.overruns,
-              "mode": snap.mode, "held": snap.held.tolist(), "age_ms": round((time.monotonic() - snap.wall) * 1e3, 1)}
+              "mode": snap.mode, "held": snap.held.tolist(), "age_ms": round((time.monotonic() - snap.wall) * 1e3, 1),
+              "second": None if snap.second is None else finite_rows(snap.second)}
         return st
 
     async def _broadcast(self) -> None:

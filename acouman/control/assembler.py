@@ -54,7 +54,7 @@ class AssemblyController:
         and within ``group_radius`` of them, connected through the formation's contacts. A
         triangle bonded to others does not move as its own input alone would move it, and an
         estimator told that it does believes its pushes worked: in closed formations the
-        estimates sat 0.3-0.7 mm off the true poses, on the side the pushes went.
+        estimates sat up to 0.7 mm off the true poses, on the side the pushes went.
     group_radius : float
         m, see ``rigid_groups``.
     """
@@ -171,4 +171,5 @@ class AssemblyController:
 
     def describe(self) -> dict[str, Any]:
         return {**self.triangles.describe(), "qr_scale_assembled": self.qr_scale_assembled,
-                "qr_scale_turning": self.qr_scale_turning}
+                "qr_scale_turning": self.qr_scale_turning, "rigid_groups": self.rigid_groups,
+                "group_radius": self.group_radius}

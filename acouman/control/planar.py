@@ -834,8 +834,7 @@ def group_inputs(u: np.ndarray, positions: np.ndarray, groups: np.ndarray, g_t: 
     if not len(rows):
         return out
     labels, inv = np.unique(g[rows], return_inverse=True)
-    count = np.bincount(inv).astype(float)
-    many = count[inv] >= 2
+    many = np.bincount(inv)[inv] >= 2  # a group of one moves as its own input says
     rows, inv = rows[many], inv[many]
     if not len(rows):
         return out

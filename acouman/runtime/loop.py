@@ -258,7 +258,9 @@ class Loop:
                         phases_deg=np.array(phases_deg, np.int16), duties_on=int(np.count_nonzero(duties)),
                         estopped=op.estopped, overruns=self.overruns + (self.ticker.overruns if self.ticker else 0),
                         mode="point" if op.point is not None else getattr(getattr(c, "config", None), "mode", ""),
-                        held=np.zeros(c.n, bool) if held is None else held.copy())
+                        held=np.zeros(c.n, bool) if held is None else held.copy(),
+                        second=None if "second_point" not in self._record else np.array(self._record["second_point"],
+                                                                                       float))
 
     def _off_period(self, c: Controller, op: OperatorPort, t: float, late: float, missed: int) -> None:
         """A period under the emergency stop: measured, every output sent off, logged; neither

@@ -77,6 +77,7 @@ class Snapshot:
     overruns: int
     mode: str
     held: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    second: np.ndarray | None = None  # (n, 2) each object's second high-pressure point, NaN where none
 
 
 class OperatorPort:

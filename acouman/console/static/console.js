@@ -198,6 +198,7 @@
       const a = m.amplitudes && m.amplitudes[i];
       if (a !== null && a !== undefined) { const [u, v] = toCanvas(p[0], p[1]); ctx.fillStyle = "#f5f"; ctx.fillText(a + " Pa", u + 6, v + 12); }
     });
+    rows(m.second).forEach((p) => { if (p && p[0] !== null) dot(p[0], p[1], 5, "#f5f", false); });  // second foci: rings
     if (m.estopped) { ctx.fillStyle = "rgba(200,0,0,0.8)"; ctx.font = "bold 28px sans-serif"; ctx.fillText("EMERGENCY STOP: OUTPUTS OFF", 40, 40); }
     const now = performance.now();
     if (S.replay || now - (S.plotted || 0) > 200) {  // the plots at 5 Hz: enough to read, lighter to draw
