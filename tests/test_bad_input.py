@@ -415,8 +415,11 @@ def test_a_failed_start_keeps_a_folder_it_did_not_make(capsys, tmp_path):
 def _start_run(out: Path, *extra: str) -> subprocess.Popen:
     """``acouman run`` (paced, behind emulated boards in their own process) in a session of its
     own, as a terminal's foreground job is; returned once its log has its first chunk on disk."""
+    # Ctrl-C reaches a terminal's foreground job; a job started in the background of a shell
+    # without job control (a CI script's `&`) inherits SIGINT ignored, which the run keeps
     p = subprocess.Popen([sys.executable, "-m", "acouman.cli", "run", "--duration", "30", "--out", str(out), *extra],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 90
     while not (out / "log.npz.d" / "meta.npz").exists() and time.time() < deadline and p.poll() is None:
         time.sleep(0.1)
