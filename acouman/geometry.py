@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["outward_normals", "signed_distance", "separation", "separation_axis", "touching_edges",
-           "point_segment_distance"]
+           "point_segment_distance", "gyration2"]
 
 
 _NEXT: dict[int, np.ndarray] = {}
@@ -47,6 +47,14 @@ def signed_distance(points: np.ndarray, V: np.ndarray) -> np.ndarray:
     P = np.atleast_2d(np.asarray(points, float))
     V = np.asarray(V, float)
     return np.max(np.einsum("mkj,kj->mk", P[:, None, :] - V[None], outward_normals(V)), axis=1)
+
+
+def gyration2(V: np.ndarray) -> float:
+    """I / m (m^2) of a uniform triangle with vertices ``V`` (3, 2) about its centroid: the
+    sum of its squared sides over 36."""
+    V = np.asarray(V, float)
+    L = np.linalg.norm(np.roll(V, -1, axis=0) - V, axis=1)
+    return float(np.sum(L**2)) / 36.0
 
 
 def separation(A: np.ndarray, B: np.ndarray) -> float:

@@ -14,7 +14,7 @@ import numpy as np
 from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z
 from ..config import SHAPING
 from ..errors import ConfigError
-from ..geometry import signed_distance
+from ..geometry import gyration2, signed_distance
 from ..models import CONTROL_PERIOD, DEAD_ZONE, AxisModel
 from ..problems.mpc import (
     DP_MAX,
@@ -433,9 +433,7 @@ class TriangleController:
         #: (n,) int or None: rigid groups for the estimators' inputs (objects with the same
         #: label >= 0 move as one body, -1 alone; a supervisor may set them every period)
         self.input_groups: np.ndarray | None = None
-        v = self.table.triangle.vertices
-        # I / m of a uniform triangle about its centroid: the sum of its squared sides / 36
-        self._gyration2 = float(((v - v[(1, 2, 0), :]) ** 2).sum() / 36.0)
+        self._gyration2 = gyration2(self.table.triangle.vertices)  # I / m about the centroid, m^2
 
     def _allowed(self, i: int, est: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Which of object i's table points ``pts`` (world) lie at least ``clearance`` from
@@ -833,24 +831,21 @@ def group_inputs(u: np.ndarray, positions: np.ndarray, groups: np.ndarray, g_t: 
     rows = np.flatnonzero(g >= 0)
     if not len(rows):
         return out
-    labels, inv = np.unique(g[rows], return_inverse=True)
-    many = np.bincount(inv)[inv] >= 2  # a group of one moves as its own input says
-    rows, inv = rows[many], inv[many]
+    _, inv = np.unique(g[rows], return_inverse=True)
+    many = np.bincount(inv) >= 2  # a group of one moves as its own input says
+    keep = many[inv]
+    rows, inv = rows[keep], (np.cumsum(many) - 1)[inv[keep]]  # the groups of two or more, 0..k-1
     if not len(rows):
         return out
-    k = len(labels)
-    count = np.bincount(inv, minlength=k).astype(float)
+    count = np.bincount(inv).astype(float)
     uf, ut, pr = u[rows, :2], u[rows, 2], p[rows]
-    cx = np.bincount(inv, pr[:, 0], k) / np.maximum(count, 1)
-    cy = np.bincount(inv, pr[:, 1], k) / np.maximum(count, 1)
+    cx, cy = np.bincount(inv, pr[:, 0]) / count, np.bincount(inv, pr[:, 1]) / count
     rx, ry = pr[:, 0] - cx[inv], pr[:, 1] - cy[inv]
-    fx = np.bincount(inv, uf[:, 0], k) / np.maximum(count, 1)
-    fy = np.bincount(inv, uf[:, 1], k) / np.maximum(count, 1)
-    torque = np.bincount(inv, ut, k)
-    moment = np.bincount(inv, rx * uf[:, 1] - ry * uf[:, 0], k)
-    spread = np.bincount(inv, rx * rx + ry * ry, k)
-    den = count + spread / gyration2  # 0 only for labels left without members
-    alpha = np.divide(g_r * torque + g_t * moment / gyration2, den, out=np.zeros(k), where=den > 0)  # rad/s^2
+    fx, fy = np.bincount(inv, uf[:, 0]) / count, np.bincount(inv, uf[:, 1]) / count
+    torque = np.bincount(inv, ut)
+    moment = np.bincount(inv, rx * uf[:, 1] - ry * uf[:, 0])
+    spread = np.bincount(inv, rx * rx + ry * ry)
+    alpha = (g_r * torque + g_t * moment / gyration2) / (count + spread / gyration2)  # rad/s^2
     a = alpha[inv]
     out[rows, 0] = fx[inv] - a * ry / g_t
     out[rows, 1] = fy[inv] + a * rx / g_t

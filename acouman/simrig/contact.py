@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError
-from ..geometry import outward_normals
+from ..geometry import gyration2, outward_normals
 
 __all__ = ["ContactConfig", "TriangleContacts"]
 
@@ -103,8 +103,7 @@ class TriangleContacts:
         self.edge = np.repeat(np.arange(3), cfg.samples)
         self.w = np.repeat(L / cfg.samples, cfg.samples)  # edge length per sample
         self.radius = float(np.linalg.norm(V, axis=1).max())
-        a2 = float(np.sum(L**2))
-        self.rho2 = a2 / 36.0  # I / m of a uniform triangle about its centroid
+        self.rho2 = gyration2(V)  # I / m of a uniform triangle about its centroid
         self.last_penetration = 0.0
         self._deep: list[tuple[int, int, float, np.ndarray]] = []
         #: (i, j) -> anchors in i's frame (2, 2) and in j's frame (2, 2)
