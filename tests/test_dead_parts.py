@@ -173,3 +173,28 @@ def test_emulated_boards_exit_when_their_parent_is_killed(tmp_path):
                 assert len(ph) >= 10 and all(tuple(x) in known for x in ph)
                 assert np.array_equal(ph[-1], mine[-1][sl])  # still driving the last frame sent
                 assert (d[f"board{b}_duties"][-1] == 180).all()  # the host died with the outputs on
+
+
+
+def test_a_parent_death_always_leaves_the_record(tmp_path):
+    """A parent's death brings the death signal (SIGUSR1) and the end of the boards' standard
+    input together. Whichever the board process sees first, and however close together they
+    come, it writes its record and exits with 0: ten deaths, ten records."""
+    from acouman.runtime.emulator import EmulatorProcess
+
+    missing = []
+    for k in range(10):
+        rec = tmp_path / f"rec{k}.npz"
+        e = EmulatorProcess(1, record=str(rec))
+        e._p.stdin.close()
+        os.kill(e.pid, signal.SIGUSR1)
+        try:
+            e._p.wait(timeout=20)
+        finally:
+            if e._p.poll() is None:
+                e._p.kill()
+                e._p.wait()
+        e._p.stdout.close()
+        if e._p.returncode != 0 or not rec.exists():
+            missing.append((k, e._p.returncode))
+    assert not missing

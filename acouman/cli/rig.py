@@ -164,8 +164,6 @@ def cmd_emulate_generators(args: argparse.Namespace) -> int:
     faults = parse_faults(args.faults, seed=args.seed)
     if not 1 <= args.boards <= 16:
         raise InputError("--boards must be between 1 and 16")
-    if args.seed < 0:
-        raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
     if args.duration is not None:
         check_number("--duration", args.duration, gt=0)
     if args.record:

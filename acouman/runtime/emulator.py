@@ -618,6 +618,20 @@ class EmulatorProcess:
         self._p.wait()
 
 
+def _await_stop(parent_gone: threading.Event, poll: float = 0.1) -> None:
+    """Return on a line on the standard input, its end (the parent gone) or ``parent_gone``."""
+    import select
+
+    while not parent_gone.is_set():
+        try:
+            ready, _, _ = select.select([sys.stdin], [], [], poll)
+            if ready:
+                sys.stdin.readline()
+                return
+        except (OSError, ValueError):
+            return
+
+
 def _serve(boards: int, faults: dict, record: str | None = None) -> None:
     # Like real boards, the emulated ones do not hear the terminal's Ctrl-C or a SIGTERM sent
     # to the process group: the parent switches them off first, then closes their input
@@ -625,20 +639,16 @@ def _serve(boards: int, faults: dict, record: str | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
-    def on_parent_death(signum, frame):
-        raise SystemExit(0)  # through the finally below: the record is written
-
-    signal.signal(signal.SIGUSR1, on_parent_death)
+    # The parent's death only sets a flag: a handler that raised could interrupt the record's
+    # writing below, as the death signal and the end of the standard input come together.
+    parent_gone = threading.Event()
+    signal.signal(signal.SIGUSR1, lambda signum, frame: parent_gone.set())
     exit_with_parent(signal.SIGUSR1)  # also a parent whose pipe is held open by another process
     emu = GeneratorEmulator(boards, chained=False, faults=Faults(**faults) if faults else None)
     try:
         print(json.dumps(emu.paths), flush=True)
-        try:
-            sys.stdin.readline()  # a line, or the parent gone (end of file), stops the boards
-        except (OSError, ValueError):
-            pass
+        _await_stop(parent_gone)
     finally:
-        signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # the parent's death signal and end of file come together
         outs = emu.outputs()  # final: the host switched the boards off and closed its ports first
         if record:
             emu.close()
