@@ -4,6 +4,7 @@ write their summary, failed starts leave no empty run folder, a full disk keeps 
 written so far, and every kind of input file, broken at random, gives one line or a valid
 configuration."""
 
+import copy
 import functools
 import json
 import os
@@ -536,8 +537,10 @@ from hypothesis import strategies as st  # noqa: E402
 FILES = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                         HealthCheck.function_scoped_fixture])
 #: what a careless or hostile user writes: wrong types, NaN and infinities, negative, huge, empty
+#: (each draw a fresh copy: a table replaced by {} and then given a key must not give that key to
+#: every other {} drawn, nor make a table that holds itself)
 JUNK = (st.sampled_from([0, -1, -0.5, 1e308, -1e308, float("nan"), float("inf"), 2**62, -2**63, "", "gpu", [], {},
-                         True, "/dev/x", [1, 2, 3], [[0, 0, 0]] * 3])
+                         True, "/dev/x", [1, 2, 3], [[0, 0, 0]] * 3]).map(copy.deepcopy)
         | st.integers(-2**63, 2**63 - 1) | st.floats() | st.text(max_size=6)
         | st.lists(st.integers(-5, 5) | st.floats(), max_size=3))
 
