@@ -78,6 +78,8 @@ def test_cli_bench_assembly_with_direct_edges_on_two_workers_matches_one(tmp_pat
                      "--out", str(tmp_path / f"runs{jobs}")]) == 0
         res[jobs] = json.loads(js.read_text())
     assert "wall time" in capsys.readouterr().out and res[2]["settings"]["jobs"] == 2 and res[1]["wall_s"] > 0
+    lo, hi = res[1]["success_interval"]  # the Wilson interval of the rate over the 2 seeds
+    assert 0 <= lo <= res[1]["success_rate"] <= hi <= 1 and hi - lo > 0.5
     assert res[1]["settings"]["overrides"] == {"generators": "direct"}
     keys = ("seed", "assembled", "pose_errors_mm", "orientation_errors_deg", "max_overlap_mm")
     assert [[r[k] for k in keys] for r in res[1]["runs"]] == [[r[k] for k in keys] for r in res[2]["runs"]]

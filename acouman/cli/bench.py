@@ -4,6 +4,7 @@ benchmarks behind docs/benchmarks.md."""
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -128,9 +129,41 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
         print(f"{r['seed']:>4} {str(r['assembled']):>9} {t:>8}  {max(r['pose_errors_mm']):6.2f} "
               f"{max(r['orientation_errors_deg']):6.2f}          {r['max_overlap_mm']:.3f}")
     tm = res["time_s"]
+    lo, hi = res["success_interval"]
     print(f"success (assembled within {args.deadline:.0f} s): {res['success_rate'] * 100:.0f} % of {len(res['runs'])} "
-          f"seeds" + (f"; time median {tm['median']:.1f} s, range {tm['min']:.1f}-{tm['max']:.1f} s" if tm else ""))
+          f"seeds (95 % interval {lo * 100:.0f}-{hi * 100:.0f} %)"
+          + (f"; time median {tm['median']:.1f} s, range {tm['min']:.1f}-{tm['max']:.1f} s" if tm else ""))
     print(f"wall time {res['wall_s']:.1f} s, {args.generators} generators")
+    return 0
+
+
+def cmd_bench_compare(args: argparse.Namespace) -> int:
+    from ..experiments.stats import compare_sweeps
+
+    if not (math.isfinite(args.alpha) and 0 < args.alpha < 1):
+        raise InputError(f"--alpha must be between 0 and 1, got {args.alpha:g}")
+    docs = []
+    for path in (args.first, args.second):
+        try:
+            docs.append(json.loads(Path(path).read_text()))
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{path}: not a JSON file") from None
+    c = compare_sweeps(*docs)
+    if args.json:
+        Path(args.json).write_text(json_text(c, indent=1))
+    for name, path in (("first", args.first), ("second", args.second)):
+        r = c[name]
+        lo, hi = r["interval"]
+        med = f"{r['median_both_s']:.1f} s" if r["median_both_s"] is not None else "-"
+        print(f"{name:>6}: {r['successes']:3d} of {c['seeds']} seeds (95 % interval {lo * 100:.0f}-{hi * 100:.0f} %), "
+              f"median on the seeds both won {med}  {path}")
+    print(f"both won {c['both']}; only the first {len(c['only_first'])} {c['only_first']}; "
+          f"only the second {len(c['only_second'])} {c['only_second']}")
+    verdict = "they differ" if c["p_value"] < args.alpha else "not told apart"
+    print(f"McNemar's exact test on the {len(c['only_first']) + len(c['only_second'])} seeds they disagree on: "
+          f"p = {c['p_value']:.3g} ({verdict} at {args.alpha:g})")
     return 0
 
 
@@ -377,6 +410,13 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--out", help="folder for the runs (default a temporary one)")
     p.add_argument("--json", help="write the results to this file")
     p.set_defaults(func=cmd_bench_assembly)
+    p = bsub.add_parser("compare", help="two bench assembly results (--json files) on their common seeds: "
+                                        "intervals, the seeds only one won, McNemar's exact test")
+    p.add_argument("first")
+    p.add_argument("second")
+    p.add_argument("--alpha", type=float, default=0.05, help="the test's level (default 0.05)")
+    p.add_argument("--json", help="write the comparison to this file")
+    p.set_defaults(func=cmd_bench_compare)
     p = bsub.add_parser("spheres", help="issue targets for spheres: 3 balls on Infinity, both modes")
     p.add_argument("--seeds", default="3", help="N (seeds 0..N-1, default 3), A-B (inclusive) or A,B,C")
     _sweep_options(p)

@@ -445,6 +445,7 @@ def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), d
     import tempfile
     from pathlib import Path
 
+    from .stats import wilson_interval
     from .sweeps import sweep
 
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-assembly-"))
@@ -461,6 +462,7 @@ def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), d
                          "deadline": deadline, "overrides": overrides or {}, "jobs": jobs},
             "wall_s": wall,
             "success_rate": len(ok) / len(runs) if runs else 0.0,
+            "success_interval": list(wilson_interval(len(ok), len(runs))),
             "time_s": {"min": min(times), "median": float(np.median(times)), "max": max(times)} if times else None,
             "runs": runs}
 
