@@ -13,7 +13,7 @@ from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS, TRIANGLE_TRA
 from ..experiments.sweeps import parallel_backend, parse_seeds
 from ..errors import InputError
 from ..runtime.log import json_text
-from .common import _float, _load_user_criteria, _Parser
+from .common import _float, _load_user_criteria, _Parser, formation_file
 from .console import add_bench_console
 
 if TYPE_CHECKING:
@@ -114,6 +114,7 @@ def cmd_bench_assembly(args: argparse.Namespace) -> int:
     from ..control.assembly import load_formation
     from ..experiments.bench import bench_assembly
 
+    args.formation = formation_file(args.formation)
     load_formation(args.formation)  # a bad file fails here, once
     overrides = assembly_settings(args.set or [])
     if args.generators != "emulated":
@@ -208,7 +209,7 @@ def cmd_bench_period(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
     res = bench_period(args.task, duration=args.duration, seed=args.seed, generators=args.generators,
-                       formation=args.formation)
+                       formation=formation_file(args.formation) if args.task == "assembly" else args.formation)
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
     print(f"{res['task']}: {args.duration:g} s, seed {args.seed}, through {args.generators} generators"
@@ -375,7 +376,8 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--generators", choices=GENERATOR_KINDS[:2], default="emulated")
-    p.add_argument("--formation", default="examples/formations/four-triangles.toml", help="with --task assembly")
+    p.add_argument("--formation", default=None, help="with --task assembly (default "
+                   "examples/formations/four-triangles.toml)")
     p.add_argument("--json", metavar="FILE", help="write task, stages {name: {p50_ms, p99_ms, max_ms}}, period, "
                    "compute (measure to quantise), overruns, realtime_factor")
     p.set_defaults(func=cmd_bench_period)
@@ -396,7 +398,7 @@ def _register_bench(sub: Subparsers) -> None:
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench_mpc)
     p = bsub.add_parser("assembly", help="issue target for assembly: success rate and time over seeds")
-    p.add_argument("--formation", default="examples/formations/four-triangles.toml")
+    p.add_argument("--formation", default=None, help="default examples/formations/four-triangles.toml")
     p.add_argument("--seeds", default="10", help="N (seeds 0..N-1, default 10), A-B (inclusive) or A,B,C")
     p.add_argument("--duration", type=float, default=35.0)
     p.add_argument("--deadline", type=float, default=30.0, help="success: assembled by this time (s)")

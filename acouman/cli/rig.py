@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from ..config import TASKS
 from ..errors import BoardLostError, InputError
 from ..runtime.log import json_text
-from .common import _float, _Parser, check_number, output_file
+from .common import _Parser, _float, check_number, formation_file, output_file
 from .console import add_console_options, attach_console
 
 #: exit code of a run whose outputs were not measured off at its end
@@ -115,7 +115,7 @@ def _run_task(args: argparse.Namespace, operator: Any, on_start: Any) -> dict:
         raise InputError("--formation goes with --task assembly")
     form = None
     if task == "assembly":
-        form = load_formation(args.formation or "examples/formations/four-triangles.toml")
+        form = load_formation(formation_file(args.formation))
     overrides = {"duration": args.duration, "seed": args.seed, "trajectory": args.trajectory}
     cfg = load_run_config(args.sim_config, task, **overrides)
     out = Path(args.out) if args.out else default_run_dir(f"run-{task}")
