@@ -172,3 +172,19 @@ def test_trajectories():
     assert steps.max() < 0.002  # no jump at the switch
     with pytest.raises(ConfigError):
         switching([(1.0, inf)])
+
+
+def test_a_gain_too_small_to_steer_is_a_config_error_in_one_line():
+    """A positive gain of 2e-207 passes the model's checks, but no Riccati solution exists in
+    floating point: a ConfigError naming the model, not a LinAlgError (found by the broken
+    rig.toml fuzzing)."""
+    import warnings
+
+    from acouman.control.lqr import dlqr_gain
+    from acouman.errors import ConfigError
+    from acouman.models import AxisModel
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # and no warning on the way
+        with pytest.raises(ConfigError, match="sphere: no LQR gain for d = 2.2, g = 2.14921e-207"):
+            dlqr_gain(AxisModel(2.2, 2.1492088966942693e-207, name="sphere"))

@@ -46,7 +46,10 @@ def steady_state_gain(model: AxisModel, W: np.ndarray, V: float,
         raise ConfigError(f"process noise W must be a symmetric positive semi-definite {ns}x{ns} matrix")
     if not (np.isfinite(V) and V > 0):
         raise ConfigError(f"measurement noise V must be positive, got {V}")
-    P = scipy.linalg.solve_discrete_are(Ad.T, C.T, W, np.array([[V]]))
+    try:
+        P = scipy.linalg.solve_discrete_are(Ad.T, C.T, W, np.array([[V]]))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(f"{model.name}: no steady-state Kalman filter for W, V = {V:g} ({exc})") from None
     M = P @ C.T / (C @ P @ C.T + V).item()
     return M[:, 0], P
 

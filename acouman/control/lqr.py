@@ -23,8 +23,14 @@ def dlqr_gain(model: AxisModel, Q: np.ndarray = THESIS_Q, R: float = 1.0) -> np.
         raise ConfigError(f"LQR weight R must be positive, got {R}")
     Ad, Bd = model.discrete
     Rm = np.array([[float(R)]])
-    X = solve_discrete_are(Ad, Bd, np.asarray(Q, float), Rm)
-    K = solve(Bd.T @ X @ Bd + Rm, Bd.T @ X @ Ad)
+    try:
+        with np.errstate(all="ignore"):  # a failure comes out as the one line below, not as warnings
+            X = solve_discrete_are(Ad, Bd, np.asarray(Q, float), Rm)
+            K = solve(Bd.T @ X @ Bd + Rm, Bd.T @ X @ Ad)
+    except (np.linalg.LinAlgError, ValueError) as exc:  # e.g. a gain too small to steer in floating point
+        raise ConfigError(f"{model.name}: no LQR gain for d = {model.d:g}, g = {model.g:g} ({exc})") from None
+    if not np.isfinite(K).all():
+        raise ConfigError(f"{model.name}: no finite LQR gain for d = {model.d:g}, g = {model.g:g}")
     return np.asarray(K).reshape(1, 2)
 
 
