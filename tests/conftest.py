@@ -21,6 +21,19 @@ import pytest
 
 from acouman.array import TransducerArray
 
+# ------------------------------------------------------------------------- property-based tests
+# The suite's property-based tests (broken files, line faults) draw the same examples on every
+# run, so that the suite passes or fails by the code alone. ACOUMAN_HYPOTHESIS=explore draws
+# new ones on each run, to look for inputs nobody has tried yet; a failure found that way
+# prints its example, which then belongs in a test of its own.
+import os  # noqa: E402
+
+from hypothesis import settings as _hypothesis_settings  # noqa: E402
+
+_hypothesis_settings.register_profile("deterministic", derandomize=True, database=None)
+_hypothesis_settings.register_profile("explore", derandomize=False)
+_hypothesis_settings.load_profile(os.environ.get("ACOUMAN_HYPOTHESIS", "deterministic"))
+
 # ------------------------------------------------------------------------------------ tolerances
 
 #: The piston model, its derivatives and the directivity table (test_field.py, test_array.py).
