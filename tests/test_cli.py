@@ -183,14 +183,14 @@ def test_bench_field_json_shape_and_figure(capsys, tmp_path, saved_figures):
 def test_the_default_formation_holds_outside_the_checkout(tmp_path, monkeypatch, capsys):
     """Run from another folder, the assembly's default formation is the checkout's; where
     there is none, one line asks for --formation."""
-    import acouman.cli.common as common
+    import acouman.control.assembly as assembly
     from acouman.cli import main
 
     monkeypatch.chdir(tmp_path)
-    path = common.formation_file(None)
+    path = assembly.formation_file(None)
     assert Path(path).is_absolute() and Path(path).exists() and path.endswith("four-triangles.toml")
-    assert common.formation_file("mine.toml") == "mine.toml"
-    monkeypatch.setattr(common, "DEFAULT_FORMATION", "examples/formations/none-such.toml")
+    assert assembly.formation_file("mine.toml") == "mine.toml"
+    monkeypatch.setattr(assembly, "DEFAULT_FORMATION", "examples/formations/none-such.toml")
     assert main(["bench", "assembly", "--seeds", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "give --formation FILE" in err and len(err.splitlines()) == 1

@@ -13,7 +13,7 @@ from ..config import GENERATOR_KINDS, MODES, PARAMETER_SETS, TASKS, TRIANGLE_TRA
 from ..experiments.sweeps import parallel_backend, parse_seeds
 from ..errors import InputError
 from ..runtime.log import json_text
-from .common import _float, _load_user_criteria, _Parser, formation_file
+from .common import _float, _load_user_criteria, _Parser
 from .console import add_bench_console
 
 if TYPE_CHECKING:
@@ -111,7 +111,7 @@ def assembly_settings(items: list[str]) -> dict:
 
 
 def cmd_bench_assembly(args: argparse.Namespace) -> int:
-    from ..control.assembly import load_formation
+    from ..control.assembly import formation_file, load_formation
     from ..experiments.bench import bench_assembly
 
     args.formation = formation_file(args.formation)
@@ -209,7 +209,7 @@ def cmd_bench_period(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
     res = bench_period(args.task, duration=args.duration, seed=args.seed, generators=args.generators,
-                       formation=formation_file(args.formation) if args.task == "assembly" else args.formation)
+                       formation=args.formation)
     if args.json:
         Path(args.json).write_text(json_text(res, indent=1))
     print(f"{res['task']}: {args.duration:g} s, seed {args.seed}, through {args.generators} generators"

@@ -41,24 +41,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
-#: the formation of the thesis's figure 6.1, the assembly's default
-DEFAULT_FORMATION = "examples/formations/four-triangles.toml"
-
-
-def formation_file(path: str | None) -> str:
-    """``path``, or without one the default formation: in the working directory, else in the
-    checkout the package runs from (so that the default holds wherever the command runs)."""
-    if path:
-        return path
-    if Path(DEFAULT_FORMATION).exists():
-        return DEFAULT_FORMATION
-    beside = Path(__file__).resolve().parents[2] / DEFAULT_FORMATION
-    if beside.exists():
-        return str(beside)
-    raise InputError(f"the default formation {DEFAULT_FORMATION} is neither here nor beside the package: "
-                     "give --formation FILE")
-
-
 def _float(text: str, what: str) -> float:
     try:
         v = float(text)

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from ..config import TASKS
 from ..errors import BoardLostError, InputError
 from ..runtime.log import json_text
-from .common import _Parser, _float, check_number, formation_file, output_file
+from .common import _float, _Parser, check_number, output_file
 from .console import add_console_options, attach_console
 
 #: exit code of a run whose outputs were not measured off at its end
@@ -100,7 +100,7 @@ def _run(args: argparse.Namespace) -> dict:
 
 
 def _run_task(args: argparse.Namespace, operator: Any, on_start: Any) -> dict:
-    from ..control.assembly import load_formation
+    from ..control.assembly import formation_file, load_formation
     from ..experiments.runs import default_run_dir, load_run_config, run_on_rig, simulate
     from .common import progress_bar
 

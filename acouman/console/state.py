@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..control.assembly import load_formation
+from ..control.assembly import default_formations, load_formation
 from ..control.override import HeldTrajectory, install_override
 from ..errors import AcoumanError, InputError
 from ..experiments.runs import default_run_dir, run_config, run_on_rig, simulate
@@ -32,11 +32,6 @@ from . import commands as C
 __all__ = ["ConsoleSession", "RunState", "Lock", "default_formations"]
 
 _log = logging.getLogger("acouman.console")
-
-
-def default_formations() -> Path:
-    """The formation files shipped with the source (``examples/formations``)."""
-    return Path(__file__).resolve().parents[2] / "examples" / "formations"
 
 
 class Lock:

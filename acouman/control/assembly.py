@@ -20,12 +20,13 @@ from typing import Any, Literal
 import numpy as np
 
 from ..config import from_table, read_toml, setting
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..geometry import outward_normals, separation, signed_distance, touching_edges
 from ..models import CONTROL_PERIOD
 from .triangles import Triangle
 
-__all__ = ["Formation", "Contact", "load_formation", "PlannerConfig", "AssemblySupervisor", "PlannedReference",
+__all__ = ["Formation", "Contact", "load_formation", "formation_file", "default_formations", "DEFAULT_FORMATION",
+           "PlannerConfig", "AssemblySupervisor", "PlannedReference",
            "MANIPULATION_HALF_WIDTH"]
 
 #: Half the side of the manipulation area (the 100 x 100 mm of the thesis), m.
@@ -290,6 +291,35 @@ class _FormationFile:
 
     def names(self) -> list[str]:
         return [g.name if g.name is not None else f"T{k}" for k, g in enumerate(self.goal, 1)]
+
+
+#: the formation of the thesis's figure 6.1, the assembly's default
+DEFAULT_FORMATION = "examples/formations/four-triangles.toml"
+
+
+def default_formations() -> Path:
+    """The formation files shipped with the source (``examples/formations``)."""
+    return Path(__file__).resolve().parents[2] / "examples" / "formations"
+
+
+def formation_file(path: str | Path | None = None) -> str:
+    """``path``, or without one the default formation: in the working directory, else among
+    the shipped ones (so that the default holds wherever the command runs).
+
+    Raises
+    ------
+    InputError
+        Without ``path``, if neither exists.
+    """
+    if path:
+        return str(path)
+    if Path(DEFAULT_FORMATION).exists():
+        return DEFAULT_FORMATION
+    shipped = default_formations() / Path(DEFAULT_FORMATION).name
+    if shipped.exists():
+        return str(shipped)
+    raise InputError(f"the default formation {DEFAULT_FORMATION} is neither here nor beside the package: "
+                     "give --formation FILE")
 
 
 def load_formation(path: str | Path, waiting_distance: float | None = None) -> Formation:

@@ -487,20 +487,20 @@ def period_stages(log_path: str | Path) -> dict[str, Any]:
 
 
 def bench_period(task: str = "spheres", *, duration: float = 20.0, seed: int = 0, generators: str = "emulated",
-                 formation: str = "examples/formations/four-triangles.toml", out_root: str | None = None
-                 ) -> dict[str, Any]:
+                 formation: str | None = None, out_root: str | None = None) -> dict[str, Any]:
     """One seeded simulated run of ``task`` through the loop; the time of each stage of the
     period (:data:`acouman.runtime.loop.STAGES`), of the whole period, the overruns and the
-    real-time factor."""
+    real-time factor. ``formation``: the assembly's (default
+    :data:`~acouman.control.assembly.DEFAULT_FORMATION`)."""
     import tempfile
     from pathlib import Path
 
-    from ..control.assembly import load_formation
+    from ..control.assembly import formation_file, load_formation
     from .runs import load_run_config, simulate
 
     root = Path(out_root) if out_root else Path(tempfile.mkdtemp(prefix="acouman-bench-period-"))
     cfg = load_run_config(None, task, duration=duration, seed=seed, generators=generators)
-    s = simulate(cfg, root / task, formation=load_formation(formation) if task == "assembly" else None)
+    s = simulate(cfg, root / task, formation=load_formation(formation_file(formation)) if task == "assembly" else None)
     res = {"benchmark": "period", "task": task, "machine": machine_info(),
            "settings": {"duration": duration, "seed": seed, "generators": generators,
                         "formation": formation if task == "assembly" else None},

@@ -9,6 +9,8 @@ seeds on which they disagree (McNemar's exact test), not through their counts al
 from __future__ import annotations
 
 import math
+import statistics
+from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
@@ -57,8 +59,6 @@ def compare_sweeps(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         If either is not an assembly sweep, they differ in formation, deadline or duration,
         or they share no seed.
     """
-    import numpy as np
-
     runs = []
     for name, r in (("first", a), ("second", b)):
         if not isinstance(r, dict) or r.get("benchmark") != "assembly" or not isinstance(r.get("runs"), list):
@@ -70,8 +70,6 @@ def compare_sweeps(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     for key in ("formation", "deadline", "duration"):
         va, vb = (r.get("settings", {}).get(key) for r in (a, b))
         if key == "formation" and va is not None and vb is not None:
-            from pathlib import Path
-
             va, vb = Path(str(va)).name, Path(str(vb)).name
         if va != vb:
             raise InputError(f"the sweeps differ in their {key} ({va} against {vb}): compare like with like")
@@ -84,7 +82,7 @@ def compare_sweeps(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     only_b = [s for s in seeds if rb[s][0] and not ra[s][0]]
     n = len(seeds)
     ka, kb = len(both) + len(only_a), len(both) + len(only_b)
-    med = (lambda r: float(np.median([r[s][1] for s in both])) if both else None)
+    med = (lambda r: float(statistics.median(r[s][1] for s in both)) if both else None)
     return {"seeds": n, "first": {"successes": ka, "interval": wilson_interval(ka, n), "median_both_s": med(ra)},
             "second": {"successes": kb, "interval": wilson_interval(kb, n), "median_both_s": med(rb)},
             "both": len(both), "only_first": only_a, "only_second": only_b,
