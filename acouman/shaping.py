@@ -48,6 +48,10 @@ class FieldTargets:
         simulated rig's idealised actuator takes them, and the log keeps them.
     strategy : {"lm", "subaperture"}
         How the field is to be made; the sub-aperture strategy takes amplitude targets only.
+    off : bool
+        Every output off this period (duty 0), with no points: the controller leaves the
+        objects alone. Without points and without ``off`` the LM strategy keeps the last
+        phases on, every enabled output on.
     """
 
     mode: Literal["amplitude", "gradient"]
@@ -57,6 +61,7 @@ class FieldTargets:
     gradients: np.ndarray | None
     u: np.ndarray
     strategy: str = "lm"
+    off: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in ("amplitude", "gradient"):
@@ -65,6 +70,8 @@ class FieldTargets:
             raise ConfigError(f"field targets: strategy must be one of {', '.join(SHAPING)}, got {self.strategy!r}")
         if self.strategy == "subaperture" and self.mode != "amplitude":
             raise ConfigError("field targets: sub-aperture foci take amplitude targets only")
+        if self.off and len(self.points):
+            raise ConfigError("field targets: every output off, yet points to make")
 
     @property
     def values(self) -> np.ndarray:
@@ -149,7 +156,8 @@ class ShapingResult:
     Attributes
     ----------
     strategy : str
-        ``lm``, ``subaperture``, or ``idle`` (no points: the last phases kept).
+        ``lm``, ``subaperture``, ``idle`` (no points: the last phases kept) or ``off`` (every
+        output off, as the targets asked).
     phases : (N,) rad
         The phases as found (before rounding).
     phases_deg : (N,) int
@@ -295,7 +303,11 @@ class FieldShaper:
         return cc
 
     def shape(self, targets: FieldTargets) -> ShapingResult:
-        """The field for a controller's targets, by the strategy they ask for."""
+        """The field for a controller's targets, by the strategy they ask for; every output
+        off when they ask for that (the last phases are kept as the next solve's warm start)."""
+        if targets.off:
+            return self._result("off", self.phases.copy(), self._off, time.perf_counter(), ok=True, status="off",
+                                iterations=0, message="")
         if targets.strategy == "subaperture":
             return self.subaperture(targets.points, targets.values)
         return self.solve(targets.mode, targets.points, targets.values)

@@ -916,6 +916,41 @@ def test_release_leaves_a_closed_formation_alone_until_it_is_off():
             PlannerConfig(**bad)
 
 
+def test_a_released_formation_gets_every_output_off():
+    """The assembly controller leaves a released formation alone with every output off (duty
+    0), not with the last field still on; control, points and outputs come back once an
+    estimate has left the band. The shaper refuses targets that ask for both."""
+    from acouman.array import TransducerArray
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig
+    from acouman.shaping import FieldShaper, FieldTargets
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1, shaping="lm")
+    ctrl = AssemblyController(f, cfg, PlannerConfig(release_position=0.001), assign="file")
+    shaper = FieldShaper(TransducerArray.acouman16(), {"amplitude": "local_max"}, backend="numpy", start="detune")
+    far = f.goals.copy()
+    far[:, 0] += 0.003  # 3 mm off: controlled
+    targets = ctrl.step(far, 0.0)
+    assert not targets.off and len(targets.points) > 0
+    res = shaper.shape(targets)
+    assert res.ok and (res.duties > 0).all()
+    for k in range(1, 4):
+        targets = ctrl.step(f.goals.copy(), 0.04 * k)
+    assert ctrl.supervisor.let_go and targets.off and len(targets.points) == 0
+    assert np.array_equal(ctrl.triangles._last_u, np.zeros((f.n, 3)))  # the estimators: no input acts
+    res = shaper.shape(targets)
+    assert res.strategy == "off" and res.ok and (res.duties == 0).all()
+    for k in range(4, 40):  # the estimates follow the camera out of the band
+        targets = ctrl.step(far, 0.04 * k)
+        if not targets.off:
+            break
+    assert not ctrl.supervisor.let_go and not targets.off and len(targets.points) > 0
+    assert (shaper.shape(targets).duties > 0).all()
+    with pytest.raises(ConfigError, match="output off"):
+        FieldTargets("amplitude", np.zeros(1, int), np.zeros((1, 3)), np.ones(1), None, np.zeros((1, 3)), off=True)
+
+
 def test_reassign_takes_a_formation_turned_by_its_symmetry_as_closed():
     """reassign: the closed hexagon turned 60 degrees as one body lies on its goals again,
     each piece on its neighbour's; with reassign the goals go anew and it counts as closed,

@@ -106,6 +106,8 @@ class AssemblyController:
         tri = self.triangles
         est = tri.update(measured)
         self.supervisor.plan(t, est)
+        if self.supervisor.let_go:  # the closed formation is left alone: every output off
+            return tri.rest(t)
         if self.supervisor.config.clearance_pairs == "goal":  # only docking partners keep the clearance
             heading = self.supervisor.stage_of_objects() == self.supervisor.GOAL
             tri.clearance_pairs = heading[:, None] & heading[None, :]

@@ -462,11 +462,12 @@ class PlannerConfig:
 
     ``release_position`` (m; 0, the default, disables) and ``release_orientation`` (rad):
     while every object's estimate lies within these of its goal, the supervisor gives no
-    reference (NaN), so the controller gives no focus and the bonded formation is left
-    alone; control resumes once an estimate is 1.5 times as far off. The camera's noise
-    keeps every MPC of a closed formation at full amplitude, and the closed hexagon turned
-    as one body, steadily and clockwise, by 2.5-10 degrees per second (docs/assembly.md; this
-    did not stop it). With
+    reference (NaN) and sets ``let_go``; the assembly controller then switches every output
+    off (duty 0) and the bonded formation is left alone; control resumes once an estimate is
+    1.5 times as far off. (Before 2026-12-15 no reference only meant no focus: the last
+    field stayed on and pushed the formation.) The camera's noise keeps every MPC of a closed
+    formation at full amplitude, and the closed hexagon turned as one body, steadily and
+    clockwise, by 2.5-10 degrees per second (docs/assembly.md). With
     ``release_by="each"`` every object's errors must lie within the thresholds; with
     ``"mean"`` the errors averaged over the objects (the camera's noise, 1-3 mm and 2-3
     degrees on one estimate of a closed hexagon, averages down).

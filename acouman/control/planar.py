@@ -666,6 +666,16 @@ class TriangleController:
         self._push(u)
         return idx, np.array(pts).reshape(-1, 2), np.array(amps), u
 
+    def rest(self, t: float) -> FieldTargets:
+        """A period with every output off: no object gets a point, the estimators are told
+        that no input acts, and the references are kept for the log."""
+        self.reference = np.asarray(self.trajectory(t), float).copy()
+        self.second_point[:] = np.nan
+        u = np.zeros((self.n, 3))
+        self._push(u)
+        return FieldTargets("amplitude", np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), None, u,
+                            strategy=self.config.shaping, off=True)
+
     def _inputs_mpc(self, idx: np.ndarray, ks: np.ndarray | None, Ps: np.ndarray | None, worlds: list, u: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The MPC's chosen table entries ``ks`` and amplitudes ``Ps`` (Pa) of objects ``idx``

@@ -215,6 +215,8 @@ def summarise_assembly(log_path: str | Path, position_tolerance: float | None = 
         "max_overlap_mm": overlap * 1e3,
         "max_commanded_amplitude_pa": float(np.nanmax(a["amplitudes"])) if np.isfinite(a["amplitudes"]).any()
         else None,
+        # periods sent with every output off (PlannerConfig.release_position), from the logged duties
+        "outputs_off_periods": int((np.asarray(a["duties"]) == 0).all(axis=1).sum()) if len(t) else 0,
     }
 
 
