@@ -8,7 +8,6 @@ seeds on which they disagree (McNemar's exact test), not through their counts al
 
 from __future__ import annotations
 
-import math
 import statistics
 from pathlib import Path
 from typing import Any
@@ -18,8 +17,8 @@ from ..errors import InputError
 __all__ = ["wilson_interval", "mcnemar_exact", "compare_sweeps"]
 
 
-def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """The Wilson score interval of a success rate (95 % for the default ``z``).
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (scipy's ``binomtest(...).proportion_ci``).
 
     Returns (low, high) in [0, 1]; (0, 1) for no trials.
     """
@@ -27,25 +26,23 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -
         raise InputError(f"need 0 <= successes <= trials, got {successes} of {trials}")
     if trials == 0:
         return 0.0, 1.0
-    p = successes / trials
-    z2 = z * z
-    centre = (p + z2 / (2 * trials)) / (1 + z2 / trials)
-    half = z * math.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials)) / (1 + z2 / trials)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    from scipy.stats import binomtest
+
+    ci = binomtest(successes, trials).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def mcnemar_exact(only_a: int, only_b: int) -> float:
     """Two-sided p-value of McNemar's exact test: the probability, were both variants equally
     good, of a split of the discordant seeds at least as uneven as ``only_a`` against
-    ``only_b`` (a binomial test of the smaller count at one half)."""
+    ``only_b`` (scipy's binomial test of one count at one half)."""
     if only_a < 0 or only_b < 0:
         raise InputError("the counts of discordant seeds must be non-negative")
-    n = only_a + only_b
-    if n == 0:
+    if only_a + only_b == 0:
         return 1.0
-    k = min(only_a, only_b)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * tail)
+    from scipy.stats import binomtest
+
+    return float(binomtest(only_a, only_a + only_b, 0.5).pvalue)
 
 
 def compare_sweeps(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
