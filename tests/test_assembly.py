@@ -286,6 +286,30 @@ def test_contact_keeps_triangles_apart_and_adhesion_holds_them():
     assert separation(Triangle().world_vertices(*q3[0]), Triangle().world_vertices(*q3[1])) > 0.005
 
 
+@pytest.mark.parametrize("reference", [False, True])
+def test_bond_forces_exert_no_net_torque_on_a_slid_compressed_pair(reference):
+    """A bonded pair whose edges slid along each other and are pressed together: the bond's
+    forces are internal, so the pair's total force and angular momentum change are zero. With
+    the forces applied at each triangle's own anchor the pair felt a couple (slide x normal
+    force), and a bonded hexagon spun at 7 degrees per second."""
+    from acouman.simrig.contact import TriangleContacts
+
+    tri = Triangle()
+    c = TriangleContacts(tri.vertices)
+    q = np.array([[H / 3, 0.0, 0.0], [-H / 3, 0.0, math.pi]])  # base to base, flush
+    c.update_bonds(q)
+    assert (0, 1) in c.bonds
+    q = q + np.array([[-5e-6, 0.0012, 0.0], [0.0, 0.0, 0.0]])  # slid 1.2 mm, pressed 5 um together
+    v = np.array([[0.0, 0.001, 0.02], [0.0, -0.0005, -0.01]])
+    a = np.zeros((2, 3))
+    (c._bond_accelerations_reference if reference else c._bond_accelerations)(q, v, a)
+    assert np.abs(a[:, :2]).max() > 1e-3  # the springs and dampers act
+    assert np.allclose(a[0, :2], -a[1, :2], atol=1e-15)
+    moment = float(np.sum(q[:, 0] * a[:, 1] - q[:, 1] * a[:, 0]) + c.rho2 * a[:, 2].sum())  # about the origin
+    scale = float(np.abs(a[:, :2]).max() * H)
+    assert abs(moment) < 1e-12 * scale
+
+
 def test_capillary_attraction_aligns_facing_edges():
     from acouman.simrig.contact import TriangleContacts
 

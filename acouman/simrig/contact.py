@@ -23,7 +23,9 @@ touch, and both ways round, each sample point of one is tested against the other
   together against the foci that push its members.
 
 Forces act at the sample points, so they turn the triangles as well as push them (the
-rotational inertia is the uniform triangle's). A point more than ``max_penetration`` inside
+rotational inertia is the uniform triangle's). A bond's force acts on both triangles at one
+point, midway between its two anchors, so that bonds, like every other contact force here,
+leave the pair's total angular momentum unchanged. A point more than ``max_penetration`` inside
 after a step is moved out (half each) and the approach stopped; once per control period,
 pairs whose outlines overlap by more than that (corner slivers no sample sees deep) are
 moved apart along the separating axis, so overlaps stay near it. Accelerations are per unit mass, as the rest of
@@ -174,11 +176,13 @@ class TriangleContacts:
             dv = vj - vi
             # the meniscus holds the edges together and flush; along the edge it only drags
             F = ((cfg.bond_stiffness * gap + cfg.bond_damping * (dv @ n))[:, None] * n
-                 + (cfg.bond_shear_damping * (dv @ t))[:, None] * t)  # on i at pi, -F on j at pj
+                 + (cfg.bond_shear_damping * (dv @ t))[:, None] * t)  # on i and -F on j, both at m
+            m = 0.5 * (pi + pj)  # (2, 2): midway between the anchors
+            mi, mj = m - q[i, :2], m - q[j, :2]
             out[i, :2] += F.sum(0)
             out[j, :2] -= F.sum(0)
-            out[i, 2] += float(np.sum(ri[:, 0] * F[:, 1] - ri[:, 1] * F[:, 0])) / self.rho2
-            out[j, 2] -= float(np.sum(rj[:, 0] * F[:, 1] - rj[:, 1] * F[:, 0])) / self.rho2
+            out[i, 2] += float(np.sum(mi[:, 0] * F[:, 1] - mi[:, 1] * F[:, 0])) / self.rho2
+            out[j, 2] -= float(np.sum(mj[:, 0] * F[:, 1] - mj[:, 1] * F[:, 0])) / self.rho2
 
     def project(self, q: np.ndarray, v: np.ndarray) -> None:
         """Move pairs that the last :meth:`accelerations` found overlapping by more than
@@ -329,16 +333,21 @@ class TriangleContacts:
                 self.broken += 1
             keep = ~broken
             i, j, ri, rj, gap, dv, nn, tt = i[keep], j[keep], ri[keep], rj[keep], gap[keep], dv[keep], nn[keep], tt[keep]
+            dp = dp[keep]
         # the meniscus holds the edges together and flush; along the edge it only drags
         F = ((cfg.bond_stiffness * gap + cfg.bond_damping * (dv * nn.conjugate()).real) * nn
-             + (cfg.bond_shear_damping * (dv * tt.conjugate()).real) * tt)  # on i at its anchors, -F on j at its
+             + (cfg.bond_shear_damping * (dv * tt.conjugate()).real) * tt)
+        # F on i and -F on j act at the same point, midway between the two anchors: applied at
+        # each body's own anchor, the pair would feel a couple (anchors slid apart along the
+        # edge times the normal force) that no real meniscus exerts, and a bonded ring spun
+        mid = 0.5 * dp
         Fs = F.sum(axis=1)
         np.add.at(out[:, 0], i, Fs.real)
         np.add.at(out[:, 1], i, Fs.imag)
         np.add.at(out[:, 0], j, -Fs.real)
         np.add.at(out[:, 1], j, -Fs.imag)
-        np.add.at(out[:, 2], i, (ri.conjugate() * F).imag.sum(axis=1) / self.rho2)
-        np.add.at(out[:, 2], j, -(rj.conjugate() * F).imag.sum(axis=1) / self.rho2)
+        np.add.at(out[:, 2], i, ((ri + mid).conjugate() * F).imag.sum(axis=1) / self.rho2)
+        np.add.at(out[:, 2], j, -((rj - mid).conjugate() * F).imag.sum(axis=1) / self.rho2)
 
     def accelerations(self, q: np.ndarray, v: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
         """Contact and adhesion accelerations ``[ax, ay, alpha]`` (n, 3).
