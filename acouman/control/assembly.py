@@ -466,8 +466,9 @@ class PlannerConfig:
     off (duty 0) and the bonded formation is left alone; control resumes once an estimate is
     1.5 times as far off. (Before 2026-12-15 no reference only meant no focus: the last
     field stayed on and pushed the formation.) The camera's noise keeps every MPC of a closed
-    formation at full amplitude, and the closed hexagon turned as one body, steadily and
-    clockwise, by 2.5-10 degrees per second (docs/assembly.md). With
+    formation at full amplitude. (The closed hexagon that turned as one body by 2.5-10
+    degrees per second, docs/assembly.md, was turned by a fault of the simulated rig's bonds,
+    fixed on 2026-12-15.) With
     ``release_by="each"`` every object's errors must lie within the thresholds; with
     ``"mean"`` the errors averaged over the objects (the camera's noise, 1-3 mm and 2-3
     degrees on one estimate of a closed hexagon, averages down).
