@@ -1076,3 +1076,67 @@ def test_rigid_groups_give_the_estimators_of_a_placed_group_one_bodys_inputs():
 
     with pytest.raises(ConfigError, match="rigid_groups"):
         AssemblyRunConfig(rigid_groups=1)
+
+
+def _turned(goals: np.ndarray, angle: float) -> np.ndarray:
+    """The goal poses turned by ``angle`` about their centroids' mean, as one body."""
+    c = goals[:, :2].mean(axis=0)
+    out = goals.copy()
+    d = goals[:, :2] - c
+    out[:, 0] = c[0] + math.cos(angle) * d[:, 0] - math.sin(angle) * d[:, 1]
+    out[:, 1] = c[1] + math.sin(angle) * d[:, 0] + math.cos(angle) * d[:, 1]
+    out[:, 2] += angle
+    return out
+
+
+def test_turn_veto_withdraws_the_foci_that_turn_a_closed_formation_further():
+    """turn_veto: with the whole hexagon one rigid group turned 3 degrees, the foci whose
+    field (the array's single focus on the bonded pieces) turns it the same way are withdrawn,
+    those turning it back are kept; within the threshold nothing is; the hook takes the
+    withdrawn objects' points away and zeroes their inputs; a bad value is refused."""
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig
+
+    f = load_formation(FORMATIONS / "hexagon.toml")
+    cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1, shaping="lm")
+    ctrl = AssemblyController(f, cfg, PlannerConfig(), assign="file", rigid_groups=True,
+                              turn_veto=math.radians(1.0))
+    turns = ctrl.field_turns()
+    assert turns.shape == (f.n, ctrl.triangles.table.m) and np.isfinite(turns).all()
+    assert (turns > 0).any() and (turns < 0).any()
+    est = _turned(f.goals, math.radians(3.0))
+    ctrl.supervisor.plan(0.0, est)  # assigns goal i to triangle i
+    assert ctrl.formation_turn(est) == pytest.approx(math.radians(3.0), rel=1e-9)
+    tab = ctrl.triangles.table
+    ahead = np.argmax(turns, axis=1)  # per goal, the table point that turns the formation most the same way
+    back = np.argmin(turns, axis=1)
+    for pick, withdrawn in ((ahead, True), (back, False)):
+        pts = np.array([tab.world(*est[i])[0][pick[i]] for i in range(f.n)])
+        out = (np.arange(f.n), pts, np.full(f.n, 2500.0), np.zeros((f.n, 3)))
+        assert (ctrl._turn_drop(out, est) == withdrawn).all()
+    small = _turned(f.goals, math.radians(0.5))
+    pts = np.array([tab.world(*small[i])[0][ahead[i]] for i in range(f.n)])
+    assert not ctrl._turn_drop((np.arange(f.n), pts, np.full(f.n, 2500.0), np.zeros((f.n, 3))), small).any()
+    # through the controller's period: the whole formation in one group, turned 3 degrees
+    ctrl.supervisor.phase[:] = ctrl.supervisor.GOAL
+    checked = 0
+    for k in range(30):
+        before = ctrl.vetoed
+        targets = ctrl.step(est, 0.04 * k)
+        if ctrl.vetoed > before:  # this period withdrew some: no point and no input for them
+            dropped = np.setdiff1d(np.arange(f.n), targets.objects)
+            assert len(dropped) == ctrl.vetoed - before
+            assert np.array_equal(targets.u[dropped], np.zeros((len(dropped), 3)))
+            checked += 1
+    assert (ctrl.triangles.input_groups == 0).all()
+    assert checked > 0
+    with pytest.raises(ConfigError, match="rigid_groups"):
+        AssemblyController(f, cfg, PlannerConfig(), turn_veto=0.02)
+    with pytest.raises(ConfigError, match="turn_veto"):
+        AssemblyController(f, cfg, PlannerConfig(), rigid_groups=True, turn_veto=-0.1)
+    from acouman.experiments.tasks import AssemblyRunConfig
+
+    with pytest.raises(ConfigError, match="turn_veto"):
+        AssemblyRunConfig(turn_veto=float("nan"))
+    with pytest.raises(ConfigError, match="rigid_groups"):
+        AssemblyRunConfig(turn_veto=0.02, rigid_groups=False)

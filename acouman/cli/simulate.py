@@ -115,12 +115,15 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
         planner["turn_first"] = math.radians(args.turn_first)
     if args.second_focus is not None and not 0 <= args.second_focus < 180:
         raise ConfigError(f"--second-focus must be in [0, 180) degrees, got {args.second_focus}")
+    if args.turn_veto is not None and not 0 <= args.turn_veto < 180:
+        raise ConfigError(f"--turn-veto must be in [0, 180) degrees, got {args.turn_veto}")
     cfg = AssemblyRunConfig(controller=args.controller, duration=args.duration, seed=args.seed,
                             generators=args.generators,
                             backend=args.backend, qr_scale=args.qr_scale,
                             **({} if args.qr_scale_assembled is None else {"qr_scale_assembled": args.qr_scale_assembled}),
                             rigid_groups=args.rigid_groups, qr_scale_turning=args.qr_scale_turning,
                             **({} if args.second_focus is None else {"second_focus": math.radians(args.second_focus)}),
+                            **({} if args.turn_veto is None else {"turn_veto": math.radians(args.turn_veto)}),
                             planner=from_table(PlannerConfig, planner),
                             assign=args.assign)
     out = Path(args.out) if args.out else default_run_dir(f"assembly-{formation.name}")
@@ -317,6 +320,10 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--second-focus", dest="second_focus", type=float, default=None,
                    help="degrees: a triangle further than this from its reference orientation gets a second "
                    "high-pressure point for torque (0: one point per triangle)")
+    p.add_argument("--turn-veto", dest="turn_veto", type=float, default=None,
+                   help="degrees: while the whole formation is one rigid group turned more than this, the "
+                   "foci that the array's field says turn it further are withdrawn (default: off; 1 for "
+                   "the hexagon and the square, docs/assembly.md)")
     p.add_argument("--turn-first", dest="turn_first", type=float, default=None,
                    help="degrees: a triangle further than this from its target orientation turns in place "
                    "before it moves on (default 0: turn while moving; 45 was tried, docs/assembly.md)")

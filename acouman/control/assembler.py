@@ -57,6 +57,18 @@ class AssemblyController:
         estimates sat up to 0.7 mm off the true poses, on the side the pushes went.
     group_radius : float
         m, see ``rigid_groups``.
+    turn_veto : float or None
+        rad (None: off). While every triangle lies in one rigid group (``rigid_groups``) and
+        the formation is turned more than this from its goals (the least-squares turn of the
+        estimated centroids), a triangle's focus is withdrawn when the array's field says it
+        turns the formation further. The controller's table credits a focus beyond one end
+        of an outer edge with a push along the formation, where the pressure on that edge
+        pushes the formation inwards and turns it: the closed hexagon drifted 7-10 degrees
+        from its goals, turned by its own foci (docs/assembly.md, seventh pass). The field's
+        turn of each table point of each goal, on the pieces at their goals, is computed once
+        (:meth:`field_turns`); each period the check is a table look-up.
+    array : TransducerArray, optional
+        The array whose field ``turn_veto`` evaluates (default: the 16 x 16 array).
     """
 
     pose_dims = 3
@@ -65,7 +77,7 @@ class AssemblyController:
                  assign: str = "nearest", rotation_cost: float = 0.03, qr_scale_assembled: float | None = None,
                  table: LookupTable | None = None, qr_scale_turning: float | None = None,
                  second_focus_placed: float | None = None, rigid_groups: bool = False,
-                 group_radius: float = 0.003) -> None:
+                 group_radius: float = 0.003, turn_veto: float | None = None, array=None) -> None:
         for name, value in (("qr_scale_assembled", qr_scale_assembled), ("qr_scale_turning", qr_scale_turning)):
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be positive, got {value}")
@@ -74,6 +86,15 @@ class AssemblyController:
             raise ConfigError(f"second_focus_placed must be in (0, pi) rad, got {second_focus_placed}")
         if not (math.isfinite(group_radius) and group_radius > 0):
             raise ConfigError(f"group_radius must be positive, got {group_radius} m")
+        if turn_veto is not None and not (math.isfinite(turn_veto) and 0 <= turn_veto < math.pi):
+            raise ConfigError(f"turn_veto must be in [0, pi) rad, got {turn_veto}")
+        if turn_veto is not None and not rigid_groups:
+            raise ConfigError("turn_veto acts on a formation in one rigid group: it needs rigid_groups")
+        self.turn_veto = turn_veto
+        self.array = array
+        self._turns: np.ndarray | None = None  # (goals, table points): the field's turn (field_turns)
+        #: foci withdrawn by ``turn_veto`` so far
+        self.vetoed = 0
         self.formation = formation
         self.rigid_groups = bool(rigid_groups)
         self.group_radius = float(group_radius)
@@ -119,12 +140,82 @@ class AssemblyController:
             tri.second_thresholds = np.where(placed, self.second_focus_placed, tri.config.second_focus)
         if self.rigid_groups:
             tri.input_groups = self.groups(est)
+        tri.veto = None
+        if self.turn_veto is not None:
+            g = tri.input_groups
+            if len(g) > 1 and (g >= 0).all() and (g == g[0]).all() and np.isfinite(est).all():
+                tri.veto = lambda u, out, est=est: self._turn_drop(out, est)
         if tri.config.controller == "mpc":
             factor = self.orientation_factors()
             for planner, fi in zip(tri.planners, factor):
                 if planner.qr_scale != fi:
                     planner.scale_orientation_weight(float(fi))
         return tri.targets(*tri.control(t))
+
+    def field_turns(self) -> np.ndarray:
+        """(goals, table points): the angular acceleration (rad/s^2) of the formation, bonded
+        at its goals, under one focus of 2500 Pa at each table point of each goal's triangle:
+        the array's single-focus field (:func:`~acouman.field.focus_phases`), the pressure's
+        wrench on every piece's outline (:func:`~acouman.simrig.plants.triangle_wrench`) with
+        the gains calibrated for the table (:func:`~acouman.simrig.plants.calibrate_triangle_gains`),
+        the pieces' torques and the moments of their forces over the formation's inertia.
+        Computed once (about 1 ms a point)."""
+        if self._turns is not None:
+            return self._turns
+        from ..array import TransducerArray
+        from ..field import focus_phases
+        from ..geometry import gyration2
+        from ..simrig.plants import calibrate_triangle_gains, triangle_wrench
+        from ..simrig.surface import surface_abs2
+
+        f = self.formation
+        tab = self.triangles.table
+        arr = self.array if self.array is not None else TransducerArray.acouman16()
+        z = self.triangles.config.z
+        kt, kr = calibrate_triangle_gains(arr, f.triangle, z)
+        k2 = gyration2(f.triangle.vertices)
+        goals = f.goals
+        r = goals[:, :2] - goals[:, :2].mean(axis=0)
+        inertia = k2 * f.n + float((r ** 2).sum())
+        out = np.zeros((f.n, tab.m))
+        for gi in range(f.n):
+            pts, _ = tab.world(*goals[gi])
+            for k, p in enumerate(pts):
+                p3 = np.array([[p[0], p[1], z]])
+                ph = focus_phases(arr, p3)
+                scale = 2500.0 ** 2 / float(surface_abs2(arr, ph, p3)[0])
+                grad, curl = triangle_wrench(arr, ph, goals, f.triangle, z)
+                a = -kt * scale * grad
+                out[gi, k] = (float((-k2 * kr * scale * curl).sum())
+                              + float((r[:, 0] * a[:, 1] - r[:, 1] * a[:, 0]).sum())) / inertia
+        self._turns = out
+        return out
+
+    def formation_turn(self, est: np.ndarray) -> float:
+        """rad: the least-squares turn that carries the goals' centroids onto the estimated
+        ones (about their means)."""
+        goal = self.supervisor.goals_of_objects()
+        a = goal[:, :2] - goal[:, :2].mean(axis=0)
+        b = est[:, :2] - est[:, :2].mean(axis=0)
+        return math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum()))
+
+    def _turn_drop(self, out: tuple, est: np.ndarray) -> np.ndarray:
+        """(n,) bool: the objects whose MPC point turns the formation further from its goals."""
+        drop = np.zeros(self.n, bool)
+        phi = self.formation_turn(est)
+        if abs(phi) <= self.turn_veto:
+            return drop
+        objs, pts = np.asarray(out[0], int), np.asarray(out[1], float)
+        th = est[objs, 2]
+        c, s_ = np.cos(th), np.sin(th)
+        d = pts - est[objs, :2]
+        loc = np.column_stack([c * d[:, 0] + s_ * d[:, 1], -s_ * d[:, 0] + c * d[:, 1]])  # the triangle's frame
+        P = self.triangles.table.points
+        k = np.argmin((loc[:, None, 0] - P[None, :, 0]) ** 2 + (loc[:, None, 1] - P[None, :, 1]) ** 2, axis=1)
+        turns = self.field_turns()[self.supervisor.slot[objs], k]
+        drop[objs[turns * phi > 0]] = True
+        self.vetoed += int(drop.sum())
+        return drop
 
     def groups(self, est: np.ndarray) -> np.ndarray:
         """Per object (n,): the rigid group it lies in (the smallest object index of the
@@ -174,4 +265,4 @@ class AssemblyController:
     def describe(self) -> dict[str, Any]:
         return {**self.triangles.describe(), "qr_scale_assembled": self.qr_scale_assembled,
                 "qr_scale_turning": self.qr_scale_turning, "rigid_groups": self.rigid_groups,
-                "group_radius": self.group_radius}
+                "group_radius": self.group_radius, "turn_veto": self.turn_veto}

@@ -9,6 +9,8 @@ import math
 import time
 from dataclasses import dataclass, field
 
+from typing import Callable
+
 import numpy as np
 
 from ..array import AMPLITUDE_CAP, DEFAULT_OBJECT_PLANE_Z
@@ -422,6 +424,9 @@ class TriangleController:
         #: (n, n) bool or None: the pairs (object, neighbour) the clearance test applies to
         #: (None: every pair); a supervisor may set it every period
         self.clearance_pairs: np.ndarray | None = None
+        #: None, or a callable ``(u, (objects, points, amplitudes, u)) -> (n,) bool``: the MPC's
+        #: objects whose points are withdrawn this period (they get no point and no input)
+        self.veto: Callable[[np.ndarray, tuple], np.ndarray] | None = None
         self.second_point = np.full((n, 2), np.nan)  # this period's second points (second_focus)
         F = self.table.values  # the second focus's score scales: the table's largest torque and force
         self._second_scales = (np.abs(F[:, 2]).max(), np.sqrt(F[:, 0] ** 2 + F[:, 1] ** 2).max())
@@ -632,6 +637,12 @@ class TriangleController:
             if cfg.second_focus > 0 and len(idx):
                 sec = self._second_foci(idx, ks, Ps, worlds, allowed, X0[idx], self.reference[idx])
                 out = self._with_second(out, sec, worlds)
+            if self.veto is not None and len(out[0]):
+                drop = self.veto(u, out)
+                if drop.any():  # those objects get no point, and their estimators no input
+                    u[drop] = 0.0
+                    keep = ~drop[out[0]]
+                    out = (out[0][keep], out[1][keep], out[2][keep], u)
             self._push(u)
             return out
         pts, amps = [], []

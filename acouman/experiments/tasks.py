@@ -238,7 +238,11 @@ class AssemblyRunConfig:
     orientations a second high-pressure point for torque
     (:class:`~acouman.control.planar.TriangleControllerConfig`; on by default since
     2026-12-15: 20 degrees, 2000 Pa, at most two triangles a period, force weight 1,
-    docs/assembly.md)."""
+    docs/assembly.md). ``turn_veto`` (rad; None, the default, disables) withdraws, while the
+    whole formation is one rigid group turned more than this from its goals, the foci that
+    the array's field says turn it further (:class:`~acouman.control.assembler.AssemblyController`;
+    1 degree took the hexagon from 1 to 4 of tuning seeds 0-9 within 60 s, and four triangles
+    from 41 to 36 of seeds 0-59 within 30 s, docs/assembly.md)."""
 
     controller: str = "mpc"
     duration: float = 35.0
@@ -263,9 +267,15 @@ class AssemblyRunConfig:
     second_force_weight: float = 1.0
     second_focus_placed: float | None = None
     rigid_groups: bool = True
+    turn_veto: float | None = None
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
+        if self.turn_veto is not None and not (isinstance(self.turn_veto, (int, float))
+                                               and math.isfinite(self.turn_veto) and 0 <= self.turn_veto < math.pi):
+            raise ConfigError(f"turn_veto must be an angle in [0, pi) rad, got {self.turn_veto!r}")
+        if self.turn_veto is not None and not self.rigid_groups:
+            raise ConfigError("turn_veto acts on a formation in one rigid group: it needs rigid_groups = true")
         if not isinstance(self.rigid_groups, bool):
             raise ConfigError(f"rigid_groups must be true or false, got {self.rigid_groups!r}")
         if self.controller not in ("lqr", "mpc"):
@@ -442,7 +452,7 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning, second_focus_placed=cfg.second_focus_placed,
-                              rigid_groups=cfg.rigid_groups)
+                              rigid_groups=cfg.rigid_groups, turn_veto=cfg.turn_veto, array=array)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     def simulated_rig(rng: np.random.Generator) -> tuple[TrianglePlant, TriangleCamera]:
         q0 = start_poses(f, rng, cfg.start_clearance)
