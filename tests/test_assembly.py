@@ -1097,10 +1097,19 @@ def test_turn_veto_withdraws_the_foci_that_turn_a_closed_formation_further():
     from acouman.control.assembler import AssemblyController
     from acouman.control.planar import TriangleControllerConfig
 
+    from acouman.array import TransducerArray
+    from acouman.simrig.plants import formation_turns
+
     f = load_formation(FORMATIONS / "hexagon.toml")
     cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1, shaping="lm")
+    asked = []
+
+    def model():
+        asked.append(1)
+        return formation_turns(TransducerArray.acouman16(), f, ctrl.triangles.table, cfg.z)
+
     ctrl = AssemblyController(f, cfg, PlannerConfig(), assign="file", rigid_groups=True,
-                              turn_veto=math.radians(1.0))
+                              turn_veto=math.radians(1.0), turn_model=model)
     turns = ctrl.field_turns()
     assert turns.shape == (f.n, ctrl.triangles.table.m) and np.isfinite(turns).all()
     assert (turns > 0).any() and (turns < 0).any()
@@ -1129,11 +1138,13 @@ def test_turn_veto_withdraws_the_foci_that_turn_a_closed_formation_further():
             assert np.array_equal(targets.u[dropped], np.zeros((len(dropped), 3)))
             checked += 1
     assert (ctrl.triangles.input_groups == 0).all()
-    assert checked > 0
+    assert checked > 0 and len(asked) == 1  # the model is asked once
+    with pytest.raises(ConfigError, match="turn_model"):
+        AssemblyController(f, cfg, PlannerConfig(), rigid_groups=True, turn_veto=0.02)
     with pytest.raises(ConfigError, match="rigid_groups"):
-        AssemblyController(f, cfg, PlannerConfig(), turn_veto=0.02)
+        AssemblyController(f, cfg, PlannerConfig(), turn_veto=0.02, turn_model=model)
     with pytest.raises(ConfigError, match="turn_veto"):
-        AssemblyController(f, cfg, PlannerConfig(), rigid_groups=True, turn_veto=-0.1)
+        AssemblyController(f, cfg, PlannerConfig(), rigid_groups=True, turn_veto=-0.1, turn_model=model)
     from acouman.experiments.tasks import AssemblyRunConfig
 
     with pytest.raises(ConfigError, match="turn_veto"):

@@ -4,7 +4,7 @@ poses into references, and the triangle controller turns those into field target
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -67,8 +67,10 @@ class AssemblyController:
         from its goals, turned by its own foci (docs/assembly.md, seventh pass). The field's
         turn of each table point of each goal, on the pieces at their goals, is computed once
         (:meth:`field_turns`); each period the check is a table look-up.
-    array : TransducerArray, optional
-        The array whose field ``turn_veto`` evaluates (default: the 16 x 16 array).
+    turn_model : callable, optional
+        ``() -> (goals, table points)`` array: how much one focus at each table point turns
+        the formation bonded at its goals (rad/s^2); required with ``turn_veto``. The task
+        builder passes :func:`acouman.simrig.plants.formation_turns` for its array.
     """
 
     pose_dims = 3
@@ -77,7 +79,8 @@ class AssemblyController:
                  assign: str = "nearest", rotation_cost: float = 0.03, qr_scale_assembled: float | None = None,
                  table: LookupTable | None = None, qr_scale_turning: float | None = None,
                  second_focus_placed: float | None = None, rigid_groups: bool = False,
-                 group_radius: float = 0.003, turn_veto: float | None = None, array=None) -> None:
+                 group_radius: float = 0.003, turn_veto: float | None = None,
+                 turn_model: Callable[[], np.ndarray] | None = None) -> None:
         for name, value in (("qr_scale_assembled", qr_scale_assembled), ("qr_scale_turning", qr_scale_turning)):
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be positive, got {value}")
@@ -90,8 +93,10 @@ class AssemblyController:
             raise ConfigError(f"turn_veto must be in [0, pi) rad, got {turn_veto}")
         if turn_veto is not None and not rigid_groups:
             raise ConfigError("turn_veto acts on a formation in one rigid group: it needs rigid_groups")
+        if turn_veto is not None and turn_model is None:
+            raise ConfigError("turn_veto needs a turn_model: how each table point's focus turns the formation")
         self.turn_veto = turn_veto
-        self.array = array
+        self._turn_model = turn_model
         self._turns: np.ndarray | None = None  # (goals, table points): the field's turn (field_turns)
         #: foci withdrawn by ``turn_veto`` so far
         self.vetoed = 0
@@ -153,43 +158,17 @@ class AssemblyController:
         return tri.targets(*tri.control(t))
 
     def field_turns(self) -> np.ndarray:
-        """(goals, table points): the angular acceleration (rad/s^2) of the formation, bonded
-        at its goals, under one focus of 2500 Pa at each table point of each goal's triangle:
-        the array's single-focus field (:func:`~acouman.field.focus_phases`), the pressure's
-        wrench on every piece's outline (:func:`~acouman.simrig.plants.triangle_wrench`) with
-        the gains calibrated for the table (:func:`~acouman.simrig.plants.calibrate_triangle_gains`),
-        the pieces' torques and the moments of their forces over the formation's inertia.
-        Computed once (about 1 ms a point)."""
-        if self._turns is not None:
-            return self._turns
-        from ..array import TransducerArray
-        from ..field import focus_phases
-        from ..geometry import gyration2
-        from ..simrig.plants import calibrate_triangle_gains, triangle_wrench
-        from ..simrig.surface import surface_abs2
-
-        f = self.formation
-        tab = self.triangles.table
-        arr = self.array if self.array is not None else TransducerArray.acouman16()
-        z = self.triangles.config.z
-        kt, kr = calibrate_triangle_gains(arr, f.triangle, z)
-        k2 = gyration2(f.triangle.vertices)
-        goals = f.goals
-        r = goals[:, :2] - goals[:, :2].mean(axis=0)
-        inertia = k2 * f.n + float((r ** 2).sum())
-        out = np.zeros((f.n, tab.m))
-        for gi in range(f.n):
-            pts, _ = tab.world(*goals[gi])
-            for k, p in enumerate(pts):
-                p3 = np.array([[p[0], p[1], z]])
-                ph = focus_phases(arr, p3)
-                scale = 2500.0 ** 2 / float(surface_abs2(arr, ph, p3)[0])
-                grad, curl = triangle_wrench(arr, ph, goals, f.triangle, z)
-                a = -kt * scale * grad
-                out[gi, k] = (float((-k2 * kr * scale * curl).sum())
-                              + float((r[:, 0] * a[:, 1] - r[:, 1] * a[:, 0]).sum())) / inertia
-        self._turns = out
-        return out
+        """(goals, table points): the formation's angular acceleration (rad/s^2), bonded at its
+        goals, under one focus of 2500 Pa at each table point of each goal's triangle, from
+        ``turn_model`` (:func:`acouman.simrig.plants.formation_turns`: the array's field on
+        every piece's outline); asked once."""
+        if self._turns is None:
+            turns = np.asarray(self._turn_model(), float)
+            if turns.shape != (self.n, self.triangles.table.m) or not np.isfinite(turns).all():
+                raise ConfigError(f"turn_model: expected finite ({self.n}, {self.triangles.table.m}) turns, "
+                                  f"got shape {turns.shape}")
+            self._turns = turns
+        return self._turns
 
     def formation_turn(self, est: np.ndarray) -> float:
         """rad: the least-squares turn that carries the goals' centroids onto the estimated

@@ -46,7 +46,7 @@ from ..models import CONTROL_PERIOD, SPHERE_AMPLITUDE, SPHERE_GRADIENT, SPHERE_P
 from ..shaping import FieldShaper
 from ..simrig.cameras import CameraConfig, SimulatedCamera, TriangleCamera
 from ..simrig.contact import ContactConfig
-from ..simrig.plants import PlantConfig, SpherePlant, TrianglePlant, TrianglePlantConfig
+from ..simrig.plants import PlantConfig, SpherePlant, TrianglePlant, TrianglePlantConfig, formation_turns
 
 __all__ = ["SphereRunConfig", "TriangleRunConfig", "AssemblyRunConfig", "Task",
            "build_task", "make_trajectory", "start_positions", "start_poses", "resolve_parameters"]
@@ -452,7 +452,9 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                               cfg.planner, assign=cfg.assign, rotation_cost=cfg.rotation_cost,
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning, second_focus_placed=cfg.second_focus_placed,
-                              rigid_groups=cfg.rigid_groups, turn_veto=cfg.turn_veto, array=array)
+                              rigid_groups=cfg.rigid_groups, turn_veto=cfg.turn_veto,
+                              turn_model=None if cfg.turn_veto is None else (  # asked once the veto first acts
+                                  lambda: formation_turns(array, f, ctrl.triangles.table, ctrl.triangles.config.z)))
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     def simulated_rig(rng: np.random.Generator) -> tuple[TrianglePlant, TriangleCamera]:
         q0 = start_poses(f, rng, cfg.start_clearance)

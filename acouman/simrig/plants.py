@@ -644,6 +644,43 @@ def _triangle_gains(array_key: tuple, base: float, height: float, z: float, edge
     return num_t / den_t, num_r / den_r
 
 
+def formation_turns(array: TransducerArray, formation, table, z: float = DEFAULT_OBJECT_PLANE_Z,
+                    amplitude: float = 2500.0, edge_points: int = 12) -> np.ndarray:
+    """(goals, table points): the angular acceleration (rad/s^2) of a formation bonded at its
+    goals under one focus of ``amplitude`` at each of ``table``'s points of each goal's
+    triangle (:func:`~acouman.field.focus_phases`, scaled to the amplitude at the point).
+
+    The pressure's wrench on every piece's outline (:func:`triangle_wrench`) with the gains
+    calibrated for the table (:func:`calibrate_triangle_gains`) gives each piece's force and
+    torque; the formation turns with the pieces' torques and the moments of their forces
+    about its centroid, over its inertia (uniform triangles, the pieces' spread). This is the
+    field's own account of what a focus does to a bonded formation, where the table's
+    pseudo-force (5.5) pushes away from the focus.
+    """
+    from ..field import focus_phases
+    from ..geometry import gyration2
+    from .surface import surface_abs2
+
+    tri = formation.triangle
+    kt, kr = calibrate_triangle_gains(array, tri, z, edge_points)
+    k2 = gyration2(tri.vertices)
+    goals = np.asarray(formation.goals, float)
+    r = goals[:, :2] - goals[:, :2].mean(axis=0)
+    inertia = k2 * len(goals) + float((r ** 2).sum())
+    out = np.zeros((len(goals), table.m))
+    for gi in range(len(goals)):
+        pts, _ = table.world(*goals[gi])
+        for k, p in enumerate(pts):
+            p3 = np.array([[p[0], p[1], z]])
+            ph = focus_phases(array, p3)
+            scale = amplitude ** 2 / float(surface_abs2(array, ph, p3)[0])
+            grad, curl = triangle_wrench(array, ph, goals, tri, z, edge_points)
+            a = -kt * scale * grad
+            out[gi, k] = (float((-k2 * kr * scale * curl).sum())
+                          + float((r[:, 0] * a[:, 1] - r[:, 1] * a[:, 0]).sum())) / inertia
+    return out
+
+
 def calibrate_triangle_gains(array: TransducerArray, tri, z: float = DEFAULT_OBJECT_PLANE_Z,
                              edge_points: int = 12) -> tuple[float, float]:
     """Force and torque gains that make table points act as the identified models (5.36) on
