@@ -1116,16 +1116,12 @@ def test_turn_veto_withdraws_the_foci_that_turn_a_closed_formation_further():
     est = _turned(f.goals, math.radians(3.0))
     ctrl.supervisor.plan(0.0, est)  # assigns goal i to triangle i
     assert ctrl.formation_turn(est) == pytest.approx(math.radians(3.0), rel=1e-9)
-    tab = ctrl.triangles.table
     ahead = np.argmax(turns, axis=1)  # per goal, the table point that turns the formation most the same way
     back = np.argmin(turns, axis=1)
     for pick, withdrawn in ((ahead, True), (back, False)):
-        pts = np.array([tab.world(*est[i])[0][pick[i]] for i in range(f.n)])
-        out = (np.arange(f.n), pts, np.full(f.n, 2500.0), np.zeros((f.n, 3)))
-        assert (ctrl._turn_drop(out, est) == withdrawn).all()
+        assert (ctrl._turn_drop(np.arange(f.n), pick, est) == withdrawn).all()
     small = _turned(f.goals, math.radians(0.5))
-    pts = np.array([tab.world(*small[i])[0][ahead[i]] for i in range(f.n)])
-    assert not ctrl._turn_drop((np.arange(f.n), pts, np.full(f.n, 2500.0), np.zeros((f.n, 3))), small).any()
+    assert not ctrl._turn_drop(np.arange(f.n), ahead, small).any()
     # through the controller's period: the whole formation in one group, turned 3 degrees
     ctrl.supervisor.phase[:] = ctrl.supervisor.GOAL
     checked = 0

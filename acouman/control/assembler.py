@@ -149,7 +149,7 @@ class AssemblyController:
         if self.turn_veto is not None:
             g = tri.input_groups
             if len(g) > 1 and (g >= 0).all() and (g == g[0]).all() and np.isfinite(est).all():
-                tri.veto = lambda u, out, est=est: self._turn_drop(out, est)
+                tri.veto = lambda objs, ks, est=est: self._turn_drop(objs, ks, est)
         if tri.config.controller == "mpc":
             factor = self.orientation_factors()
             for planner, fi in zip(tri.planners, factor):
@@ -178,20 +178,17 @@ class AssemblyController:
         b = est[:, :2] - est[:, :2].mean(axis=0)
         return math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum()))
 
-    def _turn_drop(self, out: tuple, est: np.ndarray) -> np.ndarray:
-        """(n,) bool: the objects whose MPC point turns the formation further from its goals."""
+    def _turn_drop(self, objs: np.ndarray, ks: np.ndarray, est: np.ndarray) -> np.ndarray:
+        """(n,) bool: of the objects ``objs`` with the MPC's table entries ``ks``, those whose
+        point turns the formation further from its goals. (A formation in one rigid group has
+        no second foci: its triangles lie within 10 degrees of their goals, the second focus
+        starts at 20.)"""
         drop = np.zeros(self.n, bool)
         phi = self.formation_turn(est)
         if abs(phi) <= self.turn_veto:
             return drop
-        objs, pts = np.asarray(out[0], int), np.asarray(out[1], float)
-        th = est[objs, 2]
-        c, s_ = np.cos(th), np.sin(th)
-        d = pts - est[objs, :2]
-        loc = np.column_stack([c * d[:, 0] + s_ * d[:, 1], -s_ * d[:, 0] + c * d[:, 1]])  # the triangle's frame
-        P = self.triangles.table.points
-        k = np.argmin((loc[:, None, 0] - P[None, :, 0]) ** 2 + (loc[:, None, 1] - P[None, :, 1]) ** 2, axis=1)
-        turns = self.field_turns()[self.supervisor.slot[objs], k]
+        objs = np.asarray(objs, int)
+        turns = self.field_turns()[self.supervisor.slot[objs], np.asarray(ks, int)]
         drop[objs[turns * phi > 0]] = True
         self.vetoed += int(drop.sum())
         return drop

@@ -8,7 +8,6 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-
 from typing import Callable
 
 import numpy as np
@@ -424,9 +423,9 @@ class TriangleController:
         #: (n, n) bool or None: the pairs (object, neighbour) the clearance test applies to
         #: (None: every pair); a supervisor may set it every period
         self.clearance_pairs: np.ndarray | None = None
-        #: None, or a callable ``(u, (objects, points, amplitudes, u)) -> (n,) bool``: the MPC's
+        #: None, or a callable ``(objects, table indices) -> (n,) bool`` on the MPC's choice: the
         #: objects whose points are withdrawn this period (they get no point and no input)
-        self.veto: Callable[[np.ndarray, tuple], np.ndarray] | None = None
+        self.veto: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
         self.second_point = np.full((n, 2), np.nan)  # this period's second points (second_focus)
         F = self.table.values  # the second focus's score scales: the table's largest torque and force
         self._second_scales = (np.abs(F[:, 2]).max(), np.sqrt(F[:, 0] ** 2 + F[:, 1] ** 2).max())
@@ -637,8 +636,8 @@ class TriangleController:
             if cfg.second_focus > 0 and len(idx):
                 sec = self._second_foci(idx, ks, Ps, worlds, allowed, X0[idx], self.reference[idx])
                 out = self._with_second(out, sec, worlds)
-            if self.veto is not None and len(out[0]):
-                drop = self.veto(u, out)
+            if self.veto is not None and len(idx):
+                drop = self.veto(idx, np.asarray(ks, int))
                 if drop.any():  # those objects get no point, and their estimators no input
                     u[drop] = 0.0
                     keep = ~drop[out[0]]
