@@ -265,3 +265,33 @@ def test_lost_bytes_never_apply_a_frame_that_was_not_sent():
             assert sum(s.frames_bad for s in emu.states) > 200
         finally:
             bus.close()
+
+
+def test_a_late_inquiry_reply_is_not_taken_for_the_next_bursts():
+    """A board loses a byte of its phase frame and answers the resynchronisation's inquiry
+    20 ms late (the reply timeout is 10 ms, the grace for a late inquiry reply 60 ms here; the
+    default grace is the timeout). The late reply is awaited as that burst's: taken
+    for a later burst's, it would confirm a boundary while the board still had that burst to
+    read, and the next frame's reply would be one of the burst's. Measured: one more attempt
+    for that board, then every frame acknowledged at the first attempt, nothing acknowledged
+    unexpectedly, and exactly the one bad frame on the board."""
+    rng = np.random.default_rng(3)
+    with GeneratorEmulator(4, chained=False) as emu:
+        bus = GeneratorBus(emu.paths, attempts=3, late_grace=0.060)
+        try:
+            bus.discover()
+            assert bus.send(rng.integers(0, 360, 256), np.full(256, 180)).ok
+            bad0 = emu.states[1].frames_bad
+            emu.schedule[1] = {emu.received[1] + 10: -1}  # byte 10 of board 1's next phase frame
+            emu.late_inquiry[1] = 0.020
+            rep = bus.send(rng.integers(0, 360, 256), np.full(256, 180))
+            assert rep.ok and rep.attempts == [1, 2, 1, 1]
+            assert 1 not in emu.late_inquiry  # the late reply was sent
+            for _ in range(5):
+                ph = rng.integers(0, 360, 256)
+                rep = bus.send(ph, np.full(256, 180))
+                assert rep.ok and rep.attempts == [1, 1, 1, 1]
+            assert list(emu.states[1].phases) == [int(v) for v in ph[64:128]]
+            assert bus.unexpected_accepts == 0 and emu.states[1].frames_bad == bad0 + 1
+        finally:
+            bus.close()

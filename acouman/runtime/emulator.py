@@ -202,6 +202,9 @@ class GeneratorEmulator:
         #: deterministic line faults, host to board: {board: {byte number: -1 (lost) or the bit
         #: flipped, 0..7}}, byte numbers counted from 0 over everything the board received
         self.schedule: dict[int, dict[int, int]] = {}
+        #: late replies: {board: seconds} holds that board's next reply to an inquiry (master or
+        #: slave) this long before sending it (once), as a board or an adapter that answers late
+        self.late_inquiry: dict[int, float] = {}
         self._threads = [threading.Thread(target=self._serve, args=(i,), daemon=True) for i in range(boards)]
         for t in self._threads:
             t.start()
@@ -250,6 +253,8 @@ class GeneratorEmulator:
     def _reply(self, i: int, fd: int, byte: int) -> None:
         """One reply byte through the line's per-byte faults to the host."""
         f = self.faults
+        if (byte >> 4) == 0xF and (byte & 0x0F) in (P.R_MASTER, P.R_SLAVE) and i in self.late_inquiry:
+            time.sleep(self.late_inquiry.pop(i))  # the board's thread waits: it reads nothing meanwhile
         if f.byte_lost or f.byte_corrupt:  # the board's replies draw from a generator of their own
             fault = _byte_fault(self._reply_rngs[i], f.byte_lost, f.byte_corrupt)
             if fault is not None and fault < 0:

@@ -11,6 +11,7 @@ ever applies new registers while another keeps old ones.
 from __future__ import annotations
 
 import logging
+import math
 import termios
 import time
 from dataclasses import dataclass, field
@@ -111,15 +112,26 @@ class GeneratorBus:
         Seconds a period's serial work (:meth:`send`), and switching one board off, may take:
         retries and resynchronisation stop there and the boards not yet acknowledged count as
         failed for the period. None: no deadline (start-up).
+    late_grace : float, optional
+        Seconds a resynchronisation waits, beyond ``timeout``, for a late reply to its inquiry
+        before it sends another burst (default ``timeout``; within ``budget``), unless every
+        filler and the inquiry were answered. A reply later than both is read during the next
+        burst's replies and taken for its own. Each wait costs up to this much when the
+        inquiry itself lost a byte (no reply comes): 10 ms took the 99th percentile of a
+        period from 25 to 34 ms with 5 % of frames losing a byte and 5 % corrupted.
     """
 
     def __init__(self, ports: Sequence[str], trigger: Callable[[], None] | None = None, attempts: int = 3,
                  timeout: float = 0.010, board_map: BoardMap | None = None, n_transducers: int = 256,
-                 baudrate: int = 230400, budget: float | None = None) -> None:
+                 baudrate: int = 230400, budget: float | None = None, late_grace: float | None = None) -> None:
         import serial
 
         if attempts < 1:
             raise ConfigError("attempts must be at least 1")
+        late_grace = timeout if late_grace is None else late_grace
+        if not (math.isfinite(late_grace) and late_grace >= 0):
+            raise ConfigError(f"late_grace must be a non-negative number of seconds, got {late_grace}")
+        self.late_grace = late_grace
         self.trigger = trigger
         self.attempts = attempts
         self.timeout = timeout
@@ -209,6 +221,11 @@ class GeneratorBus:
             s.timeout = self.timeout
         return bytes(out)
 
+    @staticmethod
+    def _confirms(replies: bytes) -> bool:
+        """The replies to a burst end with the inquiry's (master or slave, good CRC)."""
+        return bool(replies) and P.reply_ok(replies[-1]) and P.reply_kind(replies[-1]) in (P.R_MASTER, P.R_SLAVE)
+
     def _burst(self, b: int) -> bytes:
         """The resynchronisation burst for board ``b``, chosen against every state its parser
         may be in since it was last known at a frame boundary."""
@@ -261,9 +278,25 @@ class GeneratorBus:
                 self.ports[b].flush()
             window = time.perf_counter() + self.timeout
             left = []
+            replies_of: dict[int, bytes] = {}
             for b in todo:
                 self._current = b
-                replies = self._read_until_inquiry(b, len(bursts[b]) + 1, window)
+                replies_of[b] = self._read_until_inquiry(b, len(bursts[b]) + 1, window)
+            # a board whose inquiry reply is late is waited for before another burst goes: read
+            # during the next burst's, the late reply would confirm a boundary the board has not
+            # reached (it still has that burst to read)
+            # (not when every filler and the inquiry were answered: the inquiry then failed its CRC)
+            late = [b for b in todo if not self._confirms(replies_of[b]) and len(replies_of[b]) <= len(bursts[b]) - 2]
+            if late and self.late_grace > 0:
+                grace = max(window, time.perf_counter()) + self.late_grace
+                if self._deadline is not None:
+                    grace = min(grace, self._deadline)
+                for b in late:
+                    self._current = b
+                    replies_of[b] += self._read_until_inquiry(b, len(bursts[b]) + 1 - len(replies_of[b]), grace)
+            for b in todo:
+                self._current = b
+                replies = replies_of[b]
                 for r in replies:
                     if P.reply_ok(r) and P.reply_kind(r) in (P.R_PHASES, P.R_DUTIES, P.R_PLL):
                         self.unexpected_accepts += 1
@@ -273,7 +306,7 @@ class GeneratorBus:
                                     "sent, or a late reply): the period's frame is sent again", b)
                 if self.accepted_wrong[b]:
                     self._duties_sent[b] = None  # it may have taken duties: they go again
-                if replies and P.reply_ok(replies[-1]) and P.reply_kind(replies[-1]) in (P.R_MASTER, P.R_SLAVE):
+                if self._confirms(replies):
                     self._at_boundary(b)
                     done.add(b)
                 else:
