@@ -20,6 +20,22 @@ __all__ = ["AssemblyController"]
 GROUP_ANGLE = math.radians(10.0)
 
 
+def check_turn_veto(turn_veto: float | None, rigid_groups: bool) -> None:
+    """``turn_veto`` (rad) is None or an angle in [0, pi), and needs ``rigid_groups``.
+
+    Raises
+    ------
+    ConfigError
+        Otherwise.
+    """
+    if turn_veto is None:
+        return
+    if not (isinstance(turn_veto, (int, float)) and math.isfinite(turn_veto) and 0 <= turn_veto < math.pi):
+        raise ConfigError(f"turn_veto must be an angle in [0, pi) rad, got {turn_veto!r}")
+    if not rigid_groups:
+        raise ConfigError("turn_veto acts on a formation in one rigid group: it needs rigid_groups = true")
+
+
 class AssemblyController:
     """The triangle controller steered by an :class:`~acouman.control.assembly.AssemblySupervisor`.
 
@@ -66,7 +82,8 @@ class AssemblyController:
         pushes the formation inwards and turns it: the closed hexagon drifted 7-10 degrees
         from its goals, turned by its own foci (docs/assembly.md, seventh pass). The field's
         turn of each table point of each goal, on the pieces at their goals, is computed once
-        (:meth:`field_turns`); each period the check is a table look-up.
+        (:meth:`field_turns`, 0.6-1.1 s: the task builder asks for it before the loop starts);
+        each period the check is a table look-up.
     turn_model : callable, optional
         ``() -> (goals, table points)`` array: how much one focus at each table point turns
         the formation bonded at its goals (rad/s^2); required with ``turn_veto``. The task
@@ -89,10 +106,7 @@ class AssemblyController:
             raise ConfigError(f"second_focus_placed must be in (0, pi) rad, got {second_focus_placed}")
         if not (math.isfinite(group_radius) and group_radius > 0):
             raise ConfigError(f"group_radius must be positive, got {group_radius} m")
-        if turn_veto is not None and not (math.isfinite(turn_veto) and 0 <= turn_veto < math.pi):
-            raise ConfigError(f"turn_veto must be in [0, pi) rad, got {turn_veto}")
-        if turn_veto is not None and not rigid_groups:
-            raise ConfigError("turn_veto acts on a formation in one rigid group: it needs rigid_groups")
+        check_turn_veto(turn_veto, rigid_groups)
         if turn_veto is not None and turn_model is None:
             raise ConfigError("turn_veto needs a turn_model: how each table point's focus turns the formation")
         self.turn_veto = turn_veto

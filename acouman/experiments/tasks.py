@@ -27,7 +27,7 @@ from ..config import (
     from_table,
     setting,
 )
-from ..control.assembler import AssemblyController
+from ..control.assembler import AssemblyController, check_turn_veto
 from ..control.assembly import Formation, PlannerConfig
 from ..control.planar import (
     TRIANGLE_PARAMETERS,
@@ -271,11 +271,7 @@ class AssemblyRunConfig:
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
-        if self.turn_veto is not None and not (isinstance(self.turn_veto, (int, float))
-                                               and math.isfinite(self.turn_veto) and 0 <= self.turn_veto < math.pi):
-            raise ConfigError(f"turn_veto must be an angle in [0, pi) rad, got {self.turn_veto!r}")
-        if self.turn_veto is not None and not self.rigid_groups:
-            raise ConfigError("turn_veto acts on a formation in one rigid group: it needs rigid_groups = true")
+        check_turn_veto(self.turn_veto, self.rigid_groups)
         if not isinstance(self.rigid_groups, bool):
             raise ConfigError(f"rigid_groups must be true or false, got {self.rigid_groups!r}")
         if self.controller not in ("lqr", "mpc"):
@@ -453,8 +449,10 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning, second_focus_placed=cfg.second_focus_placed,
                               rigid_groups=cfg.rigid_groups, turn_veto=cfg.turn_veto,
-                              turn_model=None if cfg.turn_veto is None else (  # asked once the veto first acts
+                              turn_model=None if cfg.turn_veto is None else (
                                   lambda: formation_turns(array, f, ctrl.triangles.table, ctrl.triangles.config.z)))
+    if cfg.turn_veto is not None:
+        ctrl.field_turns()  # here, not in the period where the veto first acts (0.6-1.1 s of field integrals)
     shaper = FieldShaper(array, {"amplitude": "local_max"}, backend=cfg.backend, start="detune")
     def simulated_rig(rng: np.random.Generator) -> tuple[TrianglePlant, TriangleCamera]:
         q0 = start_poses(f, rng, cfg.start_clearance)

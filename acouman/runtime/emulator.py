@@ -253,7 +253,7 @@ class GeneratorEmulator:
     def _reply(self, i: int, fd: int, byte: int) -> None:
         """One reply byte through the line's per-byte faults to the host."""
         f = self.faults
-        if (byte >> 4) == 0xF and (byte & 0x0F) in (P.R_MASTER, P.R_SLAVE) and i in self.late_inquiry:
+        if i in self.late_inquiry and P.answers_inquiry(byte):
             time.sleep(self.late_inquiry.pop(i))  # the board's thread waits: it reads nothing meanwhile
         if f.byte_lost or f.byte_corrupt:  # the board's replies draw from a generator of their own
             fault = _byte_fault(self._reply_rngs[i], f.byte_lost, f.byte_corrupt)

@@ -215,7 +215,7 @@ class GeneratorBus:
                     break
                 out.extend(chunk)
                 last = out[-1]
-                if P.reply_ok(last) and P.reply_kind(last) in (P.R_MASTER, P.R_SLAVE):
+                if P.answers_inquiry(last):
                     break
         finally:
             s.timeout = self.timeout
@@ -224,7 +224,7 @@ class GeneratorBus:
     @staticmethod
     def _confirms(replies: bytes) -> bool:
         """The replies to a burst end with the inquiry's (master or slave, good CRC)."""
-        return bool(replies) and P.reply_ok(replies[-1]) and P.reply_kind(replies[-1]) in (P.R_MASTER, P.R_SLAVE)
+        return bool(replies) and P.answers_inquiry(replies[-1])
 
     def _burst(self, b: int) -> bytes:
         """The resynchronisation burst for board ``b``, chosen against every state its parser
@@ -348,7 +348,7 @@ class GeneratorBus:
             r = None
             for _ in range(max(self.attempts, 10)):  # start-up: no deadline, a line fault is retried
                 r = self._exchange(b, P.frame(P.INQUIRE))
-                if r is not None and P.reply_ok(r) and P.reply_kind(r) in (P.R_MASTER, P.R_SLAVE):
+                if r is not None and P.answers_inquiry(r):
                     self._at_boundary(b)
                     break
                 self.resynchronise(b)

@@ -17,7 +17,8 @@ from ..errors import InputError
 __all__ = [
     "SET_PHASES", "SET_DUTIES", "PLL", "INQUIRE", "SYNC", "DATA_LENGTH", "CHANNELS",
     "R_PHASES", "R_DUTIES", "R_PLL", "R_MASTER", "R_SLAVE", "R_SYNC_DONE", "R_SYNC_IGNORED", "R_INVALID",
-    "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind", "resync_byte", "resync_burst", "FILLERS",
+    "crc8", "pack9", "unpack9", "frame", "reply_ok", "reply_kind", "answers_inquiry", "resync_byte", "resync_burst",
+    "FILLERS",
     "parser_states", "Hypotheses", "BOUNDARY", "ParserState",
 ]
 
@@ -84,6 +85,11 @@ def reply_ok(reply: int) -> bool:
 def reply_kind(reply: int) -> int:
     """Low nibble of a reply: what the board did."""
     return reply & 0x0F
+
+
+def answers_inquiry(reply: int) -> bool:
+    """True for a good reply to an inquiry: "I am master" or "I am slave"."""
+    return reply_ok(reply) and reply_kind(reply) in (R_MASTER, R_SLAVE)
 
 
 def resync_byte(sent: bytes | None = None) -> int:
