@@ -295,3 +295,11 @@ def test_a_late_inquiry_reply_is_not_taken_for_the_next_bursts():
             assert bus.unexpected_accepts == 0 and emu.states[1].frames_bad == bad0 + 1
         finally:
             bus.close()
+
+
+@pytest.mark.parametrize("grace", [-0.01, float("nan"), float("inf")])
+def test_a_bad_late_grace_is_a_config_error(grace):
+    from acouman.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="late_grace"):
+        GeneratorBus(["/dev/null"], late_grace=grace)
