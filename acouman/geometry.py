@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["outward_normals", "signed_distance", "separation", "separation_axis", "touching_edges",
-           "point_segment_distance", "gyration2"]
+           "point_segment_distance", "gyration2", "convex_hull", "separations"]
 
 
 _NEXT: dict[int, np.ndarray] = {}
@@ -72,6 +72,31 @@ def separation(A: np.ndarray, B: np.ndarray) -> float:
             # matrix product may fuse the multiply and the add)
             best = max(best, float(np.min((Q[:, 0] - v[0]) * n[0] + (Q[:, 1] - v[1]) * n[1])))
     return best
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """The convex hull (k, 2) of ``points`` (m, 2, at least three not on one line),
+    counter-clockwise from the lowest-x (then lowest-y) vertex, without collinear points
+    (Qhull, through scipy)."""
+    from scipy.spatial import ConvexHull
+
+    P = np.asarray(points, float)
+    H = P[ConvexHull(P).vertices]  # counter-clockwise in 2-D
+    return np.roll(H, -int(np.lexsort((H[:, 1], H[:, 0]))[0]), axis=0)
+
+
+def separations(P: np.ndarray, V: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """:func:`separation` of the convex polygon P (m, 2) from each of many polygons V (k, q, 2)
+    with unit outward normals N (k, q, 2), at once (k,)."""
+    P = np.asarray(P, float)
+    NP = outward_normals(P)  # (m, 2)
+    # P's axes: for each edge of P the least of V's vertices along its normal
+    d = V[:, None, :, :] - P[None, :, None, :]  # (k, edge of P, vertex of V, 2)
+    s1 = np.max(np.min(d[..., 0] * NP[None, :, None, 0] + d[..., 1] * NP[None, :, None, 1], axis=2), axis=1)
+    # V's axes: for each edge of V the least of P's vertices along its normal
+    e = P[None, None, :, :] - V[:, :, None, :]  # (k, edge of V, vertex of P, 2)
+    s2 = np.max(np.min(e[..., 0] * N[:, :, None, 0] + e[..., 1] * N[:, :, None, 1], axis=2), axis=1)
+    return np.maximum(s1, s2)
 
 
 def separation_axis(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
