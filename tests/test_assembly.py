@@ -652,7 +652,10 @@ def _crowded_poses(f, rng, spread=0.012):
     PlannerConfig(swirl=0.0, turn_when_clear=False),
     PlannerConfig(cr=0.0),
     PlannerConfig(turn_priority=True, rotational_symmetry=True, wait_for="first"),
-], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion", "priority-symmetry-first"])
+    PlannerConfig(yield_margin=0.0),
+    PlannerConfig(yield_slow=True),
+], ids=["defaults", "centroids", "turn-first", "no-swirl", "no-repulsion", "priority-symmetry-first", "no-yield",
+        "yield-slow"])
 def test_the_planners_pair_terms_at_once_match_the_pair_by_pair_reference(name, cfg):
     """plan (every pair's repulsion and clearance at once, every object moved at once) and
     plan_reference (pair by pair, object by object) give the same references, bit for bit,
@@ -1147,3 +1150,87 @@ def test_turn_veto_withdraws_the_foci_that_turn_a_closed_formation_further():
         AssemblyRunConfig(turn_veto=float("nan"))
     with pytest.raises(ConfigError, match="rigid_groups"):
         AssemblyRunConfig(turn_veto=0.02, rigid_groups=False)
+
+
+def test_convex_hull_and_many_separations_match_the_pairwise_test():
+    """convex_hull keeps the extreme points counter-clockwise; separations of one polygon from
+    many triangles at once equal separation pair by pair, apart and overlapping."""
+    from acouman.geometry import convex_hull, separations
+
+    def chain(P):  # Andrew's monotone chain, the reference
+        P = P[np.lexsort((P[:, 1], P[:, 0]))]
+
+        def half(pts):
+            out = []
+            for p in pts:
+                while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                         - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                    out.pop()
+                out.append(p)
+            return out
+
+        return np.array(half(P)[:-1] + half(P[::-1])[:-1])
+
+    square = convex_hull(np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.5, 0.0]]))
+    assert len(square) == 4 and {tuple(p) for p in square} == {(0, 0), (1, 0), (1, 1), (0, 1)}
+    x, y = square[:, 0], square[:, 1]
+    assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0  # counter-clockwise
+    rng = np.random.default_rng(5)
+    tri = Triangle()
+    signs = set()
+    for _ in range(50):
+        pts = rng.normal(0, 0.02, (9, 2))
+        P = convex_hull(pts)
+        assert np.array_equal(P, chain(pts))
+        poses = np.column_stack([rng.normal(0, 0.04, (6, 2)), rng.uniform(-np.pi, np.pi, 6)])
+        V, N = tri.outlines_many(poses)
+        many = separations(P, V, N)
+        one = np.array([separation(P, v) for v in V])
+        assert np.allclose(many, one, atol=1e-15)
+        signs |= set(np.sign(one))
+    assert signs == {-1.0, 1.0}  # both sides tested
+
+
+def _centre_through_a_waiting_piece(cfg, periods=150):
+    """Planner-only kinematics: the centre starts 50 mm from its goal with the apex piece, on
+    its way to staging, lying across the centre's way; each pose moves halfway to its
+    reference every period. The closest the two outlines come and the supervisor."""
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    sup = AssemblySupervisor(f, cfg, assign="file")
+    est = f.staging(cfg.staging_distance).copy()
+    est[0] = [0.040, 0.030, math.pi]
+    est[1] = [0.010, 0.012, 0.0]
+    closest = math.inf
+    for k in range(periods):
+        ref = sup.plan(0.04 * k, est)
+        closest = min(closest, separation(f.triangle.world_vertices(*est[0]), f.triangle.world_vertices(*est[1])))
+        est = est + 0.5 * (np.where(np.isfinite(ref), ref, est) - est)
+    return closest, sup, est, f
+
+
+def test_a_waiting_piece_gets_out_of_the_way_of_the_travelling_centre():
+    """yield_margin with yield_slow: the piece lying across the centre's way is sent off the
+    way and the centre slows while it is in it, so that the two never touch (without them the
+    outlines run into each other); the centre still reaches its goal."""
+    closest, sup, est, f = _centre_through_a_waiting_piece(PlannerConfig(yield_margin=0.0))
+    assert closest < 0 and sup.yields == 0 and sup.slowed == 0
+    closest, sup, est, f = _centre_through_a_waiting_piece(PlannerConfig(yield_margin=0.005, yield_slow=True))
+    assert closest > 0.0005
+    assert sup.yields >= 10 and sup.slowed >= 10
+    assert np.linalg.norm(est[0, :2] - f.goals[0, :2]) < 0.001
+    # a piece off the way keeps its own target, and nothing yields to an object near its goal
+    sup = AssemblySupervisor(f, PlannerConfig(yield_margin=0.005, yield_slow=True), assign="file")
+    e = f.staging(0.02).copy()
+    e[0] = [0.040, 0.030, math.pi]
+    e[1] = [0.010, -0.040, 0.0]
+    sup.plan(0.0, e)
+    assert not sup.yielding.any() and sup.yields == 0
+    e[0] = f.goals[0] + [0.003, 0.0, 0.0]  # within waiting_distance + reach_waiting of its goal
+    e[1] = f.goals[1] + [0.006, 0.0, 0.0]  # close to the centre, but not in a long way's path
+    sup.plan(0.04, e)
+    assert not sup.yielding.any()
+    for bad in (-0.001, 0.03, float("nan")):
+        with pytest.raises(ConfigError, match="yield_margin"):
+            PlannerConfig(yield_margin=bad)
+    with pytest.raises(ConfigError, match="yield_slow"):
+        PlannerConfig(yield_slow="yes")

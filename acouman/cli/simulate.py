@@ -110,7 +110,8 @@ def cmd_simulate_assembly(args: argparse.Namespace) -> int:
 
     formation = load_formation(args.formation, waiting_distance=args.waiting_distance)
     planner = {k: getattr(args, k) for k in ("cv", "ca", "cr", "wait_for", "staging_distance", "swirl",
-                                             "clearance_pairs") if getattr(args, k) is not None}
+                                             "clearance_pairs", "yield_margin", "yield_slow")
+               if getattr(args, k) is not None}
     if args.turn_first is not None:
         planner["turn_first"] = math.radians(args.turn_first)
     if args.second_focus is not None and not 0 <= args.second_focus < 180:
@@ -340,6 +341,11 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--staging-distance", dest="staging_distance", type=float, default=None,
                    help="m from the goal where the others wait until the objects they wait for are placed "
                    "(default 0.020; 0: straight to the waiting positions)")
+    p.add_argument("--yield-margin", dest="yield_margin", type=float, default=None,
+                   help="m: a waiting triangle within this of the way of one travelling to its goal gets out "
+                   "of it (PlannerConfig.yield_margin; 0 disables)")
+    p.add_argument("--yield-slow", dest="yield_slow", action=argparse.BooleanOptionalAction, default=None,
+                   help="with --yield-margin: the travelling triangle slows while one is in its way")
     p.add_argument("--swirl", type=float, default=None,
                    help="sideways part of the repulsion that opposes the way to the target (default 1; 0: the thesis)")
     p.add_argument("--backend", default="auto", choices=["auto", "numpy", "c", "c-float"])

@@ -487,6 +487,20 @@ class PlannerConfig:
     waiting) cannot be pushed apart, since the focus that does it lies between them: two
     triangles that touch where the formation does not put them stay together, and an object
     at its goal, pressed by a waiting one, cannot be pushed back to it.
+
+    ``yield_margin`` (m; 5 mm by default since 2026-12-24, 0 disables): a waiting object gets
+    out of the way of an object on a long way to its goal. The way is the convex hull of the
+    mover's outline where it is, halfway and at its goal; while a waiting object's outline
+    lies within ``yield_margin`` of it, the waiting object's target becomes a point off the
+    way, across it on the object's own side, ``yield_margin`` plus 3 mm less the separation
+    beyond where the object is (the attraction, not only the capped repulsion, then takes it
+    out of the way). Only movers farther from their goals than ``waiting_distance +
+    reach_waiting`` count (an object docking from its waiting position passes its
+    neighbours' waiting positions closely, by design). Against the centre's wrong contacts on
+    its way: on tuning seeds 0-299 of four triangles they fell from 26 to 10 (docs/assembly.md,
+    ninth pass). With ``yield_slow`` the mover's step is also cut (to the gap less 1 mm over
+    the margin, of ``max_speed``, at least a tenth) while a waiting object lies within the
+    margin of its way (measured, not kept).
     """
 
     cv: float = 0.8
@@ -514,6 +528,8 @@ class PlannerConfig:
     release_orientation: float = math.radians(3.0)
     release_by: Literal["each", "mean"] = "each"
     reassign: bool = False
+    yield_margin: float = 0.005
+    yield_slow: bool = False
 
     def __post_init__(self) -> None:
         if not 0 < self.cv < 1:
@@ -550,6 +566,10 @@ class PlannerConfig:
             raise ConfigError("repulsion_range must be positive and goal_repulsion non-negative")
         if self.clearance_pairs not in ("all", "goal"):
             raise ConfigError(f"clearance_pairs must be all or goal, got {self.clearance_pairs!r}")
+        if not isinstance(self.yield_slow, bool):
+            raise ConfigError(f"yield_slow must be true or false, got {self.yield_slow!r}")
+        if not (math.isfinite(self.yield_margin) and 0 <= self.yield_margin < 0.03):
+            raise ConfigError(f"yield_margin must be in [0, 30 mm), got {self.yield_margin} m")
         if not (math.isfinite(self.turn_first) and 0 <= self.turn_first < math.pi):
             raise ConfigError(f"turn_first must be in [0, pi) rad, got {self.turn_first}")
 
@@ -657,6 +677,9 @@ class AssemblySupervisor:
         self.anchor = np.full((n, 2), np.nan)  # where each object's turn in place began, by goal
         self.let_go = False  # the closed formation is left alone (PlannerConfig.release_position)
         self.reassigned = 0  # how often the goals were given anew (PlannerConfig.reassign)
+        self.yielding = np.zeros(n, bool)  # out of a mover's way this period (PlannerConfig.yield_margin), by goal
+        self.yields = 0  # object-periods spent getting out of a mover's way
+        self.slowed = 0  # mover-periods slowed for one in its way (PlannerConfig.yield_slow)
         self._rel_goal: np.ndarray | None = None  # each goal in the frame of each other (_attached_all)
 
     def __getstate__(self) -> dict:
@@ -1003,6 +1026,9 @@ class AssemblySupervisor:
         known = np.isfinite(est).all(axis=1)
         if self.theta_period != 2 * math.pi:  # the equivalent goal orientation nearest the estimate
             targets[known, 2] = est[known, 2] - _wrap_period(est[known, 2] - targets[known, 2], self.theta_period)
+        self.yielding[:] = False
+        if c.yield_margin > 0:
+            self._yield_to_movers(est, known, targets)
         err_th = np.abs(_wrap(est[:, 2] - targets[:, 2]))
         turning = err_th > c.turning_angle
         spin = known & (err_th > c.turn_first) if c.turn_first > 0 else np.zeros(n, bool)
@@ -1077,6 +1103,55 @@ class AssemblySupervisor:
         s = self.slot
         self.reference.update(t, pose[s], vel[s], targets[s])
         return pose[s]
+
+    def _yield_to_movers(self, est: np.ndarray, known: np.ndarray, targets: np.ndarray) -> None:
+        """``PlannerConfig.yield_margin``: the targets (in place, by goal) of waiting objects
+        within the margin of a mover's way, moved off it; :attr:`yielding` says which."""
+        from ..geometry import convex_hull, separations
+
+        c = self.config
+        f = self.f
+        tri = f.triangle
+        waiting = known & (self.phase == self.WAITING)
+        if not waiting.any():
+            return
+        far = np.linalg.norm(est[:, :2] - f.goals[:, :2], axis=1) > f.waiting_distance + c.reach_waiting
+        movers = np.flatnonzero(known & (self.phase == self.GOAL) & far)
+        if not len(movers):
+            return
+        w = np.flatnonzero(waiting)
+        V, N = tri.outlines_many(est[w])
+        best = np.full(len(w), np.inf)
+        push = np.zeros((len(w), 2))
+        for j in movers:
+            a, b = est[j], targets[j]
+            mid = np.r_[0.5 * (a[:2] + b[:2]), a[2] + 0.5 * float(_wrap(b[2] - a[2]))]
+            way = convex_hull(np.vstack([tri.world_vertices(*p) for p in (a, mid, b)]))
+            sep = separations(way, V, N)
+            u = b[:2] - a[:2]
+            u = u / max(float(np.hypot(u[0], u[1])), 1e-9)
+            across = np.array([-u[1], u[0]])
+            r = est[w, :2] - a[:2]
+            side = np.sign(r[:, 0] * across[0] + r[:, 1] * across[1])
+            own = targets[w, :2] - a[:2]  # on the line: the side of the object's own target
+            side = np.where(side == 0, np.sign(own[:, 0] * across[0] + own[:, 1] * across[1]), side)
+            side = np.where(side == 0, 1.0, side)
+            hit = (sep < c.yield_margin) & (sep < best)
+            best = np.where(hit, sep, best)
+            push[hit] = (side[hit] * (c.yield_margin - sep[hit] + 0.003))[:, None] * across
+            if c.yield_slow and (sep < c.yield_margin).any():  # the mover slows while one is in its way
+                slow = min(max((float(sep.min()) - 0.001) / c.yield_margin, 0.1), 1.0)
+                d = float(np.hypot(*(b[:2] - a[:2])))
+                targets[j, :2] = a[:2] + u * min(d, slow * c.max_speed * self.period)
+                self.slowed += 1
+        hit = np.isfinite(best)
+        if not hit.any():
+            return
+        k = w[hit]
+        lim = f.half_width - tri.height / 3  # the centroid where an apex-in triangle touches the area's edge
+        targets[k, :2] = np.clip(est[k, :2] + push[hit], -lim, lim)
+        self.yielding[k] = True
+        self.yields += int(hit.sum())
 
     def _move_all(self, est: np.ndarray, known: np.ndarray, targets: np.ndarray, spin: np.ndarray,
                   turning: np.ndarray, clear_all: np.ndarray, rep: np.ndarray, pose: np.ndarray,
