@@ -256,9 +256,11 @@ def test_a_killed_run_leaves_its_log_up_to_the_last_second_and_no_orphan(tmp_pat
               for c in children) and time.time() < deadline:
         time.sleep(0.2)
     alive = [c for c in children if Path(f"/proc/{c}").exists() and "zombie" not in Path(f"/proc/{c}/status").read_text()]
+    survivors = {c: Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")[:200]
+                 for c in alive}  # which child it was, for the message
     for c in alive:
         os.kill(c, signal.SIGKILL)
-    assert not alive, "the emulated boards outlived the run"
+    assert not alive, f"children outlived the run by 20 s: {survivors}"
 
 
 def test_a_paced_loop_keeps_the_clock_after_an_overrun(tmp_path):
