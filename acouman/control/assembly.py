@@ -1126,7 +1126,7 @@ class AssemblySupervisor:
         for j in movers:
             a, b = est[j], targets[j]
             mid = np.r_[0.5 * (a[:2] + b[:2]), a[2] + 0.5 * float(_wrap(b[2] - a[2]))]
-            way = convex_hull(np.vstack([tri.world_vertices(*p) for p in (a, mid, b)]))
+            way = convex_hull(tri.world_vertices_many(np.vstack([a, mid, b])).reshape(-1, 2))
             sep = separations(way, V, N)
             u = b[:2] - a[:2]
             u = u / max(float(np.hypot(u[0], u[1])), 1e-9)
