@@ -1234,3 +1234,83 @@ def test_a_waiting_piece_gets_out_of_the_way_of_the_travelling_centre():
             PlannerConfig(yield_margin=bad)
     with pytest.raises(ConfigError, match="yield_slow"):
         PlannerConfig(yield_slow="yes")
+
+
+def test_window_fit_is_the_least_squares_line_through_each_objects_poses():
+    """window_fit: per object and coordinate, the value at the last row and the slope of the
+    least-squares line (np.polyfit), skipping missed rows; NaN with fewer than two rows seen."""
+    from acouman.control.assembler import window_fit
+
+    rng = np.random.default_rng(3)
+    w = rng.normal(size=(12, 3, 3)) + np.arange(12)[:, None, None] * np.array([0.5, -0.2, 0.1])
+    w[[2, 7], 1, :] = np.nan  # object 1 missed twice
+    w[:-1, 2, :] = np.nan  # object 2 seen once
+    pose, vel = window_fit(w, 0.04)
+    t = (np.arange(12) - 11) * 0.04
+    for i in range(2):
+        for c in range(3):
+            ok = np.isfinite(w[:, i, c])
+            slope, value = np.polyfit(t[ok], w[ok, i, c], 1)
+            assert pose[i, c] == pytest.approx(value, abs=1e-10)
+            assert vel[i, c] == pytest.approx(slope, abs=1e-8)
+    assert np.isnan(pose[2]).all() and np.isnan(vel[2]).all()
+
+
+
+def test_rigid_correction_sends_a_closed_formation_along_one_rigid_motion():
+    """rigid_targets: poses that are the goals moved as one body get their goals back; with
+    one piece off its place, the others' targets stay a rigid image of their poses (blend 0)
+    and blend 1 gives the goals. Through the controller's period, a formation in one rigid
+    group gets those targets from the fitted poses once half the window is in, the
+    supervisor sends its objects there, and a group that breaks drops them."""
+    from acouman.control.assembler import AssemblyController
+    from acouman.control.planar import TriangleControllerConfig
+    from acouman.experiments.tasks import AssemblyRunConfig
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    cfg = TriangleControllerConfig(qr_scale=33.0, mpc_backend="numpy", particles=2, iterations=1, shaping="lm")
+    goals = np.asarray(f.goals, float)
+
+    def build(**kw):
+        c = AssemblyController(f, cfg, PlannerConfig(), assign="file", rigid_groups=True, rigid_correction=True, **kw)
+        c.supervisor.plan(0.0, goals)  # goal i to triangle i
+        return c
+
+    moved = _turned(goals, math.radians(2.0))
+    moved[:, :2] += [0.0008, -0.0005]
+    np.testing.assert_allclose(build(rigid_blend=0.0).rigid_targets(moved), goals, atol=1e-12)
+    off = moved.copy()
+    off[1, :2] += [0.0, 0.0009]  # the apex slid 0.9 mm along its edge
+    tg = build(rigid_blend=0.0).rigid_targets(off)
+    assert np.abs(tg - goals).max() > 1e-4
+    dist = lambda P: np.hypot(*(P[:, None, :2] - P[None, :, :2]).transpose(2, 0, 1))
+    np.testing.assert_allclose(dist(tg), dist(off), atol=1e-12)  # one rigid motion for all
+    np.testing.assert_allclose(np.diff(tg[:, 2] - off[:, 2]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(build(rigid_blend=1.0).rigid_targets(off), goals, atol=1e-12)
+    # through the period: the closed formation, seen still, 2 degrees and 1 mm off
+    ctrl = build()
+    sup = ctrl.supervisor
+    sup.phase[:] = sup.GOAL
+    for k in range(11):
+        ctrl.step(off, 0.04 * k)
+        assert sup.goal_override is None  # fewer than half of the 25 periods in
+    ctrl.step(off, 0.44)
+    assert (ctrl.triangles.input_groups == 0).all() and ctrl.corrected == 1
+    expect = ctrl.rigid_targets(off)  # a still formation: the fitted line is the pose
+    np.testing.assert_allclose(sup.goal_override, expect, atol=1e-9)
+    ref = sup.plan(0.52, off)
+    way = ref[:, :2] - off[:, :2]  # the references head for the corrected targets, not the goals
+    to_target = expect[:, :2] - off[:, :2]
+    assert ((way * to_target).sum(axis=1) > 0).all()
+    far = off.copy()
+    far[3, :2] += 0.01  # a piece 10 mm away: no longer one group
+    ctrl.step(far, 0.56)
+    assert sup.goal_override is None
+    with pytest.raises(ConfigError, match="rigid_groups"):
+        AssemblyController(f, cfg, PlannerConfig(), rigid_correction=True)
+    assert AssemblyRunConfig().rigid_correction is True  # on by default, where there are rigid groups
+    assert AssemblyRunConfig(rigid_groups=False).rigid_correction is False
+    for bad in ({"rigid_blend": 1.5}, {"rigid_window": 2}, {"rigid_correction": "yes"},
+                {"rigid_correction": True, "rigid_groups": False}):
+        with pytest.raises(ConfigError, match="rigid"):
+            AssemblyRunConfig(**bad)

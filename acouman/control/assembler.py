@@ -4,20 +4,71 @@ poses into references, and the triangle controller turns those into field target
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any, Callable
 
 import numpy as np
 
 from ..errors import ConfigError
+from ..models import CONTROL_PERIOD
 from ..shaping import FieldTargets
 from .assembly import AssemblySupervisor, Formation, PlannerConfig, _wrap_period
 from .planar import TriangleController, TriangleControllerConfig
 from .triangles import LookupTable
 
-__all__ = ["AssemblyController"]
+__all__ = ["AssemblyController", "check_rigid_correction", "check_turn_veto", "window_fit"]
 
 #: rad: the largest turn from its goal of a triangle counted in a rigid group
 GROUP_ANGLE = math.radians(10.0)
+
+
+def check_rigid_correction(rigid_correction: bool, blend: float, window: int, rigid_groups: bool) -> None:
+    """``rigid_correction`` is true or false (and needs ``rigid_groups``), ``blend`` lies in
+    [0, 1], ``window`` is a whole number of periods in [4, 500].
+
+    Raises
+    ------
+    ConfigError
+        Otherwise.
+    """
+    if not isinstance(rigid_correction, bool):
+        raise ConfigError(f"rigid_correction must be true or false, got {rigid_correction!r}")
+    if not (isinstance(blend, (int, float)) and not isinstance(blend, bool) and 0 <= blend <= 1):
+        raise ConfigError(f"rigid_blend must be in [0, 1], got {blend!r}")
+    if isinstance(window, bool) or not isinstance(window, int) or not 4 <= window <= 500:
+        raise ConfigError(f"rigid_window must be a whole number of periods in [4, 500], got {window!r}")
+    if rigid_correction and not rigid_groups:
+        raise ConfigError("rigid_correction acts on a formation in one rigid group: it needs rigid_groups = true")
+
+
+def window_fit(window: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares line through each object's measured poses of the last periods.
+
+    Parameters
+    ----------
+    window : ndarray (periods, n, 3)
+        Measured poses, oldest first (NaN where an object was missed).
+    period : float
+        s between two rows.
+
+    Returns
+    -------
+    pose, velocity : ndarray (n, 3)
+        The line's value at the last row and its slope (per second), every object and
+        coordinate at once; NaN for one seen in fewer than two rows.
+    """
+    w = np.asarray(window, float)
+    t = (np.arange(len(w)) - (len(w) - 1)) * period  # 0 at the last row
+    ok = np.isfinite(w)
+    n = ok.sum(axis=0)
+    T = np.where(ok, t[:, None, None], 0.0)
+    Y = np.where(ok, w, 0.0)
+    st, sy = T.sum(axis=0), Y.sum(axis=0)
+    stt, sty = (T * T).sum(axis=0), (T * Y).sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.where(n >= 2, (n * sty - st * sy) / (n * stt - st * st), np.nan)
+        value = np.where(n >= 2, (sy - slope * st) / n, np.nan)  # the line at t = 0
+    return value, slope
 
 
 def check_turn_veto(turn_veto: float | None, rigid_groups: bool) -> None:
@@ -88,6 +139,23 @@ class AssemblyController:
         ``() -> (goals, table points)`` array: how much one focus at each table point turns
         the formation bonded at its goals (rad/s^2); required with ``turn_veto``. The task
         builder passes :func:`acouman.simrig.plants.formation_turns` for its array.
+    rigid_correction : bool
+        While every triangle lies in one rigid group (``rigid_groups``), send each one not to
+        its own goal but to where the rigid motion that best carries the whole formation onto
+        its goals takes it (:meth:`rigid_targets`, from the line fitted through the last
+        ``rigid_window`` periods of measured poses, :func:`window_fit`), moved ``rigid_blend``
+        of the way on to its goal. Each triangle's controller corrects its own error, and in a
+        closed formation those corrections fight: a piece near its goal pushed the bonded body
+        one way at full amplitude while the pieces 1 mm off pushed it the other, and the
+        formation sat 1-1.3 mm off for tens of seconds (docs/assembly.md, tenth pass). With
+        the same rigid motion asked of all, their pushes agree.
+    rigid_blend : float
+        In [0, 1]: 0 asks only the rigid motion, 1 the goals (as without the correction).
+    rigid_window : int
+        Periods of measured poses whose least-squares line gives the poses the rigid motion
+        is fitted to (from half of them on; the line's value carried on over the camera's
+        delay). The estimators let every frame of the camera's 0.9 mm noise through, and a
+        bonded formation moves slowly.
     """
 
     pose_dims = 3
@@ -97,7 +165,8 @@ class AssemblyController:
                  table: LookupTable | None = None, qr_scale_turning: float | None = None,
                  second_focus_placed: float | None = None, rigid_groups: bool = False,
                  group_radius: float = 0.003, turn_veto: float | None = None,
-                 turn_model: Callable[[], np.ndarray] | None = None) -> None:
+                 turn_model: Callable[[], np.ndarray] | None = None, rigid_correction: bool = False,
+                 rigid_blend: float = 0.25, rigid_window: int = 25) -> None:
         for name, value in (("qr_scale_assembled", qr_scale_assembled), ("qr_scale_turning", qr_scale_turning)):
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be positive, got {value}")
@@ -107,6 +176,13 @@ class AssemblyController:
         if not (math.isfinite(group_radius) and group_radius > 0):
             raise ConfigError(f"group_radius must be positive, got {group_radius} m")
         check_turn_veto(turn_veto, rigid_groups)
+        check_rigid_correction(rigid_correction, rigid_blend, rigid_window, rigid_groups)
+        self.rigid_correction = rigid_correction
+        self.rigid_blend = float(rigid_blend)
+        self.rigid_window = int(rigid_window)
+        self._window: deque = deque(maxlen=self.rigid_window)  # measured poses while in one group
+        #: periods whose references came from the rigid correction
+        self.corrected = 0
         if turn_veto is not None and turn_model is None:
             raise ConfigError("turn_veto needs a turn_model: how each table point's focus turns the formation")
         self.turn_veto = turn_veto
@@ -159,6 +235,8 @@ class AssemblyController:
             tri.second_thresholds = np.where(placed, self.second_focus_placed, tri.config.second_focus)
         if self.rigid_groups:
             tri.input_groups = self.groups(est)
+        if self.rigid_correction:
+            self._correct(est, measured)
         tri.veto = None
         if self.turn_veto is not None:
             g = tri.input_groups
@@ -170,6 +248,47 @@ class AssemblyController:
                 if planner.qr_scale != fi:
                     planner.scale_orientation_weight(float(fi))
         return tri.targets(*tri.control(t))
+
+    def _correct(self, est: np.ndarray, measured: np.ndarray) -> None:
+        """``rigid_correction``: the supervisor's targets for the next period (its
+        ``goal_override``), or none while the formation is not one rigid group."""
+        sup = self.supervisor
+        g = self.triangles.input_groups
+        if not (len(g) > 1 and (g >= 0).all() and (g == g[0]).all() and np.isfinite(est).all()):
+            self._window.clear()
+            sup.goal_override = None
+            return
+        goal = sup.goals_of_objects()
+        y = np.asarray(measured, float).reshape(self.n, 3).copy()
+        y[:, 2] = goal[:, 2] + _wrap_period(y[:, 2] - goal[:, 2], sup.theta_period)  # the goals' turn
+        self._window.append(y)
+        if len(self._window) < self.rigid_window // 2:
+            return
+        pose, vel = window_fit(np.array(self._window), CONTROL_PERIOD)
+        pose = pose + vel * (self.triangles.config.delay * CONTROL_PERIOD)  # the camera's delay, carried on
+        if np.isfinite(pose).all():
+            sup.goal_override = self.rigid_targets(pose)
+            self.corrected += 1
+
+    def rigid_targets(self, poses: np.ndarray) -> np.ndarray:
+        """(n, 3) by goal: where the rigid motion that carries the objects' ``poses`` best onto
+        their goals (least squares: the turn about the centroids' mean, and the shift between
+        the means) takes each object, moved ``rigid_blend`` of the way on to its own goal."""
+        sup = self.supervisor
+        goals = np.asarray(self.formation.goals, float)
+        P = np.asarray(poses, float)[sup.obj]  # by goal
+        cp, cg = P[:, :2].mean(axis=0), goals[:, :2].mean(axis=0)
+        a, b = P[:, :2] - cp, goals[:, :2] - cg
+        phi = math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum()))
+        c, s = math.cos(phi), math.sin(phi)
+        out = np.empty_like(P)
+        out[:, 0] = cg[0] + c * a[:, 0] - s * a[:, 1]
+        out[:, 1] = cg[1] + s * a[:, 0] + c * a[:, 1]
+        out[:, 2] = P[:, 2] + phi
+        lam = self.rigid_blend
+        out[:, :2] += lam * (goals[:, :2] - out[:, :2])
+        out[:, 2] += lam * _wrap_period(goals[:, 2] - out[:, 2], sup.theta_period)
+        return out
 
     def field_turns(self) -> np.ndarray:
         """(goals, table points): the formation's angular acceleration (rad/s^2), bonded at its
@@ -255,4 +374,6 @@ class AssemblyController:
     def describe(self) -> dict[str, Any]:
         return {**self.triangles.describe(), "qr_scale_assembled": self.qr_scale_assembled,
                 "qr_scale_turning": self.qr_scale_turning, "rigid_groups": self.rigid_groups,
-                "group_radius": self.group_radius, "turn_veto": self.turn_veto}
+                "group_radius": self.group_radius, "turn_veto": self.turn_veto,
+                "rigid_correction": self.rigid_correction, "rigid_blend": self.rigid_blend,
+                "rigid_window": self.rigid_window}

@@ -676,6 +676,9 @@ class AssemblySupervisor:
         self.spinning = np.zeros(n, bool)  # turning in place this period (PlannerConfig.turn_first), by goal
         self.anchor = np.full((n, 2), np.nan)  # where each object's turn in place began, by goal
         self.let_go = False  # the closed formation is left alone (PlannerConfig.release_position)
+        #: None, or (n, 3) targets by goal (NaN rows: none) that replace the goals of the objects
+        #: heading for them; a controller may set it every period
+        self.goal_override: np.ndarray | None = None
         self.reassigned = 0  # how often the goals were given anew (PlannerConfig.reassign)
         self.yielding = np.zeros(n, bool)  # out of a mover's way this period (PlannerConfig.yield_margin), by goal
         self.yields = 0  # object-periods spent getting out of a mover's way
@@ -1022,6 +1025,9 @@ class AssemblySupervisor:
         pose = np.full((n, 3), np.nan)
         vel = np.zeros((n, 3))
         targets = np.array([self.target(i) for i in range(n)])
+        if self.goal_override is not None:  # by goal: where objects at their goals are sent instead
+            over = (self.phase == self.GOAL) & np.isfinite(self.goal_override).all(axis=1)
+            targets[over] = self.goal_override[over]
         vmax = c.max_speed * self.period
         known = np.isfinite(est).all(axis=1)
         if self.theta_period != 2 * math.pi:  # the equivalent goal orientation nearest the estimate

@@ -430,7 +430,7 @@ def _assembly_run(job: tuple) -> dict[str, Any]:
     s = simulate(AssemblyRunConfig(seed=seed, duration=duration, **overrides), Path(root) / f"seed-{seed}", formation=f)
     return {k: s[k] for k in ("seed", "assembled", "time_s", "pose_errors_mm", "orientation_errors_deg", "order",
                               "assignment", "switched_at_s", "max_overlap_mm", "bonds_broken", "compute_ms_p50",
-                              "compute_ms_p99", "overruns", "realtime_factor", "yields", "log")}
+                              "compute_ms_p99", "overruns", "realtime_factor", "yields", "rigid_corrections", "log")}
 
 
 def bench_assembly(formation: str, *, seeds: Sequence[int] = tuple(range(10)), duration: float = 35.0,

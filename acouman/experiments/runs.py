@@ -182,7 +182,8 @@ def simulate(cfg: RunConfig, out: str | Path, *, formation: Formation | None = N
             res.update({"bonds_broken": plant.contacts.broken if plant.contacts else 0,
                         "switched_at_s": {f.names[i]: v for i, v in sorted(sup.switched_at.items())},
                         "attached_early": [f.names[i] for i in sup.attached],
-                        "turn_vetoes": int(task.controller.vetoed), "yields": int(sup.yields)})
+                        "turn_vetoes": int(task.controller.vetoed), "yields": int(sup.yields),
+                        "rigid_corrections": int(task.controller.corrected)})
         return res
 
     if on_start is not None:

@@ -27,7 +27,7 @@ from ..config import (
     from_table,
     setting,
 )
-from ..control.assembler import AssemblyController, check_turn_veto
+from ..control.assembler import AssemblyController, check_rigid_correction, check_turn_veto
 from ..control.assembly import Formation, PlannerConfig
 from ..control.planar import (
     TRIANGLE_PARAMETERS,
@@ -242,7 +242,13 @@ class AssemblyRunConfig:
     whole formation is one rigid group turned more than this from its goals, the foci that
     the array's field says turn it further (:class:`~acouman.control.assembler.AssemblyController`;
     1 degree took the hexagon from 1 to 4 of tuning seeds 0-9 within 60 s, and four triangles
-    from 41 to 36 of seeds 0-59 within 30 s, docs/assembly.md)."""
+    from 41 to 36 of seeds 0-59 within 30 s, docs/assembly.md). ``rigid_correction`` (None,
+    the default, is on wherever ``rigid_groups`` is; since 2026-12-24) sends the triangles of
+    a closed formation along the one rigid motion that best carries it onto its goals,
+    ``rigid_blend`` (0.25) of the way on to their own goals, fitted to the last
+    ``rigid_window`` (25) periods of camera poses
+    (:class:`~acouman.control.assembler.AssemblyController`; 67 to 78 of four-triangle
+    tuning seeds 0-99 within 30 s, docs/assembly.md, tenth pass)."""
 
     controller: str = "mpc"
     duration: float = 35.0
@@ -268,10 +274,16 @@ class AssemblyRunConfig:
     second_focus_placed: float | None = None
     rigid_groups: bool = True
     turn_veto: float | None = None
+    rigid_correction: bool | None = None
+    rigid_blend: float = 0.25
+    rigid_window: int = 25
 
     def __post_init__(self) -> None:
         _check_run(self.duration, self.generators, self.backend)
         check_turn_veto(self.turn_veto, self.rigid_groups)
+        if self.rigid_correction is None:  # on wherever there are rigid groups to correct
+            self.rigid_correction = self.rigid_groups is True
+        check_rigid_correction(self.rigid_correction, self.rigid_blend, self.rigid_window, self.rigid_groups)
         if not isinstance(self.rigid_groups, bool):
             raise ConfigError(f"rigid_groups must be true or false, got {self.rigid_groups!r}")
         if self.controller not in ("lqr", "mpc"):
@@ -449,6 +461,8 @@ def _assembly(cfg: AssemblyRunConfig, formation: Formation, array: TransducerArr
                               qr_scale_assembled=cfg.qr_scale_assembled, table=table,
                               qr_scale_turning=cfg.qr_scale_turning, second_focus_placed=cfg.second_focus_placed,
                               rigid_groups=cfg.rigid_groups, turn_veto=cfg.turn_veto,
+                              rigid_correction=cfg.rigid_correction, rigid_blend=cfg.rigid_blend,
+                              rigid_window=cfg.rigid_window,
                               turn_model=None if cfg.turn_veto is None else (
                                   lambda: formation_turns(array, f, ctrl.triangles.table, ctrl.triangles.config.z)))
     if cfg.turn_veto is not None:
