@@ -238,10 +238,8 @@ class AssemblyController:
         if self.rigid_correction:
             self._correct(est, measured)
         tri.veto = None
-        if self.turn_veto is not None:
-            g = tri.input_groups
-            if len(g) > 1 and (g >= 0).all() and (g == g[0]).all() and np.isfinite(est).all():
-                tri.veto = lambda objs, ks, est=est: self._turn_drop(objs, ks, est)
+        if self.turn_veto is not None and self.one_group(est):
+            tri.veto = lambda objs, ks, est=est: self._turn_drop(objs, ks, est)
         if tri.config.controller == "mpc":
             factor = self.orientation_factors()
             for planner, fi in zip(tri.planners, factor):
@@ -249,12 +247,18 @@ class AssemblyController:
                     planner.scale_orientation_weight(float(fi))
         return tri.targets(*tri.control(t))
 
+    def one_group(self, est: np.ndarray) -> bool:
+        """Every object, estimated, lies in one rigid group (this period's
+        ``triangles.input_groups``, from :meth:`groups`)."""
+        g = self.triangles.input_groups
+        return bool(g is not None and len(g) > 1 and (g >= 0).all() and (g == g[0]).all()
+                    and np.isfinite(est).all())
+
     def _correct(self, est: np.ndarray, measured: np.ndarray) -> None:
         """``rigid_correction``: the supervisor's targets for the next period (its
         ``goal_override``), or none while the formation is not one rigid group."""
         sup = self.supervisor
-        g = self.triangles.input_groups
-        if not (len(g) > 1 and (g >= 0).all() and (g == g[0]).all() and np.isfinite(est).all()):
+        if not self.one_group(est):
             self._window.clear()
             sup.goal_override = None
             return
