@@ -1302,6 +1302,14 @@ def test_rigid_correction_sends_a_closed_formation_along_one_rigid_motion():
     way = ref[:, :2] - off[:, :2]  # the references head for the corrected targets, not the goals
     to_target = expect[:, :2] - off[:, :2]
     assert ((way * to_target).sum(axis=1) > 0).all()
+    blind = build()  # in one group, but a piece the camera saw in one period only: back to its goal
+    blind.triangles.input_groups = np.zeros(f.n, int)
+    blind.supervisor.goal_override = expect.copy()  # last period's
+    missed = off.copy()
+    missed[2] = np.nan
+    blind._window.extend([off] + [missed] * 23)
+    blind._correct(off, missed)
+    assert blind.supervisor.goal_override is None and blind.corrected == 0
     far = off.copy()
     far[3, :2] += 0.01  # a piece 10 mm away: no longer one group
     ctrl.step(far, 0.56)

@@ -273,6 +273,8 @@ class AssemblyController:
         if np.isfinite(pose).all():
             sup.goal_override = self.rigid_targets(pose)
             self.corrected += 1
+        else:  # an object seen in fewer than two of the periods: its goal, as without the correction
+            sup.goal_override = None
 
     def rigid_targets(self, poses: np.ndarray) -> np.ndarray:
         """(n, 3) by goal: where the rigid motion that carries the objects' ``poses`` best onto
