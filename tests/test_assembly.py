@@ -1256,7 +1256,6 @@ def test_window_fit_is_the_least_squares_line_through_each_objects_poses():
     assert np.isnan(pose[2]).all() and np.isnan(vel[2]).all()
 
 
-
 def test_rigid_correction_sends_a_closed_formation_along_one_rigid_motion():
     """rigid_targets: poses that are the goals moved as one body get their goals back; with
     one piece off its place, the others' targets stay a rigid image of their poses (blend 0)

@@ -41,6 +41,15 @@ def check_rigid_correction(rigid_correction: bool, blend: float, window: int, ri
         raise ConfigError("rigid_correction acts on a formation in one rigid group: it needs rigid_groups = true")
 
 
+def least_squares_turn(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The turn (rad) about their means that carries the points ``A[:, :2]`` best onto
+    ``B[:, :2]`` in least squares, with ``A``'s points about their mean (n, 2) and ``B``'s
+    mean (2,)."""
+    ca, cb = A[:, :2].mean(axis=0), B[:, :2].mean(axis=0)
+    a, b = A[:, :2] - ca, B[:, :2] - cb
+    return math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum())), a, cb
+
+
 def window_fit(window: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
     """The least-squares line through each object's measured poses of the last periods.
 
@@ -283,9 +292,7 @@ class AssemblyController:
         sup = self.supervisor
         goals = np.asarray(self.formation.goals, float)
         P = np.asarray(poses, float)[sup.obj]  # by goal
-        cp, cg = P[:, :2].mean(axis=0), goals[:, :2].mean(axis=0)
-        a, b = P[:, :2] - cp, goals[:, :2] - cg
-        phi = math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum()))
+        phi, a, cg = least_squares_turn(P, goals)
         c, s = math.cos(phi), math.sin(phi)
         out = np.empty_like(P)
         out[:, 0] = cg[0] + c * a[:, 0] - s * a[:, 1]
@@ -312,10 +319,7 @@ class AssemblyController:
     def formation_turn(self, est: np.ndarray) -> float:
         """rad: the least-squares turn that carries the goals' centroids onto the estimated
         ones (about their means)."""
-        goal = self.supervisor.goals_of_objects()
-        a = goal[:, :2] - goal[:, :2].mean(axis=0)
-        b = est[:, :2] - est[:, :2].mean(axis=0)
-        return math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum()))
+        return least_squares_turn(self.supervisor.goals_of_objects(), est)[0]
 
     def _turn_drop(self, objs: np.ndarray, ks: np.ndarray, est: np.ndarray) -> np.ndarray:
         """(n,) bool: of the objects ``objs`` with the MPC's table entries ``ks``, those whose
