@@ -1321,3 +1321,88 @@ def test_rigid_correction_sends_a_closed_formation_along_one_rigid_motion():
                 {"rigid_correction": True, "rigid_groups": False}):
         with pytest.raises(ConfigError, match="rigid"):
             AssemblyRunConfig(**bad)
+
+
+def test_rigid_residuals_take_out_the_formations_least_squares_motion():
+    """rigid_residuals, every frame at once, against least_squares_turn frame by frame: zero
+    for a formation moved as one body, and for one piece slid along its edge the distances
+    that the rigid motion fitted to the others leaves."""
+    from acouman.control.assembler import least_squares_turn, rigid_residuals
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    G = np.asarray(f.goals, float)
+    rng = np.random.default_rng(5)
+    frames = G[None] + np.concatenate([rng.normal(scale=0.001, size=(7, 4, 2)), rng.normal(scale=0.03, size=(7, 4, 1))],
+                                      axis=2)
+    R = rigid_residuals(frames, G)
+    for k in range(7):
+        phi, a, cb = least_squares_turn(frames[k], G)
+        c, s = math.cos(phi), math.sin(phi)
+        img = np.stack([cb[0] + c * a[:, 0] - s * a[:, 1], cb[1] + s * a[:, 0] + c * a[:, 1]], axis=1)
+        np.testing.assert_allclose(R[k], np.hypot(*(img - G[:, :2]).T), atol=1e-15)
+    moved = _turned(G, math.radians(4.0))
+    moved[:, :2] += [0.002, -0.001]
+    np.testing.assert_allclose(rigid_residuals(moved, G), 0.0, atol=1e-15)
+    slid = G.copy()
+    slid[1, 1] += 0.001  # the apex 1 mm along its edge
+    r = rigid_residuals(slid, G)
+    assert 0.2e-3 < r[1] < 1e-3 and r.argmax() == 1  # the turn fitted to all takes up part of it
+
+
+def _offsets_log(path, slide: float, close_at: int) -> None:
+    """A log of four triangles that come onto their goals at period ``close_at``, the apex
+    slid ``slide`` m along its edge from then on."""
+    from acouman.runtime.log import RunLog
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    G = np.asarray(f.goals, float)
+    log = RunLog(path, {"goals": G}, {"task": "assembly"})
+    for k in range(100):
+        q = G.copy()
+        if k < close_at:
+            q[:, 0] += 0.02  # 20 mm away
+        else:
+            q[1, 1] += slide
+        log.record(t=k * 0.04, true=q, slot=np.arange(4))
+    log.flush(complete=True)
+
+
+def test_the_assembly_offsets_figure_follows_each_closed_formation(tmp_path):
+    """plot_assembly_offsets: one line per closed run from its closing, the medians 2 s after
+    closing and at the end per outcome, runs never closed or without a log left out; the
+    command refuses results with no log of a closed formation, in one line."""
+    from acouman.control.assembler import rigid_residuals
+    from acouman.figures.runs import formation_offsets, plot_assembly_offsets
+
+    f = load_formation(FORMATIONS / "four-triangles.toml")
+    G = np.asarray(f.goals, float)
+    _offsets_log(tmp_path / "a.npz", 0.0003, 5)
+    _offsets_log(tmp_path / "b.npz", 0.002, 10)
+    _offsets_log(tmp_path / "c.npz", 0.0, 100)  # never closes
+    o = formation_offsets(tmp_path / "b.npz")
+    assert o["t"][0] == 0.0 and len(o["t"]) == 90
+    slid = G.copy()
+    slid[1, 1] += 0.002
+    np.testing.assert_allclose(o["offset"], rigid_residuals(slid, G).max())
+    assert formation_offsets(tmp_path / "c.npz") is None
+    res = {"benchmark": "assembly", "settings": {"formation": "four-triangles.toml"},
+           "runs": [{"seed": 1, "success": True, "log": str(tmp_path / "a.npz")},
+                    {"seed": 2, "success": False, "log": str(tmp_path / "b.npz")},
+                    {"seed": 3, "success": False, "log": str(tmp_path / "c.npz")},
+                    {"seed": 4, "success": False, "log": str(tmp_path / "gone.npz")}]}
+    out = tmp_path / "offsets.png"
+    s = plot_assembly_offsets([res], out)["four-triangles, seeds 1-4"]
+    assert out.stat().st_size > 10_000 and s["runs"] == 2
+    assert s["succeeded"]["n"] == 1 and s["failed"]["n"] == 1
+    a = G.copy()
+    a[1, 1] += 0.0003
+    assert s["succeeded"]["end_mm"] == pytest.approx(rigid_residuals(a, G).max() * 1e3)
+    assert s["failed"]["after_mm"] == pytest.approx(rigid_residuals(slid, G).max() * 1e3)
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({**res, "runs": res["runs"][2:]}))
+    r = _cli("figure", "assembly-offsets", str(empty), "--out", str(tmp_path / "e.png"))
+    assert r.returncode == 2 and "no run log" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    full = tmp_path / "full.json"
+    full.write_text(json.dumps(res))
+    r = _cli("figure", "assembly-offsets", str(full), "--out", str(tmp_path / "f.png"))
+    assert r.returncode == 0 and "succeeded 1" in r.stdout and "failed 1" in r.stdout

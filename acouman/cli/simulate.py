@@ -206,25 +206,54 @@ def cmd_figure_pseudo_forces(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_figure_assembly_times(args: argparse.Namespace) -> int:
+def _read_assembly_results(f: str) -> dict:
+    """The JSON written by ``acouman bench assembly --json``.
+
+    Raises
+    ------
+    InputError
+        If ``f`` is not such a file.
+    """
     import json
 
+    try:
+        res = json.loads(Path(f).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{f}: not a readable bench assembly JSON file ({exc})") from None
+    if not isinstance(res, dict) or res.get("benchmark") != "assembly" or not isinstance(res.get("runs"), list):
+        raise InputError(f"{f}: not the JSON of `acouman bench assembly --json`")
+    return res
+
+
+def cmd_figure_assembly_times(args: argparse.Namespace) -> int:
     from ..figures.runs import plot_assembly_times
 
-    results = []
-    for f in args.results:
-        try:
-            res = json.loads(Path(f).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{f}: not a readable bench assembly JSON file ({exc})") from None
-        if not isinstance(res, dict) or res.get("benchmark") != "assembly" or not isinstance(res.get("runs"), list):
-            raise InputError(f"{f}: not the JSON of `acouman bench assembly --json`")
-        results.append(res)
+    results = [_read_assembly_results(f) for f in args.results]
     out = output_file(args.out, "--out", ".png")
     summary = plot_assembly_times(results, out)
     for label, s in summary.items():
         med = f"median {s['median_s']:.1f} s" if s["median_s"] is not None else "none assembled"
         print(f"{label}: {s['within_deadline']} of {s['runs']} within {s['deadline_s']:g} s, {med}")
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_figure_assembly_offsets(args: argparse.Namespace) -> int:
+    from ..figures.runs import plot_assembly_offsets
+
+    results = [_read_assembly_results(f) for f in args.results]
+    out = output_file(args.out, "--out", ".png")
+    summary = plot_assembly_offsets(results, out)
+    for label, s in summary.items():
+        if not s["runs"]:
+            raise InputError(f"{label}: no run log of a closed formation found (the logs are where the bench wrote them)")
+        parts = []
+        for key in ("succeeded", "failed"):
+            v = s[key]
+            if v["n"]:
+                parts.append(f"{key} {v['n']}: median largest offset {v['after_mm']:.2f} mm 2 s after closing, "
+                             f"{v['end_mm']:.2f} mm at the end")
+        print(f"{label}: " + "; ".join(parts))
     print(f"wrote {out}")
     return 0
 
@@ -372,6 +401,12 @@ def _register_figure(sub: Subparsers) -> None:
     p.add_argument("results", nargs="+", metavar="JSON", help="files written by `acouman bench assembly --json`")
     p.add_argument("--out", default="assembly-times.png")
     p.set_defaults(func=cmd_figure_assembly_times)
+    p = fsub2.add_parser("assembly-offsets", help="how far the pieces of closed formations sit off each other, "
+                         "against the time since closing")
+    p.add_argument("results", nargs="+", metavar="JSON", help="files written by `acouman bench assembly --json` "
+                   "(their run logs must still be where the bench wrote them)")
+    p.add_argument("--out", default="assembly-offsets.png")
+    p.set_defaults(func=cmd_figure_assembly_offsets)
 
 
 def _register_demo(sub: Subparsers) -> None:

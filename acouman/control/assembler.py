@@ -16,7 +16,7 @@ from .assembly import AssemblySupervisor, Formation, PlannerConfig, _wrap_period
 from .planar import TriangleController, TriangleControllerConfig
 from .triangles import LookupTable
 
-__all__ = ["AssemblyController", "check_rigid_correction", "check_turn_veto", "window_fit"]
+__all__ = ["AssemblyController", "check_rigid_correction", "check_turn_veto", "rigid_residuals", "window_fit"]
 
 #: rad: the largest turn from its goal of a triangle counted in a rigid group
 GROUP_ANGLE = math.radians(10.0)
@@ -48,6 +48,34 @@ def least_squares_turn(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray,
     ca, cb = A[:, :2].mean(axis=0), B[:, :2].mean(axis=0)
     a, b = A[:, :2] - ca, B[:, :2] - cb
     return math.atan2(float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()), float((a * b).sum())), a, cb
+
+
+def rigid_residuals(poses: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """How far each piece lies from its goal once the one rigid motion that best carries the
+    formation onto its goals (least squares: :func:`least_squares_turn`) is taken out: the
+    pieces' offsets against each other, such as a bonded edge slid at docking.
+
+    Parameters
+    ----------
+    poses : ndarray (..., n, 3)
+        Poses of the pieces (any leading axes: frames of a log), in the order of ``goals``.
+    goals : ndarray (n, 3)
+
+    Returns
+    -------
+    ndarray (..., n)
+        m, every frame at once (the arithmetic of :func:`least_squares_turn` frame by frame).
+    """
+    P = np.asarray(poses, float)[..., :2]
+    G = np.asarray(goals, float)[:, :2]
+    a = P - P.mean(axis=-2, keepdims=True)
+    cb = G.mean(axis=0)
+    b = G - cb
+    phi = np.arctan2((a[..., 0] * b[:, 1] - a[..., 1] * b[:, 0]).sum(axis=-1), (a * b).sum(axis=(-1, -2)))
+    c, s = np.cos(phi)[..., None], np.sin(phi)[..., None]
+    dx = cb[0] + c * a[..., 0] - s * a[..., 1] - G[:, 0]
+    dy = cb[1] + s * a[..., 0] + c * a[..., 1] - G[:, 1]
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def window_fit(window: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from ..field import propagators
 from ..runtime.log import load_log
 
 __all__ = ["plot_tracking", "plot_comparison", "animate_run", "plot_triangle_comparison", "plot_assembly", "animate_assembly",
-           "plot_identification", "plot_innovation_autocovariance"]
+           "plot_identification", "plot_innovation_autocovariance", "plot_assembly_offsets", "formation_offsets"]
 
 _COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 
@@ -423,6 +423,97 @@ def plot_assembly_times(results: list[dict], out: str | Path, thesis_s: float = 
     bx.axvline(thesis_s, color="k", ls="--", lw=1.2)
     bx.set_xlabel("assembly time of the seeds that assembled (s)")
     bx.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    fig.savefig(str(out), dpi=110)
+    plt.close(fig)
+    return summary
+
+
+def formation_offsets(log_path: str | Path, near_position: float = 0.003,
+                      near_orientation: float = np.radians(10.0)) -> dict[str, np.ndarray] | None:
+    """The pieces' offsets against each other in an assembly run, from the first period in
+    which every piece lay within ``near_position`` and ``near_orientation`` of its goal (the
+    formation closed) to the end.
+
+    Returns
+    -------
+    dict or None
+        ``t`` (s since closing) and ``offset`` (m): each period's largest
+        :func:`~acouman.control.assembler.rigid_residuals` of the true poses; None for a run
+        that never closed or a log without the true poses.
+    """
+    from ..control.assembler import rigid_residuals
+
+    a, _ = load_log(log_path)
+    if "true" not in a or "goals" not in a or "slot" not in a:
+        return None
+    t, q, goals = a["t"], a["true"], a["goals"]
+    slot = a["slot"][-1]
+    if (slot < 0).any():
+        return None
+    G = goals[slot]  # by object
+    d = q[:, :, :2] - G[None, :, :2]
+    with np.errstate(invalid="ignore"):
+        turn = np.abs(np.angle(np.exp(1j * (q[:, :, 2] - G[None, :, 2]))))
+        near = ((np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) <= near_position) & (turn <= near_orientation)).all(axis=1)
+    if not near.any():
+        return None
+    k = int(np.argmax(near))
+    off = rigid_residuals(q[k:], G).max(axis=1)
+    return {"t": t[k:] - t[k], "offset": off}
+
+
+def plot_assembly_offsets(results: list[dict], out: str | Path, after_s: float = 2.0) -> dict[str, dict]:
+    """How far the pieces of each closed formation sit off each other (their offsets once
+    the best rigid motion is taken out), against the time since the formation closed, one
+    line per run (red: not assembled within the deadline), for every run of the results
+    (``acouman bench assembly --json`` files) whose log is still there.
+
+    Returns, per result label, the runs drawn, and the median largest offset ``after_s``
+    after closing and at the end, for the runs that succeeded and those that did not.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 4.2), squeeze=False)
+    summary: dict[str, dict] = {}
+    for ax, res in zip(axes[0], results):
+        st = res.get("settings", {})
+        runs = res.get("runs", [])
+        seeds = [int(r["seed"]) for r in runs]
+        name = Path(str(st.get("formation", "?"))).stem
+        label = f"{name}, seeds {min(seeds)}-{max(seeds)}" if seeds else name
+        early: dict[bool, list[float]] = {True: [], False: []}
+        end: dict[bool, list[float]] = {True: [], False: []}
+        drawn = 0
+        for r in runs:
+            log = r.get("log")
+            if not log or not Path(log).exists():
+                continue
+            o = formation_offsets(log)
+            if o is None:
+                continue
+            ok = bool(r.get("success"))
+            ax.plot(o["t"], o["offset"] * 1e3, color="#1f77b4" if ok else "#d62728", lw=0.6, alpha=0.5)
+            i = int(np.searchsorted(o["t"], after_s))
+            if i < len(o["t"]):
+                early[ok].append(float(o["offset"][i]))
+                end[ok].append(float(o["offset"][-1]))
+            drawn += 1
+        med = lambda v: float(np.median(v)) if v else None  # noqa: E731
+        summary[label] = {"runs": drawn,
+                          "succeeded": {"n": len(end[True]), "after_mm": med(early[True]), "end_mm": med(end[True])},
+                          "failed": {"n": len(end[False]), "after_mm": med(early[False]), "end_mm": med(end[False])}}
+        for v in (summary[label]["succeeded"], summary[label]["failed"]):
+            for key in ("after_mm", "end_mm"):
+                v[key] = None if v[key] is None else v[key] * 1e3
+        ax.axhline(1.5, color="k", ls="--", lw=1, label="position tolerance 1.5 mm")
+        ax.plot([], [], color="#1f77b4", label=f"assembled in time ({len(end[True])})")
+        ax.plot([], [], color="#d62728", label=f"not ({len(end[False])})")
+        ax.set_xlabel("s since every piece came within 3 mm and 10 degrees of its goal")
+        ax.set_ylabel("largest offset of a piece against the others (mm)")
+        ax.set_title(label, fontsize=10)
+        ax.set_ylim(0, 4)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(str(out), dpi=110)
     plt.close(fig)
