@@ -339,7 +339,7 @@ def _register_simulate(sub: Subparsers) -> None:
     p.add_argument("--qr-scale", dest="qr_scale", type=float, default=33.0,
                    help="factor on the MPC orientation weight Q_r of (5.38) (default 33)")
     p.add_argument("--qr-scale-assembled", dest="qr_scale_assembled", type=float, default=None,
-                   help="the factor while every triangle is at its goal (default 1)")
+                   help="the factor while every triangle is at its goal (default 3)")
     p.add_argument("--rigid-groups", dest="rigid_groups", action=argparse.BooleanOptionalAction, default=True,
                    help="give the estimators of triangles in formation one rigid body's inputs (default: on)")
     p.add_argument("--clearance-pairs", dest="clearance_pairs", choices=("goal", "all"), default=None,

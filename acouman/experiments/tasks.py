@@ -225,12 +225,10 @@ class AssemblyRunConfig:
     """An assembly run. ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) decide
     when a triangle counts as at its goal. ``qr_scale`` multiplies the MPC's orientation
     weight (33 by default: with the thesis's weights the MPC turns the triangles too slowly
-    for assembly, docs/triangles.md). ``qr_scale_assembled`` (1 by default since 2026-12-24,
-    3 from the fourth pass of 2026-12-15; None keeps ``qr_scale``) replaces it while every
-    triangle is at its goal: the camera's 1.8 degrees of noise a frame under x 33 kept every
-    MPC of a closed formation near full amplitude; with the rigid correction x 1 assembled 157
-    of four-triangle tuning seeds 0-199 within 30 s against 151 for x 3 (docs/assembly.md,
-    eleventh pass). ``rigid_groups`` (on by default since
+    for assembly, docs/triangles.md). ``qr_scale_assembled`` (3 by default since the fourth
+    pass of 2026-12-15; None keeps ``qr_scale``) replaces it while every triangle is at its
+    goal: the camera's 1.8 degrees of noise a frame under x 33 kept every MPC of a closed
+    formation near full amplitude (docs/assembly.md). ``rigid_groups`` (on by default since
     then) gives the estimators of triangles in formation one rigid body's inputs
     (:class:`~acouman.control.assembler.AssemblyController`): told that its pushes move a
     bonded triangle alone, an estimator believed they worked. ``qr_scale_turning`` (None: keep ``qr_scale``) replaces it
@@ -267,7 +265,7 @@ class AssemblyRunConfig:
     contact: ContactConfig = field(default_factory=ContactConfig)
     generators: str = "emulated"
     shaping: str = "lm"
-    qr_scale_assembled: float | None = 1.0
+    qr_scale_assembled: float | None = 3.0
     qr_scale_turning: float | None = 100.0
     second_focus: float = math.radians(20.0)
     second_amplitude: float = 2000.0
