@@ -1398,10 +1398,16 @@ def test_the_assembly_offsets_figure_follows_each_closed_formation(tmp_path):
     a[1, 1] += 0.0003
     assert s["succeeded"]["end_mm"] == pytest.approx(rigid_residuals(a, G).max() * 1e3)
     assert s["failed"]["after_mm"] == pytest.approx(rigid_residuals(slid, G).max() * 1e3)
-    empty = tmp_path / "empty.json"
-    empty.write_text(json.dumps({**res, "runs": res["runs"][2:]}))
-    r = _cli("figure", "assembly-offsets", str(empty), "--out", str(tmp_path / "e.png"))
-    assert r.returncode == 2 and "no run log" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    never = tmp_path / "never.json"  # a log, of a formation that never closed
+    never.write_text(json.dumps({**res, "runs": res["runs"][2:]}))
+    r = _cli("figure", "assembly-offsets", str(never), "--out", str(tmp_path / "e.png"))
+    assert r.returncode == 2 and "no run log of a closed formation" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    gone = tmp_path / "gone.json"  # no log at all: the file is named
+    gone.write_text(json.dumps({**res, "runs": res["runs"][3:]}))
+    r = _cli("figure", "assembly-offsets", str(gone), "--out", str(tmp_path / "g.png"))
+    assert r.returncode == 2 and "gone.json: none of its run logs exists" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
     full = tmp_path / "full.json"
     full.write_text(json.dumps(res))
     r = _cli("figure", "assembly-offsets", str(full), "--out", str(tmp_path / "f.png"))

@@ -242,11 +242,14 @@ def cmd_figure_assembly_offsets(args: argparse.Namespace) -> int:
     from ..figures.runs import plot_assembly_offsets
 
     results = [_read_assembly_results(f) for f in args.results]
+    for f, res in zip(args.results, results):
+        if not any(r.get("log") and Path(str(r["log"])).exists() for r in res["runs"]):
+            raise InputError(f"{f}: none of its run logs exists (the logs are where the bench wrote them)")
     out = output_file(args.out, "--out", ".png")
     summary = plot_assembly_offsets(results, out)
     for label, s in summary.items():
         if not s["runs"]:
-            raise InputError(f"{label}: no run log of a closed formation found (the logs are where the bench wrote them)")
+            raise InputError(f"{label}: no run log of a closed formation found")
         parts = []
         for key in ("succeeded", "failed"):
             v = s[key]
