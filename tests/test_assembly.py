@@ -1356,7 +1356,8 @@ def _offsets_log(path, slide: float, close_at: int) -> None:
 
     f = load_formation(FORMATIONS / "four-triangles.toml")
     G = np.asarray(f.goals, float)
-    log = RunLog(path, {"goals": G}, {"task": "assembly"})
+    tri = {"base": f.triangle.base, "height": f.triangle.height}
+    log = RunLog(path, {"goals": G}, {"task": "assembly", "formation": {"name": f.name, "triangle": tri}})
     for k in range(100):
         q = G.copy()
         if k < close_at:

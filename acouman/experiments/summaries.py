@@ -124,11 +124,12 @@ def summarise_triangles(log_path: str | Path, settle: float = 5.0) -> dict[str, 
 
 def at_goals(goals: np.ndarray, q: np.ndarray, position_tolerance: float, orientation_tolerance: float,
              period: float = 2 * math.pi) -> np.ndarray:
-    """Which objects (poses ``q`` (n, 3)) are within the tolerances of their ``goals`` (n, 3);
-    orientations compare modulo ``period`` (the triangle's rotational symmetry,
+    """Which objects (poses ``q`` (..., n, 3): any leading axes, such as the periods of a log)
+    are within the tolerances of their ``goals`` (n, 3); orientations compare modulo
+    ``period`` (the triangle's rotational symmetry,
     :func:`~acouman.control.assembly.symmetry_period`)."""
-    pe = np.linalg.norm(q[:, :2] - goals[:, :2], axis=1)
-    oe = np.abs(_wrap_period(q[:, 2] - goals[:, 2], period))
+    pe = np.linalg.norm(q[..., :2] - goals[:, :2], axis=-1)
+    oe = np.abs(_wrap_period(q[..., 2] - goals[:, 2], period))
     return (pe <= position_tolerance) & (oe <= orientation_tolerance)
 
 

@@ -433,34 +433,42 @@ def formation_offsets(log_path: str | Path, near_position: float = 0.003,
                       near_orientation: float = np.radians(10.0)) -> dict[str, np.ndarray] | None:
     """The pieces' offsets against each other in an assembly run, from the first period in
     which every piece lay within ``near_position`` and ``near_orientation`` of its goal (the
-    formation closed) to the end.
+    formation closed; orientations modulo the triangle's rotational symmetry, as in the run's
+    summary) to the end.
 
     Returns
     -------
     dict or None
         ``t`` (s since closing) and ``offset`` (m): each period's largest
         :func:`~acouman.control.assembler.rigid_residuals` of the true poses; None for a run
-        that never closed or a log without the true poses.
+        that never closed or a log without the true poses or the formation.
     """
     from ..control.assembler import rigid_residuals
+    from ..control.assembly import symmetry_period
+    from ..control.triangles import Triangle
+    from ..experiments.summaries import at_goals
 
-    a, _ = load_log(log_path)
-    if "true" not in a or "goals" not in a or "slot" not in a:
+    a, cfg = load_log(log_path)
+    if "true" not in a or "goals" not in a or "slot" not in a or "formation" not in cfg:
         return None
     t, q, goals = a["t"], a["true"], a["goals"]
     slot = a["slot"][-1]
     if (slot < 0).any():
         return None
     G = goals[slot]  # by object
-    d = q[:, :, :2] - G[None, :, :2]
+    d = cfg["formation"]["triangle"]
+    period = symmetry_period(Triangle(float(d["base"]), float(d["height"])))
     with np.errstate(invalid="ignore"):
-        turn = np.abs(np.angle(np.exp(1j * (q[:, :, 2] - G[None, :, 2]))))
-        near = ((np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) <= near_position) & (turn <= near_orientation)).all(axis=1)
+        near = at_goals(G, q, near_position, near_orientation, period).all(axis=1)
     if not near.any():
         return None
     k = int(np.argmax(near))
     off = rigid_residuals(q[k:], G).max(axis=1)
     return {"t": t[k:] - t[k], "offset": off}
+
+
+def _median(values: list[float]) -> float | None:
+    return float(np.median(values)) if values else None
 
 
 def plot_assembly_offsets(results: list[dict], out: str | Path, after_s: float = 2.0) -> dict[str, dict]:
@@ -495,16 +503,12 @@ def plot_assembly_offsets(results: list[dict], out: str | Path, after_s: float =
             ax.plot(o["t"], o["offset"] * 1e3, color="#1f77b4" if ok else "#d62728", lw=0.6, alpha=0.5)
             i = int(np.searchsorted(o["t"], after_s))
             if i < len(o["t"]):
-                early[ok].append(float(o["offset"][i]))
-                end[ok].append(float(o["offset"][-1]))
+                early[ok].append(float(o["offset"][i]) * 1e3)
+                end[ok].append(float(o["offset"][-1]) * 1e3)
             drawn += 1
-        med = lambda v: float(np.median(v)) if v else None  # noqa: E731
-        summary[label] = {"runs": drawn,
-                          "succeeded": {"n": len(end[True]), "after_mm": med(early[True]), "end_mm": med(end[True])},
-                          "failed": {"n": len(end[False]), "after_mm": med(early[False]), "end_mm": med(end[False])}}
-        for v in (summary[label]["succeeded"], summary[label]["failed"]):
-            for key in ("after_mm", "end_mm"):
-                v[key] = None if v[key] is None else v[key] * 1e3
+        summary[label] = {"runs": drawn, **{key: {"n": len(end[ok]), "after_mm": _median(early[ok]),
+                                                  "end_mm": _median(end[ok])}
+                                            for key, ok in (("succeeded", True), ("failed", False))}}
         ax.axhline(1.5, color="k", ls="--", lw=1, label="position tolerance 1.5 mm")
         ax.plot([], [], color="#1f77b4", label=f"assembled in time ({len(end[True])})")
         ax.plot([], [], color="#d62728", label=f"not ({len(end[False])})")
